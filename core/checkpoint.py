@@ -1,0 +1,40 @@
+"""Checkpoints as safetensors with the config as JSON metadata: loading never runs code."""
+import json
+from pathlib import Path
+
+from .errors import CheckpointError
+
+CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
+
+
+def save_checkpoint(path, state_dict: dict, config: dict) -> None:
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in state_dict.items()}
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    save_file(tensors, str(tmp), metadata={"config": json.dumps(config)})
+    tmp.replace(path)  # atomic: an interrupted save never leaves a half-written checkpoint
+    (path.parent / (path.stem + ".config.json")).write_text(json.dumps(config, indent=2) + "\n")
+
+
+def load_checkpoint(path):
+    """Return (state_dict, config). Raises CheckpointError with the path on any problem."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}. Pass an existing .safetensors file "
+                              "or leave the checkpoint empty to use the bundled model.")
+    try:
+        tensors = {}
+        with safe_open(str(path), framework="pt") as handle:
+            metadata = handle.metadata() or {}
+            for key in handle.keys():
+                tensors[key] = handle.get_tensor(key)
+        config = json.loads(metadata["config"])
+    except Exception as error:  # safetensors raises several unrelated types on corrupt files
+        raise CheckpointError(f"cannot read checkpoint {path}: {error}. The file is damaged or "
+                              "not a gesture-addon checkpoint.") from error
+    return tensors, config

@@ -1,0 +1,29 @@
+"""Shared fixtures. Blender's user folder is isolated before any test imports bpy."""
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+SHARED_DATA = (REPO / ".." / "shared" / "data").resolve()
+
+# Must happen before `import bpy` anywhere in this process: keeps the user's real Blender
+# preferences and extensions out of the tests.
+os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-blender-user-"))
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+
+def shared_path(*parts) -> Path:
+    """A path inside ../shared/data, or skip the test with the reason."""
+    path = SHARED_DATA.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"needs the shared dataset at {path} (absent in this checkout)")
+    return path
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    return shared_path()
