@@ -1,0 +1,1 @@
+"""Objective evaluation: metrics (numpy), the FGD feature autoencoder, and the report."""

@@ -1,0 +1,167 @@
+"""Each metric on constructed cases whose answer is known."""
+import numpy as np
+import pytest
+
+from core.evaluation import metrics as M
+
+FPS = 20.0
+
+
+def test_frechet_self_is_zero_and_grows_with_shift():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(400, 8))
+    assert M.frechet_distance(a, a) == pytest.approx(0.0, abs=1e-6)
+    previous = 0.0
+    for shift in (0.1, 0.5, 1.0, 2.0):
+        value = M.frechet_distance(a, a + shift)
+        # equal covariances: the distance is exactly ||shift||^2 = D * shift^2
+        assert value == pytest.approx(8 * shift**2, rel=1e-5)
+        assert value > previous
+        previous = value
+
+
+def test_frechet_matches_closed_form_for_one_dimension():
+    # N(m1, s1^2) vs N(m2, s2^2): (m1 - m2)^2 + (s1 - s2)^2
+    value = M.frechet_distance_from_stats([1.0], [[4.0]], [-2.0], [[9.0]])
+    assert value == pytest.approx(9.0 + 1.0)
+
+
+def test_frechet_scaled_covariance():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(5000, 3))
+    # same mean, std doubled: trace term D * (1 - 2)^2 = 3 (up to sampling error)
+    assert M.frechet_distance(a, 2 * a) == pytest.approx(3.0 * np.var(a, axis=0, ddof=1).mean(), rel=0.05)
+
+
+def test_frechet_is_finite_for_singular_covariances():
+    rng = np.random.default_rng(2)
+    base = rng.normal(size=(50, 3))
+    a = np.concatenate([base, base, np.zeros((50, 4))], axis=1)  # rank 3 in 10 dims
+    b = a + 0.3
+    value = M.frechet_distance(a, b)
+    assert np.isfinite(value)
+    assert value == pytest.approx(10 * 0.09, rel=1e-3)
+    with pytest.raises(ValueError):
+        M.frechet_distance(a[:1], b)
+
+
+def _line_motion(x):
+    """One joint moving along x with the given positions (T,), a second joint still."""
+    positions = np.zeros((len(x), 2, 3))
+    positions[:, 0, 0] = x
+    positions[:, 1, 1] = 1.0
+    return positions
+
+
+def test_jerk_and_acceleration_of_constant_velocity_are_zero():
+    t = np.arange(100) / FPS
+    positions = _line_motion(0.7 * t)
+    assert M.jerk(positions, FPS) == pytest.approx(0.0, abs=1e-9)
+    assert M.acceleration(positions, FPS) == pytest.approx(0.0, abs=1e-9)
+    speed = M.joint_speed(positions, FPS)
+    np.testing.assert_allclose(speed[:, 0], 0.7)
+    np.testing.assert_allclose(speed[:, 1], 0.0)
+
+
+def test_constant_acceleration_has_known_acceleration_and_zero_jerk():
+    t = np.arange(100) / FPS
+    positions = _line_motion(0.5 * 3.0 * t**2)
+    # joint 0 accelerates at 3 m/s^2, joint 1 is still: mean over joints 1.5
+    assert M.acceleration(positions, FPS) == pytest.approx(1.5, rel=1e-6)
+    assert M.jerk(positions, FPS) == pytest.approx(0.0, abs=1e-6)
+    # cubic: constant jerk 6 m/s^3 on joint 0
+    cubic = _line_motion(t**3)
+    assert M.jerk(cubic, FPS) == pytest.approx(3.0, rel=1e-6)
+
+
+def _motion_with_beats_at(onsets, duration, fps=FPS):
+    """Speed = distance in time to the nearest onset (+ a floor): minima exactly at onsets."""
+    t = (np.arange(int(duration * fps)) + 0.5) / fps
+    speed = np.min(np.abs(t[:, None] - np.asarray(onsets)[None, :]), axis=1) + 0.05
+    x = np.concatenate([[0.0], np.cumsum(speed) / fps])
+    return _line_motion(x)
+
+
+def test_motion_beats_found_at_speed_minima():
+    onsets = np.array([0.8, 1.6, 2.9, 3.5, 4.6, 6.0, 7.1, 8.4])
+    beats = M.motion_beats(_motion_with_beats_at(onsets, 9.0), FPS)
+    assert len(beats) == len(onsets)
+    np.testing.assert_allclose(beats, onsets, atol=0.5 / FPS + 1e-9)
+
+
+def test_beat_alignment_of_motion_built_on_onsets_is_one():
+    onsets = np.array([0.8, 1.6, 2.9, 3.5, 4.6, 6.0, 7.1, 8.4])
+    motion = _motion_with_beats_at(onsets, 9.0)
+    score = M.beat_alignment(onsets, M.motion_beats(motion, FPS), sigma_s=0.1)
+    assert score > 0.95
+    # the same motion against onsets moved by 0.3 s scores much lower
+    assert M.beat_alignment(onsets + 0.3, M.motion_beats(motion, FPS), sigma_s=0.1) < 0.2
+
+
+def test_beat_alignment_known_values_and_edge_cases():
+    assert M.beat_alignment([1.0, 2.0], [1.0, 2.0], sigma_s=0.1) == pytest.approx(1.0)
+    assert M.beat_alignment([1.0], [1.1], sigma_s=0.1) == pytest.approx(np.exp(-0.5))
+    assert M.beat_alignment([1.0, 2.0], [], sigma_s=0.1) == 0.0
+    assert np.isnan(M.beat_alignment([], [1.0]))
+    # a frozen pose has no beats, hence scores 0
+    still = np.zeros((100, 3, 3))
+    assert len(M.motion_beats(still, FPS)) == 0
+
+
+def _bursts(times, duration, sr=16000, length=0.12, seed=0):
+    rng = np.random.default_rng(seed)
+    audio = 1e-4 * rng.normal(size=int(duration * sr))
+    n = int(length * sr)
+    envelope = np.exp(-np.arange(n) / (0.03 * sr))
+    for k, t in enumerate(times):
+        start = int(t * sr)
+        tone = np.sin(2 * np.pi * (200 + 50 * k) * np.arange(n) / sr) + 0.3 * rng.normal(size=n)
+        audio[start:start + n] += 0.5 * envelope * tone
+    return audio.astype(np.float32)
+
+
+def test_speech_onsets_on_synthetic_bursts():
+    times = np.array([0.5, 1.3, 1.9, 3.0, 3.4, 4.4])
+    found = M.speech_onsets(_bursts(times, 5.0))
+    assert len(found) == len(times)
+    np.testing.assert_allclose(found, times, atol=0.02)
+    silence = np.zeros(16000 * 2, dtype=np.float32)
+    assert len(M.speech_onsets(silence)) == 0
+
+
+def test_onsets_and_motion_built_on_them_align_end_to_end():
+    times = np.array([0.5, 1.3, 1.9, 3.0, 3.4, 4.4])
+    onsets = M.speech_onsets(_bursts(times, 5.0))
+    motion = _motion_with_beats_at(times, 5.0)
+    assert M.beat_alignment(onsets, M.motion_beats(motion, FPS), sigma_s=0.1) > 0.9
+
+
+def test_diversity_and_multimodality():
+    same = np.ones((20, 4))
+    assert M.diversity(same) == pytest.approx(0.0)
+    two = np.array([[0.0, 0.0], [1.0, 2.0]])
+    assert M.diversity(two) == pytest.approx(3.0)
+    rng = np.random.default_rng(0)
+    f = rng.normal(size=(30, 5))
+    assert M.multimodality([f, f, f]) == pytest.approx(0.0)
+    assert M.multimodality([f, f + 0.2]) == pytest.approx(1.0)
+    assert np.isnan(M.multimodality([f]))
+
+
+def test_hellinger_and_speed_histogram():
+    p = np.array([0.5, 0.5, 0.0])
+    assert M.hellinger_distance(p, p) == pytest.approx(0.0, abs=1e-7)
+    assert M.hellinger_distance(p, np.array([0.0, 0.0, 1.0])) == pytest.approx(1.0)
+    t = np.arange(50) / FPS
+    slow, fast = _line_motion(0.2 * t), _line_motion(1.2 * t)
+    h_slow = M.speed_histogram([slow], FPS)
+    assert h_slow.sum() == pytest.approx(1.0)
+    assert M.hellinger_distance(h_slow, M.speed_histogram([slow], FPS)) == pytest.approx(0.0, abs=1e-7)
+    assert M.hellinger_distance(h_slow, M.speed_histogram([fast], FPS)) > 0.5
+
+
+def test_l1_div():
+    assert M.l1_div(np.ones((10, 2, 3))) == 0.0
+    positions = np.zeros((2, 1, 3))
+    positions[1, 0, 0] = 2.0  # x = 0, 2 around a mean of 1: |d| = 1 on one coordinate of three
+    assert M.l1_div(positions) == pytest.approx(1.0 / 3.0)
