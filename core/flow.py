@@ -1,0 +1,416 @@
+"""Flow-based co-speech gesture generator with a global encoder (Ye et al., "Audio-Driven
+Stylized Gesture Generation with Flow-Based Model", built on MoGlow).
+
+The whole model is in this file, top to bottom:
+
+    StudentT          the fixed latent distribution (multivariate Student's t per frame)
+    ActNorm           per-channel affine with data-dependent initialisation (Glow)
+    InvConv1x1LU      invertible 1x1 convolution, LU-parametrised (Glow)
+    AffineCoupling    GRU coupling network, zero-initialised so it starts as the identity
+    FlowStep          ActNorm -> InvConv1x1LU -> AffineCoupling
+    TCNBlock          residual Conv1D + BatchNorm + ReLU, Kaiming-initialised
+    TCNEncoder        stack of TCNBlocks over a fixed window ("valid" convolutions)
+    GlobalEncoder     pose-history TCN + audio TCN -> concatenation -> fully connected layers
+    GestureFlow       conditioning (tau past poses, audio window with lookahead, global feature),
+                      the flow, the loss NLL + l1*L1 + l2*perceptual, autoregressive sampling and
+                      latent-code inference for style transfer
+    FlowGenerator     the core.generator protocol on top of a shipped checkpoint
+
+Shapes: a pose sequence is (B, T, C) with C the active (non-constant) pose channels, normalised
+by the PoseEncoding statistics. Frame t is generated from frames t-tau..t-1 and from the audio of
+frames t-tau..t+lookahead. Time 0 of the output is preceded by tau frames of a neutral pose and the
+audio is padded with tau frames of silence before and lookahead frames after, so every output frame
+has a full window and the output is exactly as long as the audio.
+"""
+import math
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from .errors import Cancelled, CheckpointError, GestureError
+
+
+# --------------------------------------------------------------------------------------------
+# configuration
+# --------------------------------------------------------------------------------------------
+@dataclass
+class FlowConfig:
+    pose_dim: int = 0               # active pose channels C (set from the data)
+    audio_dim: int = 0              # speech features per motion frame (subframes * feature dim)
+    history: int = 5                # tau: previous poses fed to every coupling
+    lookahead: int = 20             # future audio frames (the paper: 20 at 20 fps)
+    steps: int = 8                  # K flow steps
+    hidden: int = 160               # GRU hidden size in each coupling
+    audio_proj: int = 8             # per-frame audio projection fed to the couplings
+    tcn_channels: int = 48
+    pose_tcn_blocks: int = 2
+    audio_tcn_dilations: tuple = (1, 2, 4)
+    global_dim: int = 64            # size of the global feature f_t
+    student_df: float = 20.0        # Student's t degrees of freedom (robust training, MoGlow)
+    lambda_recon: float = 1.0       # lambda_1 in the paper
+    lambda_perceptual: float = 0.1  # lambda_2 in the paper
+    recon_temperature: float = 1.0  # latent temperature of the backward pass in training
+
+    @property
+    def audio_window(self) -> int:
+        return self.history + 1 + self.lookahead
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["audio_tcn_dilations"] = list(self.audio_tcn_dilations)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "FlowConfig":
+        names = {f.name for f in fields(cls)}
+        values = {k: v for k, v in data.items() if k in names}
+        if "audio_tcn_dilations" in values:
+            values["audio_tcn_dilations"] = tuple(values["audio_tcn_dilations"])
+        return cls(**values)
+
+
+# --------------------------------------------------------------------------------------------
+# latent distribution
+# --------------------------------------------------------------------------------------------
+class StudentT(nn.Module):
+    """Multivariate Student's t with identity scale over the C channels of one frame.
+
+    Heavier tails than a Gaussian keep the NLL gradients of outlier frames bounded, which is why
+    the paper (after Alexanderson & Henter's studentising flows) prefers it.
+    """
+
+    def __init__(self, dim: int, df: float):
+        super().__init__()
+        self.dim = dim
+        self.df = float(df)
+
+    def log_prob(self, z: torch.Tensor) -> torch.Tensor:
+        """log density of each frame: z (..., C) -> (...)."""
+        d, nu = self.dim, self.df
+        const = (math.lgamma((nu + d) / 2) - math.lgamma(nu / 2) - d / 2 * math.log(nu * math.pi))
+        return const - (nu + d) / 2 * torch.log1p((z * z).sum(-1) / nu)
+
+    def sample(self, shape, temperature: float, generator: torch.Generator | None = None):
+        """shape (..., C). A t sample is a Gaussian divided by sqrt(chi2_nu / nu)."""
+        shape = tuple(shape)
+        gauss = torch.randn(shape, generator=generator)
+        chi2 = _chi2(shape[:-1] + (1,), self.df, generator)
+        return temperature * gauss / torch.sqrt(chi2 / self.df)
+
+
+def _chi2(shape, df: float, generator: torch.Generator | None) -> torch.Tensor:
+    # torch's gamma sampler takes no Generator; a chi-square with df degrees of freedom is the squared
+    # norm of df Gaussians for integer df, and the Wilson-Hilferty cube for the fractional rest.
+    whole = int(df)
+    total = torch.zeros(shape)
+    if whole:
+        total = (torch.randn(shape + (whole,), generator=generator) ** 2).sum(-1)
+    rest = df - whole
+    if rest > 1e-6:
+        g = torch.randn(shape, generator=generator)
+        cube = 1 - 2 / (9 * rest) + g * math.sqrt(2 / (9 * rest))
+        total = total + rest * cube.clamp_min(1e-3) ** 3
+    return total
+
+
+# --------------------------------------------------------------------------------------------
+# flow layers: forward x -> z returns (z, logdet per sequence); reverse z -> x
+# --------------------------------------------------------------------------------------------
+class ActNorm(nn.Module):
+    """y = (x + bias) * exp(logs) per channel; initialised so the first batch is zero-mean,
+    unit-variance (Glow)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.bias = nn.Parameter(torch.zeros(dim))
+        self.logs = nn.Parameter(torch.zeros(dim))
+        self.register_buffer("initialized", torch.tensor(0, dtype=torch.uint8))
+
+    @torch.no_grad()
+    def _initialize(self, x: torch.Tensor) -> None:
+        flat = x.reshape(-1, x.shape[-1])
+        self.bias.copy_(-flat.mean(0))
+        self.logs.copy_(-torch.log(flat.std(0) + 1e-6))
+        self.initialized.fill_(1)
+
+    def forward(self, x, cond=None):
+        if not self.initialized and self.training:
+            self._initialize(x)
+        frames = x.shape[1]
+        return (x + self.bias) * torch.exp(self.logs), self.logs.sum() * frames * torch.ones(x.shape[0])
+
+    def reverse(self, y, cond=None, state=None):
+        return y * torch.exp(-self.logs) - self.bias, state
+
+
+class InvConv1x1LU(nn.Module):
+    """Invertible channel mixing W = P L (U + diag(sign * exp(log_s))) (Glow's LU form): the
+    log-determinant is sum(log_s) and no matrix determinant is ever computed."""
+
+    def __init__(self, dim: int, seed: int = 0):
+        super().__init__()
+        rng = np.random.default_rng(seed)
+        q, _ = np.linalg.qr(rng.standard_normal((dim, dim)))
+        import scipy.linalg
+
+        p, lower, upper = scipy.linalg.lu(q)
+        s = np.diag(upper)
+        self.register_buffer("permutation", torch.tensor(p, dtype=torch.float32))
+        self.register_buffer("sign_s", torch.tensor(np.sign(s), dtype=torch.float32))
+        self.register_buffer("lower_mask", torch.tril(torch.ones(dim, dim), -1))
+        self.register_buffer("eye", torch.eye(dim))
+        self.lower = nn.Parameter(torch.tensor(lower, dtype=torch.float32))
+        self.upper = nn.Parameter(torch.tensor(np.triu(upper, 1), dtype=torch.float32))
+        self.log_s = nn.Parameter(torch.tensor(np.log(np.abs(s)), dtype=torch.float32))
+
+    def weight(self) -> torch.Tensor:
+        lower = self.lower * self.lower_mask + self.eye
+        upper = self.upper * self.lower_mask.T + torch.diag(self.sign_s * torch.exp(self.log_s))
+        return self.permutation @ lower @ upper
+
+    def forward(self, x, cond=None):
+        return x @ self.weight().T, self.log_s.sum() * x.shape[1] * torch.ones(x.shape[0])
+
+    def reverse(self, y, cond=None, state=None, weight_inverse=None):
+        inverse = torch.linalg.inv(self.weight()) if weight_inverse is None else weight_inverse
+        return y @ inverse.T, state
+
+
+class AffineCoupling(nn.Module):
+    """[O', O''] = [I', (I'' + b) * s], [b, s] = NN(I', x_{t-tau:t-1}, a_{t-tau:t+L}, f_t).
+
+    NN is a GRU running along time (the paper's replacement for MoGlow's LSTM) followed by a
+    zero-initialised linear layer, so b = 0 and s = 1 at the start: the coupling is the identity.
+    s = 2 * sigmoid(h) is bounded in (0, 2), which keeps the reverse pass from exploding.
+    """
+
+    def __init__(self, dim: int, cond_dim: int, hidden: int):
+        super().__init__()
+        self.keep = dim // 2
+        self.change = dim - self.keep
+        self.gru = nn.GRU(self.keep + cond_dim, hidden, batch_first=True)
+        self.out = nn.Linear(hidden, 2 * self.change)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def _shift_scale(self, kept, cond, state):
+        hidden, state = self.gru(torch.cat([kept, cond], -1), state)
+        shift, raw = self.out(hidden).chunk(2, -1)
+        return shift, 2 * torch.sigmoid(raw), state
+
+    def forward(self, x, cond):
+        kept, changed = x[..., :self.keep], x[..., self.keep:]
+        shift, scale, _ = self._shift_scale(kept, cond, None)
+        logdet = torch.log(scale).sum((1, 2))
+        return torch.cat([kept, (changed + shift) * scale], -1), logdet
+
+    def reverse(self, y, cond, state=None):
+        kept, changed = y[..., :self.keep], y[..., self.keep:]
+        shift, scale, state = self._shift_scale(kept, cond, state)
+        return torch.cat([kept, changed / scale - shift], -1), state
+
+
+class FlowStep(nn.Module):
+    def __init__(self, dim: int, cond_dim: int, hidden: int, seed: int):
+        super().__init__()
+        self.actnorm = ActNorm(dim)
+        self.invconv = InvConv1x1LU(dim, seed)
+        self.coupling = AffineCoupling(dim, cond_dim, hidden)
+
+    def forward(self, x, cond):
+        x, logdet_a = self.actnorm(x)
+        x, logdet_w = self.invconv(x)
+        x, logdet_c = self.coupling(x, cond)
+        return x, logdet_a + logdet_w + logdet_c
+
+    def reverse(self, z, cond, state=None, weight_inverse=None):
+        x, state = self.coupling.reverse(z, cond, state)
+        x, _ = self.invconv.reverse(x, weight_inverse=weight_inverse)
+        x, _ = self.actnorm.reverse(x)
+        return x, state
+
+
+# --------------------------------------------------------------------------------------------
+# global encoder
+# --------------------------------------------------------------------------------------------
+class TCNBlock(nn.Module):
+    """relu(BN(conv(x)) + x) with a "valid" dilated convolution: the residual is cropped to the
+    output, so each output sample sees exactly its receptive field and nothing outside it."""
+
+    def __init__(self, channels: int, dilation: int = 1, kernel: int = 3):
+        super().__init__()
+        self.trim = dilation * (kernel - 1) // 2
+        self.conv = nn.Conv1d(channels, channels, kernel, dilation=dilation)
+        self.norm = nn.BatchNorm1d(channels)
+        nn.init.kaiming_normal_(self.conv.weight, nonlinearity="relu")
+        nn.init.zeros_(self.conv.bias)
+
+    def forward(self, x):
+        return F.relu(self.norm(self.conv(x)) + x[..., self.trim:x.shape[-1] - self.trim])
+
+
+class TCNEncoder(nn.Module):
+    """Residual TCN over a window of `window` frames -> one vector per window position.
+
+    Applied to a whole sequence (B, in, T) it returns (B, out, T - window + 1): output j encodes
+    frames j .. j + window - 1, which equals running it on every window separately.
+    """
+
+    def __init__(self, in_dim: int, channels: int, out_dim: int, window: int, dilations):
+        super().__init__()
+        self.window = window
+        self.inp = nn.Conv1d(in_dim, channels, 1)
+        self.blocks = nn.Sequential(*[TCNBlock(channels, d) for d in dilations])
+        span = 1 + 2 * sum(dilations)
+        if span > window:
+            raise ValueError(f"TCN receptive field {span} exceeds the window {window}")
+        # the last layer covers what the blocks leave of the window: a learned temporal summary
+        self.head = nn.Conv1d(channels, out_dim, window - span + 1)
+        nn.init.kaiming_normal_(self.inp.weight, nonlinearity="relu")
+        nn.init.kaiming_normal_(self.head.weight, nonlinearity="relu")
+
+    def forward(self, x):
+        return self.head(self.blocks(F.relu(self.inp(x))))
+
+
+class GlobalEncoder(nn.Module):
+    """Pose-history TCN and audio TCN, concatenated, then fully connected layers -> f_t.
+    One instance is shared by every flow step."""
+
+    def __init__(self, config: FlowConfig):
+        super().__init__()
+        c = config
+        self.pose = TCNEncoder(c.pose_dim, c.tcn_channels, c.global_dim, c.history, (1,) * c.pose_tcn_blocks
+                               if 1 + 2 * c.pose_tcn_blocks <= c.history else (1,))
+        self.audio = TCNEncoder(c.audio_dim, c.tcn_channels, c.global_dim, c.audio_window,
+                                c.audio_tcn_dilations)
+        self.fc = nn.Sequential(nn.Linear(2 * c.global_dim, c.global_dim), nn.ReLU(),
+                                nn.Linear(c.global_dim, c.global_dim))
+
+    def encode_audio(self, audio):
+        """audio (B, T, A) -> (B, T - window + 1, G): audio code of every window position."""
+        return self.audio(audio.transpose(1, 2)).transpose(1, 2)
+
+    def encode_pose(self, poses):
+        """poses (B, T, C) -> (B, T - history + 1, G)."""
+        return self.pose(poses.transpose(1, 2)).transpose(1, 2)
+
+    def combine(self, pose_code, audio_code):
+        return self.fc(torch.cat([pose_code, audio_code], -1))
+
+
+# --------------------------------------------------------------------------------------------
+# the model
+# --------------------------------------------------------------------------------------------
+class GestureFlow(nn.Module):
+    def __init__(self, config: FlowConfig, perceptual: nn.Module | None = None):
+        super().__init__()
+        if config.pose_dim < 2 or config.audio_dim < 1:
+            raise ValueError("FlowConfig needs pose_dim >= 2 and audio_dim >= 1 (set from the data)")
+        self.config = c = config
+        self.audio_proj = nn.Linear(c.audio_dim, c.audio_proj)
+        self.global_encoder = GlobalEncoder(c)
+        cond_dim = c.history * c.pose_dim + c.audio_window * c.audio_proj + c.global_dim
+        self.steps = nn.ModuleList([FlowStep(c.pose_dim, cond_dim, c.hidden, seed=k) for k in range(c.steps)])
+        self.latent = StudentT(c.pose_dim, c.student_df)
+        # the perceptual feature extractor is frozen and not part of this state dict
+        self.perceptual = [perceptual] if perceptual is not None else []
+
+    # ---- flow over a sequence (teacher-forced conditioning) ----------------------------------
+    def flow_forward(self, x, cond):
+        """x (B, T, C), cond (B, T, D) -> z (B, T, C), log|det dz/dx| (B,)."""
+        logdet = torch.zeros(x.shape[0])
+        for step in self.steps:
+            x, ld = step(x, cond)
+            logdet = logdet + ld
+        return x, logdet
+
+    def flow_reverse(self, z, cond, states=None):
+        """z (B, T, C) -> x; states: per-step GRU states carried between calls (generation)."""
+        states = list(states) if states is not None else [None] * len(self.steps)
+        for k in reversed(range(len(self.steps))):
+            z, states[k] = self.steps[k].reverse(z, cond, states[k])
+        return z, states
+
+    # ---- conditioning ------------------------------------------------------------------------
+    def conditioning(self, poses, audio):
+        """poses (B, L, C) and audio (B, L + lookahead, A) where pose frame i and audio frame i are
+        the same instant. Returns cond (B, L - history, D) for targets i = history .. L - 1."""
+        c = self.config
+        targets = poses.shape[1] - c.history
+        if targets < 1 or audio.shape[1] != poses.shape[1] + c.lookahead:
+            raise ValueError("conditioning needs more than `history` poses and lookahead extra audio frames")
+        hist = poses[:, :-1].unfold(1, c.history, 1)                        # (B, targets, C, tau)
+        audio_small = self.audio_proj(audio).unfold(1, c.audio_window, 1)  # (B, targets, p, W)
+        pose_code = self.global_encoder.encode_pose(poses[:, :-1])
+        audio_code = self.global_encoder.encode_audio(audio)
+        f = self.global_encoder.combine(pose_code, audio_code)
+        return torch.cat([hist.transpose(2, 3).flatten(2), audio_small.transpose(2, 3).flatten(2), f], -1)
+
+    # ---- training ----------------------------------------------------------------------------
+    def loss(self, poses, audio, generator=None):
+        """Training loss for windows: poses (B, L, C) normalised active channels, audio
+        (B, L + lookahead, A). Returns (total, dict of floats)."""
+        c = self.config
+        cond = self.conditioning(poses, audio)
+        x = poses[:, c.history:]
+        z, logdet = self.flow_forward(x, cond)
+        dims = x.shape[1] * x.shape[2]
+        nll = -(self.latent.log_prob(z).sum(1) + logdet).mean() / dims   # nats per dimension
+        total = nll
+        parts = {"nll": float(nll.detach())}
+        if c.lambda_recon > 0 or (c.lambda_perceptual > 0 and self.perceptual):
+            # backward pass from a random latent, same conditioning (the paper's AutoEncoder view)
+            z_random = self.latent.sample(tuple(z.shape), c.recon_temperature, generator)
+            x_hat, _ = self.flow_reverse(z_random, cond)
+            recon = (x_hat - x).abs().mean()
+            total = total + c.lambda_recon * recon
+            parts["recon"] = float(recon.detach())
+            if c.lambda_perceptual > 0 and self.perceptual:
+                net = self.perceptual[0]
+                perceptual = (net.features(x_hat) - net.features(x)).abs().mean()
+                total = total + c.lambda_perceptual * perceptual
+                parts["perceptual"] = float(perceptual.detach())
+        parts["loss"] = float(total.detach())
+        return total, parts
+
+    # ---- generation --------------------------------------------------------------------------
+    @torch.no_grad()
+    def sample(self, audio, start_poses, codes, progress=None, should_cancel=None):
+        """Autoregressive generation. audio (B, N + history + lookahead, A) already padded,
+        start_poses (B, history, C), codes (B, N, C) latent codes (random or from a reference).
+        Returns (B, N, C)."""
+        c = self.config
+        frames = codes.shape[1]
+        audio_small = self.audio_proj(audio).unfold(1, c.audio_window, 1).transpose(2, 3).flatten(2)
+        audio_code = self.global_encoder.encode_audio(audio)                # (B, N, G)
+        inverses = [torch.linalg.inv(step.invconv.weight()) for step in self.steps]
+        history = start_poses.clone()
+        states = [None] * len(self.steps)
+        out = torch.empty(codes.shape)
+        report_every = max(1, frames // 50)
+        for i in range(frames):
+            if should_cancel is not None and should_cancel():
+                raise Cancelled("generation cancelled")
+            pose_code = self.global_encoder.encode_pose(history)           # (B, 1, G)
+            f = self.global_encoder.combine(pose_code, audio_code[:, i:i + 1])
+            cond = torch.cat([history.flatten(1)[:, None], audio_small[:, i:i + 1], f], -1)
+            x = codes[:, i:i + 1]
+            for k in reversed(range(len(self.steps))):
+                x, states[k] = self.steps[k].reverse(x, cond, states[k], weight_inverse=inverses[k])
+            out[:, i] = x[:, 0]
+            history = torch.cat([history[:, 1:], x], 1)
+            if progress is not None and i % report_every == 0:
+                progress(i / frames, "sampling gestures")
+        return out
+
+    @torch.no_grad()
+    def infer_codes(self, poses, audio):
+        """Latent codes of a given motion through the forward flow: poses (B, history + N, C),
+        audio (B, history + N + lookahead, A) -> (B, N, C)."""
+        cond = self.conditioning(poses, audio)
+        z, _ = self.flow_forward(poses[:, self.config.history:], cond)
+        return z

@@ -1,0 +1,172 @@
+"""Flow generator: invertibility, log-determinants, zero-init identity, Student-t density,
+training signal, style transfer direction, CLI end to end."""
+import numpy as np
+import pytest
+import torch
+
+from core import flow
+from core.flow import (ActNorm, AffineCoupling, FlowConfig, FlowStep, GestureFlow, InvConv1x1LU,
+                       StudentT)
+
+torch.set_num_threads(1)
+
+
+def tiny_config(**overrides):
+    values = dict(pose_dim=6, audio_dim=4, history=3, lookahead=2, steps=3, hidden=8, audio_proj=2,
+                  tcn_channels=8, pose_tcn_blocks=1, audio_tcn_dilations=(1,), global_dim=5)
+    values.update(overrides)
+    return FlowConfig(**values)
+
+
+def randomise(module, scale=0.3, seed=0):
+    """Non-trivial parameters (the zero-initialised couplings would make the tests too easy)."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for param in module.parameters():
+            param.add_(scale * torch.randn(param.shape, generator=gen))
+    return module
+
+
+def layers(dim=6, cond_dim=5):
+    torch.manual_seed(0)
+    return {"actnorm": ActNorm(dim), "invconv": InvConv1x1LU(dim, seed=3),
+            "coupling": AffineCoupling(dim, cond_dim, hidden=8), "step": FlowStep(dim, cond_dim, 8, seed=1)}
+
+
+@pytest.mark.parametrize("name", ["actnorm", "invconv", "coupling", "step"])
+def test_each_layer_is_exactly_invertible(name):
+    layer = layers()[name]
+    x = torch.randn(3, 7, 6) * 2 + 0.5
+    cond = torch.randn(3, 7, 5)
+    layer(x, cond)  # data-dependent ActNorm initialisation happens here
+    randomise(layer)
+    z, _ = layer(x, cond)
+    assert not torch.allclose(z, x, atol=1e-3)
+    back, _ = layer.reverse(z, cond)
+    assert torch.max(torch.abs(back - x)) < 1e-4
+
+
+def test_whole_flow_is_exactly_invertible_and_stepwise_reverse_matches():
+    model = GestureFlow(tiny_config())
+    poses = torch.randn(2, 12, 6)
+    audio = torch.randn(2, 14, 4)
+    model.loss(poses, audio)  # ActNorm init
+    randomise(model, 0.2)
+    model.eval()
+    cond = model.conditioning(poses, audio)
+    x = poses[:, 3:]
+    z, _ = model.flow_forward(x, cond)
+    back, _ = model.flow_reverse(z, cond)
+    assert torch.max(torch.abs(back - x)) < 1e-4
+    # frame by frame with carried GRU states (what generation does) gives the same sequence
+    states, frames = None, []
+    for t in range(z.shape[1]):
+        frame, states = model.flow_reverse(z[:, t:t + 1], cond[:, t:t + 1], states)
+        frames.append(frame)
+    assert torch.max(torch.abs(torch.cat(frames, 1) - x)) < 1e-4
+
+
+@pytest.mark.parametrize("name", ["actnorm", "invconv", "coupling", "step"])
+def test_logdet_equals_autograd_jacobian(name):
+    torch.set_default_dtype(torch.float64)
+    try:
+        layer = layers(dim=4, cond_dim=3)[name].double()
+        x = torch.randn(1, 3, 4)
+        cond = torch.randn(1, 3, 3)
+        layer(x, cond)
+        randomise(layer, 0.4)
+        _, logdet = layer(x, cond)
+        jac = torch.autograd.functional.jacobian(lambda v: layer(v.view(1, 3, 4), cond)[0].reshape(-1),
+                                                 x.reshape(-1))
+        sign, expected = torch.linalg.slogdet(jac)
+        assert abs(float(logdet[0]) - float(expected)) < 1e-8
+    finally:
+        torch.set_default_dtype(torch.float32)
+
+
+def test_whole_flow_logdet_equals_autograd_jacobian():
+    torch.set_default_dtype(torch.float64)
+    try:
+        model = GestureFlow(tiny_config(pose_dim=4)).double()
+        poses, audio = torch.randn(1, 6, 4), torch.randn(1, 8, 4)
+        model.loss(poses, audio)
+        randomise(model, 0.2)
+        model.eval()
+        cond = model.conditioning(poses, audio).detach()
+        x = poses[:, 3:]
+        _, logdet = model.flow_forward(x, cond)
+        jac = torch.autograd.functional.jacobian(
+            lambda v: model.flow_forward(v.view(x.shape), cond)[0].reshape(-1), x.reshape(-1))
+        assert abs(float(logdet[0]) - float(torch.linalg.slogdet(jac)[1])) < 1e-8
+    finally:
+        torch.set_default_dtype(torch.float32)
+
+
+def test_zero_initialised_coupling_is_the_identity():
+    coupling = AffineCoupling(6, 5, hidden=8)
+    x, cond = torch.randn(2, 9, 6), torch.randn(2, 9, 5)
+    y, logdet = coupling(x, cond)
+    assert torch.equal(y, x)
+    assert torch.all(logdet == 0)
+
+
+def test_student_t_log_density_matches_scipy():
+    from scipy import stats
+
+    for dim, df in [(1, 3.0), (5, 20.0), (30, 7.5)]:
+        z = torch.randn(16, dim, dtype=torch.float64) * 2
+        ours = StudentT(dim, df).log_prob(z).numpy()
+        ref = stats.multivariate_t(loc=np.zeros(dim), shape=np.eye(dim), df=df).logpdf(z.numpy())
+        np.testing.assert_allclose(ours, ref, rtol=1e-6, atol=1e-8)
+
+
+def test_student_t_samples_follow_the_distribution_and_temperature():
+    from scipy import stats
+
+    gen = torch.Generator().manual_seed(0)
+    dist = StudentT(3, 5.0)
+    samples = dist.sample((20000, 3), 1.0, gen).numpy()
+    # each marginal of a multivariate t with identity shape is a univariate t with the same df
+    assert stats.kstest(samples[:, 0], stats.t(df=5.0).cdf).pvalue > 1e-3
+    hot = dist.sample((20000, 3), 0.5, torch.Generator().manual_seed(0)).numpy()
+    np.testing.assert_allclose(hot, 0.5 * samples, rtol=1e-6)
+
+
+def test_nll_decreases_in_a_short_training_run():
+    torch.manual_seed(0)
+    model = GestureFlow(tiny_config(pose_dim=4, lambda_recon=1.0))
+    t = torch.arange(40, dtype=torch.float32)
+    audio = torch.sin(t[None, :, None] * torch.tensor([0.3, 0.5, 0.7, 1.1])).repeat(8, 1, 1)
+    audio = audio + 0.1 * torch.randn(audio.shape)
+    # poses driven by the audio and by their own past: learnable structure
+    poses = torch.stack([audio[:, :38, 0] + 0.5 * audio[:, 2:, 1], audio[:, 1:39, 2],
+                         -audio[:, :38, 3], audio[:, 2:, 0] * audio[:, 2:, 1]], -1)
+    poses = poses + 0.05 * torch.randn(poses.shape)
+    optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
+    history = []
+    for _ in range(60):
+        loss, parts = model.loss(poses, audio)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        history.append(parts["nll"])
+    assert np.mean(history[-5:]) < np.mean(history[:5]) - 0.3
+
+
+def test_sampling_is_seeded_and_reproducible():
+    model = GestureFlow(tiny_config())
+    model.loss(torch.randn(2, 12, 6), torch.randn(2, 14, 4))
+    randomise(model, 0.1)
+    model.eval()
+    audio = torch.randn(2, 20 + 3 + 2, 4)
+    start = torch.zeros(2, 3, 6)
+
+    def codes(seed):
+        return model.latent.sample((2, 20, 6), 0.8, torch.Generator().manual_seed(seed))
+
+    a = model.sample(audio, start, codes(1))
+    b = model.sample(audio, start, codes(1))
+    c = model.sample(audio, start, codes(2))
+    assert a.shape == (2, 20, 6)
+    assert torch.equal(a, b)
+    assert not torch.allclose(a, c)
