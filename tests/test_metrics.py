@@ -165,3 +165,60 @@ def test_l1_div():
     positions = np.zeros((2, 1, 3))
     positions[1, 0, 0] = 2.0  # x = 0, 2 around a mean of 1: |d| = 1 on one coordinate of three
     assert M.l1_div(positions) == pytest.approx(1.0 / 3.0)
+
+
+# --- FGD autoencoder ---------------------------------------------------------------------------
+
+def _waving(T, freq, amp=0.2, phase=0.0, seed=0):
+    """Three joints: a still root, two 'hands' oscillating (x/y) at freq Hz."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) / FPS
+    p = np.zeros((T, 3, 3))
+    p[:, 0, 1] = 1.0
+    for j in (1, 2):
+        p[:, j, 0] = (-1) ** j * 0.3 + amp * np.sin(2 * np.pi * freq * t + phase + j)
+        p[:, j, 1] = 1.2 + amp * np.cos(2 * np.pi * freq * t + phase)
+    return p + 0.005 * rng.normal(size=p.shape)
+
+
+def test_make_windows_shapes_and_translation_invariance():
+    from core.evaluation.fgd import make_windows
+
+    p = _waving(100, 1.0)
+    w = make_windows([p], 30)
+    assert w.shape == (len(range(0, 100 - 30 + 1, 15)), 30, 9)
+    moved = p.copy()
+    moved[:, :, 0] += 5.0
+    moved[:, :, 2] -= 2.0
+    np.testing.assert_allclose(make_windows([moved], 30), w, atol=1e-5)
+    assert make_windows([p[:10]], 30).shape[0] == 0
+
+
+def test_fgd_autoencoder_trains_saves_and_evaluates_deterministically(tmp_path):
+    import torch
+
+    from core.checkpoint import save_checkpoint
+    from core.evaluation.fgd import FGDExtractor, make_windows, raw_pose_fgd, train_autoencoder
+
+    torch.set_num_threads(1)
+    train = [_waving(400, f, phase=k, seed=k) for k, f in enumerate((0.5, 0.8, 1.1, 1.4))]
+    windows = make_windows(train, 30, stride=5)
+    model, config, history = train_autoencoder(windows, 30, steps=150, batch=32, log_every=50,
+                                                val_windows=windows[:20])
+    assert history[-1]["train_loss"] < history[0]["train_loss"]
+    path = tmp_path / "ae_w30.safetensors"
+    save_checkpoint(path, model.state_dict(), config.to_dict())
+    extractor = FGDExtractor.load(path)
+    assert not extractor.model.training
+    feats = extractor.features(train)
+    assert feats.shape[1] == 32
+    # eval mode: a window's features do not depend on the rest of the batch
+    one = extractor.features_of_windows(windows[:1])
+    np.testing.assert_allclose(one[0], extractor.features_of_windows(windows[:64])[0], rtol=1e-4, atol=1e-5)
+    # FGD of a set against itself is 0; a different motion (faster, larger) is far away
+    assert extractor.fgd(train, train) == pytest.approx(0.0, abs=1e-4)
+    other = [_waving(400, 3.0, amp=0.4, seed=10 + k) for k in range(4)]
+    same_kind = [_waving(400, f, phase=k + 0.5, seed=20 + k) for k, f in enumerate((0.5, 0.8, 1.1, 1.4))]
+    assert extractor.fgd(train, other) > extractor.fgd(train, same_kind)
+    assert raw_pose_fgd(train, train) == pytest.approx(0.0, abs=1e-6)
+    assert raw_pose_fgd(train, other) > raw_pose_fgd(train, same_kind)
