@@ -1,0 +1,467 @@
+"""DiffMotion-v2 (Zhang et al.): speech-conditioned DDPM with an adaLN causal transformer.
+
+The whole model is in this file, one small class per term of the paper:
+
+    ConditionEncoder   speech features -> per-frame condition C_{1:T}: a global StyleToken (Conv1D
+                       over the whole sequence, mean-pooled) broadcast-added to the speech
+                       embedding, Conv1D Downsampling from audio sub-frames to motion frames, plus
+                       the diffusion StepEmbedding.
+    GestureEncoder     Conv1D, kernel 3, pose channels -> hidden.
+    AdaLNCausalBlock   multi-head causal self-attention + MLP, each with adaptive layer norm
+                       (shift/scale/gate regressed from C_t, gates zero-initialised as in DiT's
+                       adaLN-Zero, so a fresh block is the identity).
+    FinalLayer         adaLN + the gesture decoder (1x1 Conv1D) predicting the noise.
+    NoiseSchedule      DDPM, N = 500, linear beta from 1e-4 to 0.05 (the paper's "1e-4 ... 5e-5,
+                       linear" is garbled; 0.05 is DiffWave's linear end value and leaves
+                       alpha_bar_N ~ 4e-6, i.e. pure noise).
+    DiffMotionV2       eps_theta(x^n, speech, n) and training_loss() = Algorithm 1.
+
+Samplers: `ddpm` (Algorithm 2, ancestral, sigma^2 = beta-tilde), `ddim` (eta = 0) and `dpmpp`
+(DPM-Solver++(2M), Lu et al. 2022, data-prediction multistep) with any number of steps.
+Any audio length is sampled as overlapping windows of the training length in one batch; at
+every denoising step the windows' noise predictions are blended into one sequence with smooth
+weights (MultiDiffusion-style), so neighbouring windows agree and there is no seam.
+
+`DiffusionGenerator` implements core.generator's protocol on top of a checkpoint.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .errors import Cancelled, CheckpointError, GestureError
+
+SAMPLERS = ("ddpm", "ddim", "dpmpp")
+
+
+@dataclass
+class DiffusionConfig:
+    pose_dim: int                 # C: channels of the pose vector (PoseEncoding)
+    speech_dim: int               # D: speech feature channels
+    subframes: int = 1            # k: speech feature rows per motion frame
+    hidden: int = 256
+    blocks: int = 4
+    heads: int = 4
+    mlp_ratio: float = 4.0
+    context_frames: int = 5       # downsampling kernel, in motion frames (centred)
+    window: int = 120             # training / sampling window, motion frames
+    diffusion_steps: int = 500    # N
+    beta_start: float = 1e-4
+    beta_end: float = 0.05
+    dropout: float = 0.0
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "DiffusionConfig":
+        known = set(cls.__dataclass_fields__)
+        return cls(**{k: v for k, v in values.items() if k in known})
+
+
+# ----------------------------------------------------------------------------- schedule
+
+class NoiseSchedule:
+    """DDPM linear-beta schedule and its closed forms (float64 to keep alpha_bar accurate)."""
+
+    def __init__(self, steps: int = 500, beta_start: float = 1e-4, beta_end: float = 0.05):
+        self.steps = steps
+        self.betas = torch.linspace(beta_start, beta_end, steps, dtype=torch.float64)
+        self.alphas = 1.0 - self.betas
+        self.alpha_bars = torch.cumprod(self.alphas, dim=0)
+        previous = torch.cat([torch.ones(1, dtype=torch.float64), self.alpha_bars[:-1]])
+        # beta-tilde: variance of the posterior q(x^{n-1} | x^n, x^0); the paper's sigma_theta
+        self.posterior_variances = (1.0 - previous) / (1.0 - self.alpha_bars) * self.betas
+
+    # index i = n - 1: i = 0 is the least noisy step n = 1
+    def q_sample(self, x0, index, noise):
+        a = self.alpha_bars.to(x0.device)[index].to(x0.dtype).view(-1, *([1] * (x0.dim() - 1)))
+        return a.sqrt() * x0 + (1 - a).sqrt() * noise
+
+
+# ----------------------------------------------------------------------------- model blocks
+
+def modulate(x, shift, scale):
+    return x * (1 + scale) + shift
+
+
+class StepEmbedding(nn.Module):
+    """Sinusoidal embedding of the diffusion step n followed by an MLP (as in DiT)."""
+
+    def __init__(self, hidden: int, frequencies: int = 256):
+        super().__init__()
+        self.frequencies = frequencies
+        self.mlp = nn.Sequential(nn.Linear(frequencies, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
+
+    def forward(self, n):
+        half = self.frequencies // 2
+        freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=n.device) / half)
+        angles = n.float()[:, None] * freqs[None]
+        return self.mlp(torch.cat([torch.cos(angles), torch.sin(angles)], dim=-1))
+
+
+class StyleToken(nn.Module):
+    """Z_s: a Conv1D over the whole speech sequence, mean-pooled to one token per sequence."""
+
+    def __init__(self, hidden: int):
+        super().__init__()
+        self.conv = nn.Conv1d(hidden, hidden, kernel_size=9, stride=4, padding=4)
+
+    def forward(self, speech_embedding):            # (B, D, S) -> (B, D, 1)
+        return F.silu(self.conv(speech_embedding)).mean(dim=-1, keepdim=True)
+
+
+class Downsampling(nn.Module):
+    """Conv1D from audio sub-frames to motion frames: stride k, a centred kernel of several frames."""
+
+    def __init__(self, hidden: int, subframes: int, context_frames: int):
+        super().__init__()
+        if context_frames % 2 != 1:
+            raise ValueError("context_frames must be odd so the kernel is centred on its frame")
+        self.conv = nn.Conv1d(hidden, hidden, kernel_size=context_frames * subframes, stride=subframes,
+                              padding=(context_frames // 2) * subframes)
+
+    def forward(self, x):                            # (B, D, T*k) -> (B, D, T)
+        return self.conv(x)
+
+
+class ConditionEncoder(nn.Module):
+    """Speech features (+ step n) -> C_{1:T}, one condition vector per motion frame."""
+
+    def __init__(self, cfg: DiffusionConfig):
+        super().__init__()
+        self.subframes = cfg.subframes
+        self.speech_embedding = nn.Conv1d(cfg.speech_dim, cfg.hidden, kernel_size=1)
+        self.style_token = StyleToken(cfg.hidden)
+        self.downsampling = Downsampling(cfg.hidden, cfg.subframes, cfg.context_frames)
+        self.step_embedding = StepEmbedding(cfg.hidden)
+
+    def speech(self, speech):
+        """The step-independent part, computed once per sampling run: (B, T*k, D) -> (B, T, H)."""
+        z_a = self.speech_embedding(speech.transpose(1, 2))
+        z_a = z_a + self.style_token(z_a)
+        return self.downsampling(F.silu(z_a)).transpose(1, 2)
+
+    def forward(self, speech_condition, n):          # (B, T, H), (B,) -> (B, T, H)
+        return speech_condition + self.step_embedding(n)[:, None, :]
+
+
+class GestureEncoder(nn.Module):
+    def __init__(self, cfg: DiffusionConfig):
+        super().__init__()
+        self.conv = nn.Conv1d(cfg.pose_dim, cfg.hidden, kernel_size=3, padding=1)
+
+    def forward(self, x):                            # (B, T, C) -> (B, T, H)
+        return self.conv(x.transpose(1, 2)).transpose(1, 2)
+
+
+def causal_mask(length: int, device=None) -> torch.Tensor:
+    """True where attention is allowed: frame t sees frames 0..t."""
+    return torch.ones(length, length, dtype=torch.bool, device=device).tril()
+
+
+class CausalSelfAttention(nn.Module):
+    def __init__(self, hidden: int, heads: int):
+        super().__init__()
+        if hidden % heads:
+            raise ValueError(f"hidden {hidden} is not divisible by heads {heads}")
+        self.heads = heads
+        self.qkv = nn.Linear(hidden, 3 * hidden)
+        self.proj = nn.Linear(hidden, hidden)
+
+    def forward(self, x):
+        b, t, h = x.shape
+        q, k, v = self.qkv(x).view(b, t, 3, self.heads, h // self.heads).permute(2, 0, 3, 1, 4)
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=causal_mask(t, x.device))
+        return self.proj(y.transpose(1, 2).reshape(b, t, h))
+
+
+class AdaLNCausalBlock(nn.Module):
+    """DiT block with per-frame conditioning: adaLN-Zero around causal attention and the MLP."""
+
+    def __init__(self, hidden: int, heads: int, mlp_ratio: float, dropout: float = 0.0):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
+        self.attention = CausalSelfAttention(hidden, heads)
+        self.norm2 = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
+        inner = int(hidden * mlp_ratio)
+        self.mlp = nn.Sequential(nn.Linear(hidden, inner), nn.GELU(approximate="tanh"),
+                                 nn.Dropout(dropout), nn.Linear(inner, hidden))
+        self.adaln = nn.Sequential(nn.SiLU(), nn.Linear(hidden, 6 * hidden))
+        nn.init.zeros_(self.adaln[-1].weight)
+        nn.init.zeros_(self.adaln[-1].bias)
+
+    def forward(self, x, c):
+        shift1, scale1, gate1, shift2, scale2, gate2 = self.adaln(c).chunk(6, dim=-1)
+        x = x + gate1 * self.attention(modulate(self.norm1(x), shift1, scale1))
+        return x + gate2 * self.mlp(modulate(self.norm2(x), shift2, scale2))
+
+
+class FinalLayer(nn.Module):
+    """adaLN, then the gesture decoder: a 1x1 Conv1D to the pose channels (zero-initialised)."""
+
+    def __init__(self, hidden: int, pose_dim: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
+        self.adaln = nn.Sequential(nn.SiLU(), nn.Linear(hidden, 2 * hidden))
+        self.decoder = nn.Conv1d(hidden, pose_dim, kernel_size=1)
+        for layer in (self.adaln[-1], self.decoder):
+            nn.init.zeros_(layer.weight)
+            nn.init.zeros_(layer.bias)
+
+    def forward(self, x, c):
+        shift, scale = self.adaln(c).chunk(2, dim=-1)
+        x = modulate(self.norm(x), shift, scale)
+        return self.decoder(x.transpose(1, 2)).transpose(1, 2)
+
+
+class DiffMotionV2(nn.Module):
+    """eps_theta(x^n_{1:T}, a_{1:T}, n)."""
+
+    def __init__(self, cfg: DiffusionConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.schedule = NoiseSchedule(cfg.diffusion_steps, cfg.beta_start, cfg.beta_end)
+        self.condition_encoder = ConditionEncoder(cfg)
+        self.gesture_encoder = GestureEncoder(cfg)
+        self.blocks = nn.ModuleList(AdaLNCausalBlock(cfg.hidden, cfg.heads, cfg.mlp_ratio, cfg.dropout)
+                                    for _ in range(cfg.blocks))
+        self.final_layer = FinalLayer(cfg.hidden, cfg.pose_dim)
+
+    def forward(self, x, speech, n, speech_condition=None):
+        """x: (B, T, C) noisy poses, speech: (B, T*k, D), n: (B,) step index 0..N-1."""
+        if speech_condition is None:
+            speech_condition = self.condition_encoder.speech(speech)
+        c = self.condition_encoder(speech_condition, n)
+        h = self.gesture_encoder(x)
+        for block in self.blocks:
+            h = block(h, c)
+        return self.final_layer(h, c)
+
+    def training_loss(self, batch):
+        """Algorithm 1: n ~ U{1..N}, eps ~ N(0, I), MSE between eps and eps_theta."""
+        x0, speech = batch["pose"], batch["speech"]
+        n = torch.randint(0, self.cfg.diffusion_steps, (x0.shape[0],), device=x0.device)
+        noise = torch.randn_like(x0)
+        predicted = self(self.schedule.q_sample(x0, n, noise), speech, n)
+        loss = F.mse_loss(predicted, noise)
+        return loss, {"mse": loss.detach()}
+
+
+# ----------------------------------------------------------------------------- windows
+
+def window_starts(total: int, window: int, overlap: int) -> list[int]:
+    """Evenly spaced starts covering [0, total) with at least `overlap` frames shared."""
+    if total <= window:
+        return [0]
+    count = math.ceil((total - overlap) / (window - overlap))
+    return [round(i * (total - window) / (count - 1)) for i in range(count)]
+
+
+def blend_weights(starts: list[int], window: int, total: int) -> torch.Tensor:
+    """(W, window) weights, smooth (C1) ramps where windows overlap, normalised per frame."""
+    weights = torch.ones(len(starts), window, dtype=torch.float64)
+    for i, start in enumerate(starts):
+        if i > 0:   # ramp up over the overlap with the previous window
+            ramp = starts[i - 1] + window - start
+            u = (torch.arange(ramp, dtype=torch.float64) + 0.5) / ramp
+            weights[i, :ramp] = u * u * (3 - 2 * u)            # smoothstep: zero slope at the ends
+        if i < len(starts) - 1:
+            ramp = start + window - starts[i + 1]
+            u = (torch.arange(ramp, dtype=torch.float64) + 0.5) / ramp
+            weights[i, window - ramp:] = torch.minimum(weights[i, window - ramp:], (1 - u) * (1 - u) * (1 + 2 * u))
+    total_weight = torch.zeros(total, dtype=torch.float64)
+    for i, start in enumerate(starts):
+        total_weight[start:start + window] += weights[i]
+    for i, start in enumerate(starts):
+        weights[i] /= total_weight[start:start + window]
+    return weights
+
+
+class WindowedDenoiser:
+    """eps for a whole sequence: windows in one batch, predictions blended with smooth weights."""
+
+    def __init__(self, model: DiffMotionV2, speech: torch.Tensor, takes: int, overlap: int | None = None):
+        cfg = model.cfg
+        self.model, self.k = model, cfg.subframes
+        self.total = speech.shape[0] // cfg.subframes
+        self.window = min(cfg.window, self.total)
+        self.overlap = overlap if overlap is not None else self.window // 3
+        self.starts = window_starts(self.total, self.window, self.overlap)
+        self.takes = takes
+        weights = blend_weights(self.starts, self.window, self.total)
+        self.weights = weights.to(torch.float32)[:, :, None]            # (W, L, 1)
+        speech_windows = torch.stack([speech[s * self.k:(s + self.window) * self.k] for s in self.starts])
+        with torch.no_grad():
+            condition = model.condition_encoder.speech(speech_windows)   # (W, L, H), once per run
+        self.condition = condition.repeat(takes, 1, 1)                   # batch = takes x windows
+        self.evaluations = 0
+
+    def __call__(self, x, index: int):                                   # x: (takes, T, C)
+        windows = torch.cat([torch.stack([x[b, s:s + self.window] for s in self.starts])
+                             for b in range(self.takes)])
+        n = torch.full((windows.shape[0],), index, dtype=torch.long)
+        with torch.no_grad():
+            eps = self.model(windows, None, n, speech_condition=self.condition)
+        self.evaluations += 1
+        return self.merge(eps.view(self.takes, len(self.starts), self.window, -1))
+
+    def merge(self, per_window):
+        """(takes, W, L, C) -> (takes, T, C): weighted sum, weights are a partition of unity."""
+        merged = per_window.new_zeros(per_window.shape[0], self.total, per_window.shape[-1])
+        for w, s in enumerate(self.starts):
+            merged[:, s:s + self.window] += per_window[:, w] * self.weights[w]
+        return merged
+
+
+# ----------------------------------------------------------------------------- samplers
+
+def sampler_timesteps(n_steps: int, steps: int) -> list[int]:
+    """Descending step indices from N-1 to 0, evenly spaced."""
+    if steps < 1:
+        raise GestureError(f"steps must be at least 1, got {steps}")
+    steps = min(steps, n_steps)
+    return [int(round(v)) for v in np.linspace(n_steps - 1, 0, steps)]
+
+
+def sample(model: DiffMotionV2, speech: torch.Tensor, *, takes: int = 1, seed: int = 0,
+           sampler: str = "dpmpp", steps: int | None = None, temperature: float = 1.0,
+           progress: Callable[[float, str], None] | None = None,
+           should_cancel: Callable[[], bool] | None = None, stats: dict | None = None) -> torch.Tensor:
+    """Normalised pose sequences (takes, T, C) for one speech feature sequence (T*k, D).
+
+    Take i uses its own generator seeded with seed + i, so a take depends only on its seed.
+    """
+    if sampler not in SAMPLERS:
+        raise GestureError(f"unknown sampler {sampler!r}: choose one of {', '.join(SAMPLERS)}")
+    cfg, schedule = model.cfg, model.schedule
+    denoise = WindowedDenoiser(model, speech, takes)
+    total = denoise.total
+    generators = [torch.Generator().manual_seed(seed + i) for i in range(takes)]
+
+    def noise():
+        return temperature * torch.stack([torch.randn(total, cfg.pose_dim, generator=g) for g in generators])
+
+    def check(fraction, text):
+        if should_cancel is not None and should_cancel():
+            raise Cancelled("generation cancelled")
+        if progress is not None:
+            progress(fraction, text)
+
+    x = noise()
+    alpha_bars = schedule.alpha_bars
+    if sampler == "ddpm":
+        order = list(range(cfg.diffusion_steps - 1, -1, -1))
+    else:
+        order = sampler_timesteps(cfg.diffusion_steps, steps or 20)
+    x = x.double()
+    previous_x0 = None
+    previous_h = None
+    for i, index in enumerate(order):
+        check(i / len(order), f"denoising {i + 1}/{len(order)}")
+        eps = denoise(x.float(), index).double()
+        a_bar = alpha_bars[index]
+        if sampler == "ddpm":
+            # Algorithm 2: x^{n-1} = (x^n - beta/sqrt(1-alpha_bar) eps)/sqrt(alpha) + sqrt(beta-tilde) z
+            beta, alpha = schedule.betas[index], schedule.alphas[index]
+            x = (x - beta / (1 - a_bar).sqrt() * eps) / alpha.sqrt()
+            if index > 0:
+                x = x + schedule.posterior_variances[index].sqrt() * noise().double()
+            continue
+        x0 = (x - (1 - a_bar).sqrt() * eps) / a_bar.sqrt()
+        if i + 1 == len(order):          # last evaluation: step to sigma = 0 is the data prediction
+            x = x0
+            break
+        a_next = alpha_bars[order[i + 1]]
+        if sampler == "ddim":
+            x = a_next.sqrt() * x0 + (1 - a_next).sqrt() * eps
+            continue
+        # DPM-Solver++(2M) in lambda = log(alpha / sigma); first order on the first step
+        alpha_t, sigma_t = a_bar.sqrt(), (1 - a_bar).sqrt()
+        alpha_s, sigma_s = a_next.sqrt(), (1 - a_next).sqrt()
+        h = torch.log(alpha_s / sigma_s) - torch.log(alpha_t / sigma_t)
+        if previous_x0 is None:
+            d = x0
+        else:
+            r = previous_h / h
+            d = (1 + 1 / (2 * r)) * x0 - (1 / (2 * r)) * previous_x0
+        x = (sigma_s / sigma_t) * x - alpha_s * torch.expm1(-h) * d
+        previous_x0, previous_h = x0, h
+    check(1.0, "denoised")
+    if stats is not None:
+        stats.update(evaluations=denoise.evaluations, windows=len(denoise.starts), window=denoise.window)
+    return x.float()
+
+
+# ----------------------------------------------------------------------------- generator
+
+class DiffusionGenerator:
+    """core.generator.Generator for a trained DiffMotion-v2 checkpoint."""
+
+    kind = "diffusion"
+
+    def __init__(self, model: DiffMotionV2, encoding, feature_config, fps: float,
+                 default_steps: int = 20, default_sampler: str = "dpmpp"):
+        self.model = model.eval()
+        self.encoding = encoding
+        self.feature_config = feature_config
+        self.fps = float(fps)
+        self.skeleton = encoding.skeleton
+        self.default_steps = default_steps
+        self.default_sampler = default_sampler
+
+    @classmethod
+    def from_checkpoint(cls, path) -> "DiffusionGenerator":
+        from .checkpoint import load_checkpoint
+        from .features import FeatureConfig
+        from .representation import PoseEncoding
+
+        state, config = load_checkpoint(path)
+        if config.get("kind") != "diffusion":
+            raise CheckpointError(f"{path} is a {config.get('kind', 'unknown')!r} checkpoint, not a "
+                                  "diffusion one; pass --generator matching the checkpoint")
+        model = DiffMotionV2(DiffusionConfig.from_dict(config["model"]))
+        try:
+            model.load_state_dict(state)
+        except RuntimeError as error:
+            raise CheckpointError(f"{path} does not match the DiffMotion-v2 model in this version: "
+                                  f"{error}") from error
+        return cls(model, PoseEncoding.from_dict(config["encoding"]),
+                   FeatureConfig(**config["features"]), config["fps"],
+                   config.get("default_steps", 20), config.get("default_sampler", "dpmpp"))
+
+    def speech_features(self, audio16k: np.ndarray) -> torch.Tensor:
+        from .features import compute_features
+        features = compute_features(np.asarray(audio16k, dtype=np.float32), self.fps, self.feature_config)
+        return torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
+
+    def generate_normalised(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None,
+                            sampler=None, progress=None, should_cancel=None, stats=None):
+        from .audio import n_frames
+        if takes < 1:
+            raise GestureError(f"takes must be at least 1, got {takes}")
+        if n_frames(len(audio16k), self.fps) < 1:
+            raise GestureError("the speech is shorter than one motion frame; use a longer clip")
+        features = self.speech_features(audio16k)
+        sampler = sampler or self.default_sampler
+        return sample(self.model, features, takes=takes, seed=seed, sampler=sampler,
+                      steps=steps or self.default_steps,
+                      temperature=1.0 if temperature is None else float(temperature),
+                      progress=progress, should_cancel=should_cancel, stats=stats)
+
+    def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
+                 style_strength=1.0, progress=None, should_cancel=None, sampler=None):
+        if style is not None:
+            raise GestureError("the diffusion generator takes its style from the speech itself; "
+                               "use the flow generator for a style reference motion")
+        with torch.inference_mode():
+            poses = self.generate_normalised(audio16k, seed=seed, takes=takes, steps=steps,
+                                             temperature=temperature, sampler=sampler,
+                                             progress=progress, should_cancel=should_cancel)
+        return [self.encoding.decode(p.numpy(), fps=self.fps) for p in poses]
+
+    def config_dict(self) -> dict:
+        return asdict(self.model.cfg)

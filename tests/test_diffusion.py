@@ -1,0 +1,191 @@
+"""DiffMotion-v2: blocks, schedule closed forms, training step, samplers, windows, determinism."""
+import pytest
+import torch
+
+from core.diffusion import (AdaLNCausalBlock, CausalSelfAttention, DiffMotionV2, DiffusionConfig,
+                            FinalLayer, NoiseSchedule, WindowedDenoiser, blend_weights, causal_mask,
+                            sample, sampler_timesteps, window_starts)
+from core.errors import GestureError
+
+
+def tiny_config(**overrides):
+    values = dict(pose_dim=6, speech_dim=5, subframes=2, hidden=32, blocks=2, heads=4, window=24)
+    values.update(overrides)
+    return DiffusionConfig(**values)
+
+
+def randomised(model, seed=0):
+    """Fresh models predict zero noise (adaLN-Zero); give every weight a value so outputs vary."""
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.copy_(0.2 * torch.randn(p.shape, generator=generator))
+    return model.eval()
+
+
+def test_model_output_shape_matches_the_pose_input():
+    cfg = tiny_config()
+    model = randomised(DiffMotionV2(cfg))
+    x = torch.randn(3, 24, cfg.pose_dim)
+    speech = torch.randn(3, 24 * cfg.subframes, cfg.speech_dim)
+    out = model(x, speech, torch.tensor([0, 10, 499]))
+    assert out.shape == x.shape and torch.isfinite(out).all()
+
+
+def test_causal_mask_is_lower_triangular():
+    mask = causal_mask(4)
+    assert mask.tolist() == [[True, False, False, False], [True, True, False, False],
+                             [True, True, True, False], [True, True, True, True]]
+
+
+def test_attention_output_does_not_depend_on_future_frames():
+    torch.manual_seed(0)
+    attention = CausalSelfAttention(16, 4).eval()
+    x = torch.randn(1, 10, 16)
+    changed = x.clone()
+    changed[:, 6:] += torch.randn(1, 4, 16)
+    a, b = attention(x), attention(changed)
+    assert torch.allclose(a[:, :6], b[:, :6], atol=1e-6)
+    assert not torch.allclose(a[:, 6:], b[:, 6:], atol=1e-3)
+
+
+def test_adaln_blocks_start_as_identity_and_the_final_layer_as_zero():
+    torch.manual_seed(0)
+    block = AdaLNCausalBlock(16, 4, 4.0)
+    x, c = torch.randn(2, 7, 16), torch.randn(2, 7, 16)
+    assert torch.equal(block(x, c), x)
+    assert torch.equal(FinalLayer(16, 6)(x, c), torch.zeros(2, 7, 6))
+
+
+def test_noise_schedule_closed_forms():
+    schedule = NoiseSchedule(500, 1e-4, 0.05)
+    betas = torch.linspace(1e-4, 0.05, 500, dtype=torch.float64)
+    assert torch.allclose(schedule.betas, betas)
+    assert torch.allclose(schedule.alpha_bars, torch.cumprod(1 - betas, 0))
+    assert schedule.alpha_bars[-1] < 1e-5                  # x^N is (almost) pure noise
+    # beta-tilde_1 = 0: the last ancestral step adds no noise; beta-tilde_n <= beta_n
+    assert schedule.posterior_variances[0] == 0
+    assert (schedule.posterior_variances <= schedule.betas + 1e-12).all()
+    n = 200
+    ab = schedule.alpha_bars
+    expected = (1 - ab[n - 1]) / (1 - ab[n]) * betas[n]
+    assert torch.isclose(schedule.posterior_variances[n], expected)
+    # q(x^n | x^0) = N(sqrt(ab) x0, (1 - ab) I), checked on samples
+    x0 = torch.full((200_000,), 2.0, dtype=torch.float64)
+    index = torch.full((200_000,), n)
+    xn = schedule.q_sample(x0, index, torch.randn(200_000, dtype=torch.float64, generator=torch.Generator().manual_seed(0)))
+    assert abs(xn.mean() - 2 * ab[n].sqrt()) < 0.01
+    assert abs(xn.var() - (1 - ab[n])) < 0.01
+
+
+def test_one_training_step_lowers_the_loss_on_a_fixed_batch():
+    torch.manual_seed(0)
+    cfg = tiny_config()
+    model = DiffMotionV2(cfg)
+    batch = {"pose": torch.randn(8, 24, cfg.pose_dim), "speech": torch.randn(8, 48, cfg.speech_dim)}
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
+
+    def loss_with_fixed_noise():
+        torch.manual_seed(42)
+        return model.training_loss(batch)[0]
+
+    before = loss_with_fixed_noise()
+    optimizer.zero_grad()
+    before.backward()
+    optimizer.step()
+    with torch.no_grad():
+        after = loss_with_fixed_noise()
+    assert after < before
+
+
+def test_timesteps_run_from_the_noisiest_step_to_zero():
+    assert sampler_timesteps(500, 5) == [499, 374, 250, 125, 0]
+    assert sampler_timesteps(500, 1) == [499]
+    with pytest.raises(GestureError):
+        sampler_timesteps(500, 0)
+
+
+@pytest.mark.parametrize("total,window,overlap", [(24, 24, 8), (100, 24, 8), (173, 40, 13), (41, 40, 13)])
+def test_windows_cover_the_sequence_with_the_requested_overlap(total, window, overlap):
+    starts = window_starts(total, window, overlap)
+    assert starts[0] == 0 and starts[-1] + window == total
+    assert all(b - a <= window - overlap for a, b in zip(starts, starts[1:]))
+    weights = blend_weights(starts, window, total)
+    coverage = torch.zeros(total, dtype=torch.float64)
+    for w, s in enumerate(starts):
+        coverage[s:s + window] += weights[w]
+    assert torch.allclose(coverage, torch.ones(total, dtype=torch.float64))
+
+
+def test_blending_leaves_no_jump_at_window_joins():
+    """Windows that disagree completely (constant 0 vs 1) merge into a gentle ramp, not a step."""
+    cfg = tiny_config(window=30)
+    model = randomised(DiffMotionV2(cfg))
+    total = 100
+    denoiser = WindowedDenoiser(model, torch.randn(total * cfg.subframes, cfg.speech_dim), takes=1)
+    n_windows = len(denoiser.starts)
+    assert n_windows > 2
+    per_window = torch.arange(n_windows, dtype=torch.float32).view(1, n_windows, 1, 1).expand(1, n_windows, 30, 1)
+    merged = denoiser.merge(per_window)[0, :, 0]
+    step = merged.diff().abs().max()
+    assert step <= 2.0 / denoiser.overlap                 # a unit jump spread over the overlap
+    assert merged.diff().diff().abs().max() <= 8.0 / denoiser.overlap ** 2   # and no kink
+
+
+@pytest.mark.parametrize("sampler,steps", [("ddim", 4), ("dpmpp", 4), ("ddpm", None)])
+def test_samplers_give_exact_length_finite_output(sampler, steps):
+    cfg = tiny_config(diffusion_steps=20)
+    model = randomised(DiffMotionV2(cfg))
+    total = 61
+    stats = {}
+    out = sample(model, torch.randn(total * cfg.subframes, cfg.speech_dim), takes=2, seed=3,
+                 sampler=sampler, steps=steps, stats=stats)
+    assert out.shape == (2, total, cfg.pose_dim) and torch.isfinite(out).all()
+    assert stats["evaluations"] == (steps or cfg.diffusion_steps) and stats["windows"] >= 3
+
+
+def test_same_seed_same_bits_different_seed_different_take():
+    cfg = tiny_config(diffusion_steps=50)
+    model = randomised(DiffMotionV2(cfg))
+    speech = torch.randn(50 * cfg.subframes, cfg.speech_dim)
+    a = sample(model, speech, seed=7, steps=5)
+    b = sample(model, speech, seed=7, steps=5)
+    c = sample(model, speech, seed=8, steps=5)
+    assert torch.equal(a, b)
+    assert (a - c).abs().mean() > 0.1
+    takes = sample(model, speech, seed=7, takes=2, steps=5)   # take i is seed + i, batched
+    assert torch.allclose(takes[0], a, atol=1e-5) and torch.allclose(takes[1], c, atol=1e-5)
+
+
+def test_cancel_and_progress():
+    from core.errors import Cancelled
+    cfg = tiny_config(diffusion_steps=20)
+    model = randomised(DiffMotionV2(cfg))
+    speech = torch.randn(30 * cfg.subframes, cfg.speech_dim)
+    seen = []
+    sample(model, speech, steps=4, progress=lambda f, _: seen.append(f))
+    assert seen[0] == 0.0 and seen[-1] == 1.0 and seen == sorted(seen)
+    with pytest.raises(Cancelled):
+        sample(model, speech, steps=4, should_cancel=lambda: True)
+
+
+def test_fast_samplers_recover_a_point_mass_from_its_exact_noise():
+    """Given the exact eps of a point mass at m, DDIM and DPM-Solver++ in 8 steps
+    and the 500-step ancestral sampler land on m."""
+    schedule = NoiseSchedule(500, 1e-4, 0.05)
+    m = 1.5   # the exact eps is (x - sqrt(ab) m) / sqrt(1 - ab)
+
+    class PointMass(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.cfg = tiny_config(pose_dim=1, window=10)
+            self.schedule = schedule
+            self.condition_encoder = type("C", (), {"speech": staticmethod(lambda sp: sp[:, ::2])})()
+
+        def forward(self, x, speech, n, speech_condition=None):
+            ab = schedule.alpha_bars[n].float().view(-1, 1, 1)
+            return (x - ab.sqrt() * m) / (1 - ab).sqrt()
+
+    for sampler in ("ddim", "dpmpp", "ddpm"):
+        out = sample(PointMass(), torch.zeros(20, 5), sampler=sampler, steps=8)
+        assert torch.allclose(out, torch.full_like(out, m), atol=1e-3), sampler
