@@ -414,3 +414,305 @@ class GestureFlow(nn.Module):
         cond = self.conditioning(poses, audio)
         z, _ = self.flow_forward(poses[:, self.config.history:], cond)
         return z
+
+
+# --------------------------------------------------------------------------------------------
+# data: windows for training, the neutral start pose, audio normalisation
+# --------------------------------------------------------------------------------------------
+def _frames_of(features: np.ndarray, subframes: int) -> np.ndarray:
+    """(T * k, D) sub-frame features -> (T, k * D): one audio vector per motion frame."""
+    frames = features.shape[0] // subframes
+    return features[:frames * subframes].reshape(frames, subframes * features.shape[1])
+
+
+def flow_training_data(root, window: int = 80, stride: int = 10, lookahead: int = 20, fps: float = 20.0,
+                       active_threshold: float = 1e-3, dataset=None):
+    """Windows for the flow: pose (N, window, C_active) and audio (N, window + lookahead, A), both
+    normalised, plus what a checkpoint needs to decode (encoding, active channels, neutral pose,
+    audio statistics). `lookahead=0` gives pose windows only (the perceptual autoencoder)."""
+    from .dataset import load_dataset, windows as make_windows
+
+    data = dataset if dataset is not None else load_dataset(root, fps=fps)
+    encoding = data.encoding
+    subframes = data.features.subframes
+    parts = {}
+    for split, clips in (("train", data.train), ("val", data.val)):
+        if not clips:
+            parts[split] = None
+            continue
+        w = make_windows(clips, window + lookahead, stride, encoding)
+        pose = torch.as_tensor(np.asarray(w["pose"]), dtype=torch.float32)
+        speech = np.asarray(w["speech"], dtype=np.float32)
+        audio = speech.reshape(speech.shape[0], window + lookahead, -1)  # k sub-frames per frame
+        parts[split] = {"pose": pose[:, :window], "audio": torch.from_numpy(np.ascontiguousarray(audio))}
+    if parts["train"] is None:
+        raise GestureError(f"no training clips found under {root}")
+    train = parts["train"]
+    std = train["pose"].reshape(-1, train["pose"].shape[-1]).std(0)
+    active = [int(i) for i in torch.nonzero(std > active_threshold).flatten()]
+    all_poses = train["pose"].reshape(-1, train["pose"].shape[-1])
+    # neutral start pose: the training frame closest to the mean pose (a real pose, not an average
+    # that no one ever held)
+    mean = all_poses.mean(0)
+    neutral = all_poses[torch.argmin(((all_poses[:, active] - mean[active]) ** 2).sum(1))]
+    audio_flat = train["audio"].reshape(-1, train["audio"].shape[-1])
+    audio_mean, audio_std = audio_flat.mean(0), audio_flat.std(0).clamp_min(1e-4)
+    out = {"encoding": encoding.to_dict(), "active": active, "neutral": neutral.tolist(),
+           "full_pose_dim": int(train["pose"].shape[-1]), "features": data.features.to_dict(),
+           "audio_mean": audio_mean.tolist(), "audio_std": audio_std.tolist(), "fps": fps,
+           "lookahead": lookahead}
+    for split in ("train", "val"):
+        if parts[split] is None:
+            out[split] = {"pose": torch.zeros(0, window, len(active)), "audio": torch.zeros(0)}
+            continue
+        out[split] = {"pose": parts[split]["pose"][..., active].contiguous()}
+        if lookahead:
+            out[split]["audio"] = ((parts[split]["audio"] - audio_mean) / audio_std).contiguous()
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# style transfer helpers
+# --------------------------------------------------------------------------------------------
+def fit_codes(codes: torch.Tensor, frames: int) -> torch.Tensor:
+    """Reference codes (N_ref, C) tiled back and forth (ping-pong, so the code sequence has no
+    jump at the seams) or cropped to `frames`."""
+    if codes.shape[0] >= frames:
+        return codes[:frames]
+    cycle = torch.cat([codes, codes.flip(0)[1:-1]], 0) if codes.shape[0] > 2 else codes
+    reps = -(-frames // cycle.shape[0])
+    return cycle.repeat(reps, 1)[:frames]
+
+
+def blend_codes(reference: torch.Tensor, random: torch.Tensor, strength: float) -> torch.Tensor:
+    """strength 1 = the reference's codes, 0 = random codes. Variance-preserving blend
+    s*ref + sqrt(1-s^2)*random, so intermediate strengths stay typical samples of the latent
+    instead of shrinking towards zero (which would just look calmer)."""
+    s = float(strength)
+    return s * reference + math.sqrt(max(0.0, 1.0 - s * s)) * random
+
+
+# --------------------------------------------------------------------------------------------
+# the generator
+# --------------------------------------------------------------------------------------------
+class FlowGenerator:
+    """core.generator.Generator for a trained GestureFlow checkpoint.
+
+    The reference motion of style transfer has no audio. We condition its forward pass on the
+    features of *silence* (a zero signal through the same feature pipeline): that is the only
+    audio that is known to be true for it (nobody spoke), it is inside the training distribution
+    (ZEGGS takes contain pauses), and it makes the codes describe everything the motion does that
+    silence does not explain, which is the style. The alternative, the new speech, would pair the
+    reference with words it never accompanied and make part of its movement "explained away".
+    """
+
+    kind = "flow"
+
+    def __init__(self, model: GestureFlow, encoding, feature_config, config: dict):
+        self.model = model.eval()
+        self.encoding = encoding
+        self.feature_config = feature_config
+        self.fps = float(config["fps"])
+        self.skeleton = encoding.skeleton
+        self.active = list(config["active"])
+        self.full_pose_dim = int(config["full_pose_dim"])
+        self.neutral = torch.tensor(config["neutral"], dtype=torch.float32)
+        self.audio_mean = torch.tensor(config["audio_mean"], dtype=torch.float32)
+        self.audio_std = torch.tensor(config["audio_std"], dtype=torch.float32)
+        self.default_temperature = float(config.get("default_temperature", 0.8))
+        self.config = config
+
+    @classmethod
+    def from_checkpoint(cls, path) -> "FlowGenerator":
+        from .checkpoint import load_checkpoint
+        from .features import FeatureConfig
+        from .representation import PoseEncoding
+
+        state, config = load_checkpoint(path)
+        if config.get("kind") != "flow":
+            raise CheckpointError(f"{path} is a {config.get('kind', 'unknown')!r} checkpoint, not a "
+                                  "flow one; pass --generator matching the checkpoint")
+        model = GestureFlow(FlowConfig.from_dict(config["model"]))
+        try:
+            model.load_state_dict(state)
+        except RuntimeError as error:
+            raise CheckpointError(f"{path} does not match the flow model in this version: {error}") from error
+        return cls(model, PoseEncoding.from_dict(config["encoding"]),
+                   FeatureConfig.from_dict(config["features"]) if hasattr(FeatureConfig, "from_dict")
+                   else FeatureConfig(**config["features"]), config)
+
+    # ---- audio -------------------------------------------------------------------------------
+    def padded_audio(self, audio16k: np.ndarray) -> tuple[torch.Tensor, int]:
+        """Normalised per-frame audio for N output frames, with `history` frames of silence before
+        and `lookahead` after: (N + history + lookahead, A), and N."""
+        from .audio import n_frames
+        from .features import compute_features
+
+        c = self.model.config
+        audio16k = np.asarray(audio16k, dtype=np.float32).reshape(-1)
+        frames = n_frames(len(audio16k), self.fps)
+        if frames < 1:
+            raise GestureError("the speech is shorter than one motion frame; use a longer clip")
+        per_frame = int(round(16000 / self.fps))
+        padded = np.concatenate([np.zeros(c.history * per_frame, np.float32), audio16k,
+                                 np.zeros((c.lookahead + 2) * per_frame, np.float32)])
+        features = _frames_of(compute_features(padded, self.fps, self.feature_config),
+                              self.feature_config.subframes)[:frames + c.history + c.lookahead]
+        features = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
+        return (features - self.audio_mean) / self.audio_std, frames
+
+    def silence(self, frames: int) -> torch.Tensor:
+        """Normalised audio features of `frames` frames of silence, shaped like padded_audio."""
+        c = self.model.config
+        audio, _ = self.padded_audio(np.zeros(int(round(frames * 16000 / self.fps)), np.float32))
+        return audio[:frames + c.history + c.lookahead]
+
+    # ---- poses -------------------------------------------------------------------------------
+    def encode_motion(self, motion) -> torch.Tensor:
+        """A Motion on any skeleton -> normalised active channels (T, C) on the model skeleton at
+        the model rate. Other skeletons go through core.retarget (the add-on's code)."""
+        from .retarget import retarget_motion
+
+        if list(motion.skeleton.names) != list(self.skeleton.names):
+            motion = retarget_motion(motion, self.skeleton)
+        if abs(motion.fps - self.fps) > 1e-6:
+            motion = motion.resample(self.fps)
+        full = torch.as_tensor(np.asarray(self.encoding.encode(motion)), dtype=torch.float32)
+        return full[:, self.active]
+
+    def decode(self, active_poses: torch.Tensor):
+        full = self.neutral.repeat(active_poses.shape[0], 1)
+        full[:, self.active] = active_poses
+        return self.encoding.decode(full.numpy(), fps=self.fps)
+
+    def style_codes(self, style) -> torch.Tensor:
+        """Latent codes (N_ref, C) of a reference motion through the forward flow, its missing
+        audio conditioned as silence (see the class docstring)."""
+        c = self.model.config
+        poses = self.encode_motion(style)
+        if poses.shape[0] < 2:
+            raise GestureError("the style reference has fewer than 2 frames at 20 fps; use a longer motion")
+        # the reference's first pose stands still for `history` frames before it starts, exactly
+        # like the neutral pose does before generated speech
+        poses = torch.cat([poses[:1].repeat(c.history, 1), poses], 0)
+        audio = self.silence(poses.shape[0] - c.history)
+        return self.model.infer_codes(poses[None], audio[None])[0]
+
+    # ---- the protocol ------------------------------------------------------------------------
+    def generate_normalised(self, audio16k, *, seed=0, takes=1, temperature=None, style=None,
+                            style_strength=1.0, progress=None, should_cancel=None):
+        """(takes, N, C_active) normalised poses."""
+        if takes < 1:
+            raise GestureError(f"takes must be at least 1, got {takes}")
+        if not 0.0 <= float(style_strength) <= 1.0:
+            raise GestureError(f"style strength must be between 0 and 1, got {style_strength}")
+        temperature = self.default_temperature if temperature is None else float(temperature)
+        if temperature < 0:
+            raise GestureError(f"temperature must be >= 0, got {temperature}")
+        c = self.model.config
+        audio, frames = self.padded_audio(audio16k)
+        generator = torch.Generator().manual_seed(int(seed))
+        codes = self.model.latent.sample((takes, frames, c.pose_dim), temperature, generator)
+        if style is not None:
+            reference = fit_codes(self.style_codes(style), frames)
+            codes = blend_codes(reference[None].expand_as(codes), codes, style_strength)
+        start = self.neutral[self.active].repeat(takes, c.history, 1)
+        return self.model.sample(audio[None].expand(takes, -1, -1), start, codes,
+                                 progress=progress, should_cancel=should_cancel)
+
+    def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
+                 style_strength=1.0, progress=None, should_cancel=None):
+        """steps is accepted for the protocol; a flow has no sampling steps to choose."""
+        with torch.inference_mode():
+            poses = self.generate_normalised(audio16k, seed=seed, takes=takes, temperature=temperature,
+                                             style=style, style_strength=style_strength,
+                                             progress=progress, should_cancel=should_cancel)
+        if progress is not None:
+            progress(1.0, "done")
+        return [self.decode(p) for p in poses]
+
+
+# --------------------------------------------------------------------------------------------
+# training hook for `python -m core train --generator flow`
+# --------------------------------------------------------------------------------------------
+class FlowTrainingModel(nn.Module):
+    """What core.training.fit drives: training_loss(batch) on {"pose", "audio"} windows."""
+
+    def __init__(self, model: GestureFlow):
+        super().__init__()
+        self.model = model
+
+    def training_loss(self, batch):
+        return self.model.loss(batch["pose"], batch["audio"])
+
+    def state_dict(self, *args, **kwargs):  # ship the flow's own keys (no "model." prefix)
+        return self.model.state_dict(*args, **kwargs)
+
+    def load_state_dict(self, state, strict=True, **kwargs):
+        return self.model.load_state_dict(state, strict=strict, **kwargs)
+
+
+def add_training_arguments(parser) -> None:
+    """Options of `python -m core train --generator flow` (prefixed: the parser is shared)."""
+    defaults = FlowConfig()
+    parser.add_argument("--flow-window", type=int, default=80, help="pose frames per training window")
+    parser.add_argument("--flow-stride", type=int, default=10, help="frames between window starts")
+    parser.add_argument("--flow-steps", type=int, default=defaults.steps, help="K flow steps")
+    parser.add_argument("--flow-hidden", type=int, default=defaults.hidden, help="GRU size per coupling")
+    parser.add_argument("--flow-history", type=int, default=defaults.history, help="tau past poses")
+    parser.add_argument("--flow-lookahead", type=int, default=defaults.lookahead, help="future audio frames")
+    parser.add_argument("--flow-lambda-recon", type=float, default=defaults.lambda_recon)
+    parser.add_argument("--flow-lambda-perceptual", type=float, default=defaults.lambda_perceptual)
+    parser.add_argument("--perceptual", default=None,
+                        help="perceptual-loss network (default checkpoints/flow/perceptual.safetensors)")
+
+
+def build_flow_for_training(args, dataset):
+    """core.train's hook -> (model, train windows, val windows, checkpoint config)."""
+    overrides = {"steps": args.flow_steps, "hidden": args.flow_hidden, "history": args.flow_history,
+                 "lookahead": args.flow_lookahead, "lambda_recon": args.flow_lambda_recon,
+                 "lambda_perceptual": args.flow_lambda_perceptual}
+    return prepare_flow_training(dataset, window=args.flow_window, stride=args.flow_stride,
+                                 perceptual_path=args.perceptual, model_overrides=overrides,
+                                 fps=args.fps)
+
+
+def prepare_flow_training(dataset, *, window: int = 80, stride: int = 10, perceptual_path=None,
+                          model_overrides: dict | None = None, fps: float = 20.0):
+    """-> (training model, train windows, val windows, checkpoint config) for core.training.fit.
+
+    The perceptual network is loaded frozen from `perceptual_path` (default: the shipped one next
+    to the flow checkpoint); it must have been trained on the same active channels."""
+    from .perceptual import DEFAULT_PATH, load_perceptual
+
+    overrides = dict(model_overrides or {})
+    lookahead = int(overrides.get("lookahead", FlowConfig.lookahead))
+    data = flow_training_data(None, window=window, stride=stride, lookahead=lookahead, fps=fps, dataset=dataset)
+    config = FlowConfig(**{**overrides, "pose_dim": len(data["active"]),
+                           "audio_dim": int(data["train"]["audio"].shape[-1]), "lookahead": lookahead})
+    perceptual = None
+    if config.lambda_perceptual > 0:
+        path = perceptual_path or DEFAULT_PATH
+        perceptual, p_config = load_perceptual(path)
+        if p_config.get("active") != data["active"] or p_config["net"]["pose_dim"] != config.pose_dim:
+            raise GestureError(f"the perceptual network {path} was trained on other pose channels; "
+                               "retrain it with `python -m core train-perceptual` on this dataset")
+        if window - config.history < 4:
+            raise GestureError("--window must exceed the pose history by at least 4 frames")
+    model = GestureFlow(config, perceptual)
+    # ActNorm's data-dependent initialisation on a real batch before the optimiser (and the EMA
+    # copy in core.training) see the parameters
+    with torch.no_grad():
+        rows = torch.randperm(data["train"]["pose"].shape[0], generator=torch.Generator().manual_seed(0))[:256]
+        model.train()
+        model.flow_forward(data["train"]["pose"][rows, config.history:],
+                           model.conditioning(data["train"]["pose"][rows], data["train"]["audio"][rows]))
+    checkpoint_config = {"kind": "flow", "model": config.to_dict(), "encoding": data["encoding"],
+                         "features": data["features"], "fps": data["fps"], "active": data["active"],
+                         "full_pose_dim": data["full_pose_dim"], "neutral": data["neutral"],
+                         "audio_mean": data["audio_mean"], "audio_std": data["audio_std"],
+                         "window": window, "stride": stride, "default_temperature": 0.8,
+                         "licence": "CC BY-NC-ND 4.0 (inherited from the ZEGGS training data): "
+                                    "non-commercial use only"}
+    val = data["val"] if data["val"]["pose"].shape[0] else None
+    return FlowTrainingModel(model), data["train"], val, checkpoint_config
