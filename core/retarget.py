@@ -1,0 +1,384 @@
+"""Rotation transfer between skeletons with different rest poses (bpy-free, numpy).
+
+The one implementation used by the add-on (model -> armature, Action -> model for style
+references) and by the CLI (`--style REF.bvh` on another skeleton).
+
+Method (world-delta transfer, all in core's y-up world):
+    D_i(t)   = G_src,i(t) . S_src,i^-1           source joint i's rotation away from its rest
+    G_tgt,j  = D_i(t) . C_j . S_tgt,j            target joint j (mapped from i) in the world
+    local_j  = rest_j^-1 . G_tgt,parent^-1 . G_tgt,j
+`S` are rest globals, `C_j` the minimal rotation that turns the target's rest bone direction
+(towards its mapped children) onto the source's, so that T-pose and A-pose rigs agree.
+Unmapped target joints keep their rest.
+
+Blender armatures become ordinary core Skeletons with `armature_skeleton(...)`: joint 0 is a
+virtual root for the armature object (its world transform, z-up -> y-up), every bone follows with
+its rest rotation relative to its parent, so that a Motion on that skeleton holds exactly the pose
+bones' basis rotations (`rotation_quaternion` / `rotation_euler` / axis-angle channels) and
+`bone_channels` / `channels_to_expmap` convert them to and from each bone's rotation mode.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from . import rotations as rot
+from .bone_mapping import auto_map
+from .errors import RetargetError
+from .motion import Motion
+from .skeleton import Skeleton, fk
+
+# Blender z-up world <- core y-up world (x stays, y -> z, z -> -y: a character facing +z faces -y).
+Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+ARMATURE_ROOT = "__armature__"
+EULER_MODES = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+
+
+# --- Blender armatures as core skeletons ------------------------------------------------------
+
+@dataclass
+class ArmatureRest:
+    """Arrays exported from bpy once: bone names (parents first), parent indices (-1 = none),
+    `bone.matrix_local` (J, 4, 4) in armature space and the object's `matrix_world` (4, 4)."""
+    names: list
+    parents: np.ndarray
+    matrix_local: np.ndarray
+    matrix_world: np.ndarray
+
+    def __post_init__(self):
+        self.names = list(self.names)
+        self.parents = np.asarray(self.parents, dtype=np.int64)
+        self.matrix_local = np.asarray(self.matrix_local, dtype=np.float64).reshape(-1, 4, 4)
+        self.matrix_world = np.asarray(self.matrix_world, dtype=np.float64).reshape(4, 4)
+
+    @property
+    def object_scale(self) -> float:
+        return float(np.cbrt(abs(np.linalg.det(self.matrix_world[:3, :3])))) or 1.0
+
+    def object_rotation(self) -> np.ndarray:
+        return _orthonormal(self.matrix_world[:3, :3])
+
+    def skeleton(self) -> Skeleton:
+        return armature_skeleton(self)
+
+
+def _orthonormal(m):
+    u, _s, vt = np.linalg.svd(np.asarray(m, dtype=np.float64))
+    r = u @ vt
+    if np.linalg.det(r) < 0:
+        u[:, -1] *= -1
+        r = u @ vt
+    return r
+
+
+def armature_skeleton(rest: ArmatureRest) -> Skeleton:
+    """Core Skeleton (y-up world units) of an armature: joint 0 is the object, joint k + 1 bone k."""
+    names, parents = rest.names, rest.parents
+    order = _parents_first(parents)
+    if order != list(range(len(names))):
+        raise RetargetError("bones must be listed parents first (export them in that order)")
+    scale = rest.object_scale
+    r_obj = rest.object_rotation()
+    bone_rot = np.stack([_orthonormal(m[:3, :3]) for m in rest.matrix_local]) if len(names) else np.zeros((0, 3, 3))
+    heads = rest.matrix_local[:, :3, 3]
+    count = len(names) + 1
+    offsets = np.zeros((count, 3))
+    rest_q = np.zeros((count, 4))
+    offsets[0] = Y_UP_TO_Z_UP.T @ rest.matrix_world[:3, 3]
+    rest_q[0] = Rotation.from_matrix(Y_UP_TO_Z_UP.T @ r_obj).as_quat()
+    joint_parents = np.zeros(count, dtype=np.int64)
+    joint_parents[0] = -1
+    for k in range(len(names)):
+        p = int(parents[k])
+        if p < 0:
+            joint_parents[k + 1] = 0
+            offsets[k + 1] = scale * heads[k]
+            rest_q[k + 1] = Rotation.from_matrix(bone_rot[k]).as_quat()
+        else:
+            joint_parents[k + 1] = p + 1
+            offsets[k + 1] = scale * (bone_rot[p].T @ (heads[k] - heads[p]))
+            rest_q[k + 1] = Rotation.from_matrix(bone_rot[p].T @ bone_rot[k]).as_quat()
+    return Skeleton([ARMATURE_ROOT] + names, joint_parents, offsets, rest_q)
+
+
+def _parents_first(parents):
+    return list(range(len(parents))) if all(int(p) < j for j, p in enumerate(parents)) else None
+
+
+def parents_first_order(parents) -> list:
+    """A bone order in which every parent precedes its children (stable)."""
+    parents = [int(p) for p in parents]
+    order, placed = [], set()
+    children = {}
+    for j, p in enumerate(parents):
+        children.setdefault(p, []).append(j)
+    stack = list(reversed(children.get(-1, [])))
+    while stack:
+        j = stack.pop()
+        order.append(j)
+        placed.add(j)
+        stack.extend(reversed(children.get(j, [])))
+    if len(order) != len(parents):
+        raise RetargetError("the bone hierarchy has a cycle")
+    return order
+
+
+# --- the transfer -----------------------------------------------------------------------------
+
+def _rest_globals(skeleton: Skeleton):
+    positions, quats = skeleton.rest_globals()
+    return positions[0], quats[0]
+
+
+def _rotation_between(v, u):
+    """Minimal rotation (xyzw) taking direction v onto direction u."""
+    v = v / (np.linalg.norm(v) + 1e-12)
+    u = u / (np.linalg.norm(u) + 1e-12)
+    axis = np.cross(v, u)
+    s = np.linalg.norm(axis)
+    c = float(np.clip(np.dot(v, u), -1.0, 1.0))
+    if s < 1e-9:
+        if c > 0:
+            return np.array([0.0, 0.0, 0.0, 1.0])
+        perpendicular = np.cross(v, [1.0, 0.0, 0.0])
+        if np.linalg.norm(perpendicular) < 1e-6:
+            perpendicular = np.cross(v, [0.0, 1.0, 0.0])
+        return Rotation.from_rotvec(perpendicular / np.linalg.norm(perpendicular) * np.pi).as_quat()
+    return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_quat()
+
+
+def _descendant_map(skeleton: Skeleton, mapped: set):
+    """For each joint the nearest mapped descendants (first mapped joint down every branch)."""
+    children = [[] for _ in range(skeleton.num_joints)]
+    for j, p in enumerate(skeleton.parents):
+        if p >= 0:
+            children[p].append(j)
+    result = {}
+    for j in range(skeleton.num_joints):
+        found, stack = [], list(children[j])
+        while stack:
+            c = stack.pop()
+            if c in mapped:
+                found.append(c)
+            else:
+                stack.extend(children[c])
+        result[j] = found
+    return result
+
+
+def resolve_mapping(source: Skeleton, target: Skeleton, mapping=None) -> dict:
+    """{source_index: target_index} from a {source_name: target_name} mapping (auto when None)."""
+    if mapping is None:
+        mapping = auto_map(source.names, source.parents, target.names, target.parents)
+    pairs = {}
+    for s_name, t_name in mapping.items():
+        if not s_name or not t_name:
+            continue
+        if s_name not in source.names or t_name not in target.names:
+            continue
+        pairs[source.names.index(s_name)] = target.names.index(t_name)
+    if not pairs:
+        raise RetargetError(
+            "no joints could be mapped between the skeletons "
+            f"({', '.join(source.names[:5])}, ... -> {', '.join(target.names[:5])}, ...). "
+            "Name the bones after a common convention (Mixamo, Rigify, BVH/ZEGGS, UE) or "
+            "fill in the bone mapping by hand.")
+    return pairs
+
+
+def rest_alignment(source: Skeleton, target: Skeleton, pairs: dict) -> dict:
+    """{target_index: C_j (xyzw)} aligning target rest bone directions with the source's."""
+    src_pos, _ = _rest_globals(source)
+    tgt_pos, _ = _rest_globals(target)
+    below = _descendant_map(source, set(pairs))
+    result = {}
+    for i in sorted(pairs):  # parents first
+        j = pairs[i]
+        kids = below[i]
+        if kids:
+            u = np.mean([src_pos[k] for k in kids], axis=0) - src_pos[i]
+            v = np.mean([tgt_pos[pairs[k]] for k in kids], axis=0) - tgt_pos[j]
+            if np.linalg.norm(u) > 1e-9 and np.linalg.norm(v) > 1e-9:
+                result[j] = _rotation_between(v, u)
+                continue
+        # a leaf (hand, head): follow the alignment of the nearest mapped ancestor
+        p = int(source.parents[i])
+        while p >= 0 and p not in pairs:
+            p = int(source.parents[p])
+        result[j] = result.get(pairs[p], np.array([0.0, 0.0, 0.0, 1.0])) if p >= 0 else np.array([0.0, 0.0, 0.0, 1.0])
+    return result
+
+
+def _scale_ratio(source: Skeleton, target: Skeleton, pairs: dict) -> float:
+    src_pos, _ = _rest_globals(source)
+    tgt_pos, _ = _rest_globals(target)
+    i0 = min(pairs)
+    ratios = []
+    for i, j in pairs.items():
+        if i == i0:
+            continue
+        ds = np.linalg.norm(src_pos[i] - src_pos[i0])
+        dt = np.linalg.norm(tgt_pos[j] - tgt_pos[pairs[i0]])
+        if ds > 1e-9 and dt > 1e-9:
+            ratios.append(dt / ds)
+    return float(np.median(ratios)) if ratios else 1.0
+
+
+def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=None, *,
+                    align_rest: bool = True, root_motion: bool = True) -> Motion:
+    """Transfer `source_motion` onto `target_skeleton` (same fps and frame count).
+
+    mapping: {source_joint_name: target_joint_name}; None = `bone_mapping.auto_map`.
+    align_rest: correct differing rest poses (T-pose vs A-pose) by bone direction.
+    root_motion: move the target joint mapped from the source's topmost mapped joint by the
+    source root's displacement since frame 0, scaled by the ratio of the skeletons' sizes;
+    False keeps it in place. The target's joint 0 (or the mapped root's local offset, through
+    `translations`) carries the displacement.
+    """
+    source = source_motion.skeleton
+    target = target_skeleton
+    pairs = resolve_mapping(source, target, mapping)
+    frames = source_motion.num_frames
+    _src_pos_t, g_src = fk(source_motion)                       # (T, Js, 4)
+    _, s_src = _rest_globals(source)
+    _, s_tgt = _rest_globals(target)
+    align = rest_alignment(source, target, pairs) if align_rest else {}
+    target_from_source = {j: i for i, j in pairs.items()}
+
+    local = np.tile([0.0, 0.0, 0.0, 1.0], (frames, target.num_joints, 1))
+    g_tgt = np.zeros((frames, target.num_joints, 4))
+    for j in range(target.num_joints):
+        p = int(target.parents[j])
+        if j in target_from_source:
+            i = target_from_source[j]
+            delta = rot.quat_mul(g_src[:, i], rot.quat_inv(s_src[i])[None])
+            c = align.get(j, np.array([0.0, 0.0, 0.0, 1.0]))
+            g_tgt[:, j] = rot.quat_mul(delta, rot.quat_mul(c, s_tgt[j])[None])
+            parent_global = g_tgt[:, p] if p >= 0 else np.tile([0.0, 0.0, 0.0, 1.0], (frames, 1))
+            local[:, j] = rot.quat_mul(rot.quat_inv(target.rest_rotations[j])[None],
+                                       rot.quat_mul(rot.quat_inv(parent_global), g_tgt[:, j]))
+        else:
+            parent_global = g_tgt[:, p] if p >= 0 else np.tile([0.0, 0.0, 0.0, 1.0], (frames, 1))
+            g_tgt[:, j] = rot.quat_mul(parent_global, target.rest_rotations[j][None])
+    rotations = rot.quat_to_expmap_continuous(local, axis=0)
+
+    tgt_rest_pos, _ = _rest_globals(target)
+    root_positions = np.repeat(tgt_rest_pos[None, 0], frames, axis=0)
+    translations = None
+    if root_motion:
+        i_root = min(pairs)                   # topmost mapped source joint (parents come first)
+        j_root = pairs[i_root]
+        src_positions = _src_pos_t[:, i_root]
+        displacement = (src_positions - src_positions[:1]) * _scale_ratio(source, target, pairs)
+        if j_root == 0:
+            root_positions = root_positions + displacement
+        else:
+            p = int(target.parents[j_root])
+            translations = np.repeat(target.offsets[None], frames, axis=0)
+            translations[:, j_root] += rot.quat_apply(rot.quat_inv(g_tgt[:, p]), displacement)
+    return Motion(target, rotations, root_positions, float(source_motion.fps), translations)
+
+
+def mapped_target_joints(source: Skeleton, target: Skeleton, mapping=None) -> list:
+    return sorted(resolve_mapping(source, target, mapping).values())
+
+
+# --- rotation channels of Blender pose bones ---------------------------------------------------
+
+def bone_channels(rotations_expmap, mode: str) -> np.ndarray:
+    """Local rotations (T, 3) exp-map -> channel values continuous in time:
+    'QUATERNION' (T, 4) w, x, y, z; 'AXIS_ANGLE' (T, 4) angle, x, y, z; euler modes (T, 3) x, y, z."""
+    r = np.asarray(rotations_expmap, dtype=np.float64).reshape(-1, 3)
+    if mode == "QUATERNION":
+        q = rot.quat_continuity(rot.expmap_to_quat(r), axis=0)
+        return q[:, [3, 0, 1, 2]]
+    if mode == "AXIS_ANGLE":
+        r = rot.expmap_continuity(r, axis=0)
+        angle = np.linalg.norm(r, axis=-1)
+        axis = np.where(angle[:, None] > 1e-9, r / np.maximum(angle, 1e-12)[:, None], [0.0, 1.0, 0.0])
+        return np.concatenate([angle[:, None], axis], axis=1)
+    if mode in EULER_MODES:
+        return _continuous_euler(Rotation.from_rotvec(r), mode)
+    raise RetargetError(f"unknown rotation mode {mode!r}")
+
+
+def channels_to_expmap(values, mode: str) -> np.ndarray:
+    """Inverse of `bone_channels`: (T, 3|4) channel values -> (T, 3) exp-maps (continuous)."""
+    v = np.asarray(values, dtype=np.float64)
+    if mode == "QUATERNION":
+        q = v[:, [1, 2, 3, 0]]
+        q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+        return rot.quat_to_expmap_continuous(q, axis=0)
+    if mode == "AXIS_ANGLE":
+        axis = v[:, 1:4] / np.maximum(np.linalg.norm(v[:, 1:4], axis=-1, keepdims=True), 1e-12)
+        return rot.expmap_continuity(axis * v[:, :1], axis=0)
+    if mode in EULER_MODES:
+        order = mode.lower()
+        angles = v[:, ["xyz".index(a) for a in order]]
+        return rot.expmap_continuity(Rotation.from_euler(order, angles).as_rotvec(), axis=0)
+    raise RetargetError(f"unknown rotation mode {mode!r}")
+
+
+def _continuous_euler(rotation: Rotation, mode: str) -> np.ndarray:
+    """Blender euler mode 'XYZ' is R = Rz Ry Rx (scipy extrinsic 'xyz'). Each frame picks, of the
+    two equivalent angle triples and their 2 pi shifts, the one closest to the previous frame."""
+    import warnings
+
+    order = mode.lower()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gimbal lock: still a valid triple
+        first = rotation.as_euler(order)
+    second = np.stack([first[:, 0] + np.pi, np.pi - first[:, 1], first[:, 2] + np.pi], axis=1)
+    out = np.empty_like(first)
+    previous = None
+    for t in range(len(first)):
+        best = None
+        for candidate in (first[t], second[t]):
+            if previous is not None:
+                candidate = candidate + 2 * np.pi * np.round((previous - candidate) / (2 * np.pi))
+            else:
+                candidate = (candidate + np.pi) % (2 * np.pi) - np.pi
+            cost = 0.0 if previous is None else float(np.sum((candidate - previous) ** 2))
+            if previous is None:
+                cost = float(np.sum(candidate ** 2))
+            if best is None or cost < best[0]:
+                best = (cost, candidate)
+        out[t] = previous = best[1]
+    result = np.empty_like(out)
+    for k, axis in enumerate(order):
+        result[:, "xyz".index(axis)] = out[:, k]
+    return result
+
+
+def bone_location(motion: Motion, joint: int, object_scale: float = 1.0) -> np.ndarray | None:
+    """Pose-bone `location` channel (T, 3), armature units in the bone's rest frame, of joint
+    `joint` (= bone index + 1) of a motion on an `armature_skeleton`; None when it does not move.
+    Blender: pose head = parent pose @ (Rest_p^-1 Rest_j) @ location, so location = rest_j^-1 d / s."""
+    skeleton = motion.skeleton
+    if skeleton.names[0] != ARMATURE_ROOT:
+        raise RetargetError("bone_location needs a motion on an armature_skeleton")
+    if motion.translations is None:
+        return None
+    d = motion.translations[:, joint] - skeleton.offsets[joint]
+    if not np.any(np.abs(d) > 0):
+        return None
+    rest_inv = rot.quat_inv(skeleton.rest_rotations[joint])
+    return rot.quat_apply(rest_inv[None], d) / object_scale
+
+
+def armature_motion(rest: ArmatureRest, basis_expmap: np.ndarray, fps: float,
+                    locations: dict | None = None) -> Motion:
+    """Motion on `armature_skeleton(rest)` from pose-bone basis rotations (T, bones, 3) exp-map and
+    optional basis locations {bone_index: (T, 3)} (e.g. read back from an Action)."""
+    skeleton = armature_skeleton(rest)
+    frames = basis_expmap.shape[0]
+    rotations = np.zeros((frames, skeleton.num_joints, 3))
+    rotations[:, 1:] = basis_expmap
+    root = np.repeat(skeleton.offsets[None, 0], frames, axis=0)
+    translations = None
+    if locations:
+        translations = np.repeat(skeleton.offsets[None], frames, axis=0)
+        scale = rest.object_scale
+        for k, loc in locations.items():
+            translations[:, k + 1] += scale * rot.quat_apply(skeleton.rest_rotations[k + 1][None], np.asarray(loc))
+    return Motion(skeleton, rotations, root, float(fps), translations)

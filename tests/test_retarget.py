@@ -1,0 +1,183 @@
+"""core/retarget.py: world-delta transfer, rest alignment, armature skeletons, rotation channels."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from core import retarget as rt
+from core import rotations as rot
+from core.errors import RetargetError
+from core.motion import Motion
+from core.skeleton import Skeleton, fk
+
+NAMES = ["Hips", "Spine2", "Spine3", "RightArm", "RightForeArm", "RightHand",
+         "LeftArm", "LeftForeArm", "LeftHand"]
+PARENTS = [-1, 0, 1, 2, 3, 4, 2, 6, 7]
+OFFSETS = [[0, 0.9, 0], [0, 0.3, 0], [0, 0.12, 0], [-0.15, 0.1, 0], [-0.29, 0, 0], [-0.23, 0, 0],
+           [0.15, 0.1, 0], [0.29, 0, 0], [0.23, 0, 0]]
+
+
+def _motion(frames=40, seed=0, skeleton=None):
+    rng = np.random.default_rng(seed)
+    skeleton = skeleton or Skeleton(NAMES, PARENTS, OFFSETS)
+    t = np.linspace(0, 2 * np.pi, frames)[:, None, None]
+    amp = rng.uniform(0.2, 0.8, (1, len(skeleton.names), 3))
+    phase = rng.uniform(0, np.pi, (1, len(skeleton.names), 3))
+    rotations = amp * np.sin(t + phase)
+    root = np.stack([0.1 * np.sin(t[:, 0, 0]), 0.9 + 0.02 * np.cos(t[:, 0, 0]), np.zeros(frames)], axis=1)
+    return Motion(skeleton, rotations, root, 20.0)
+
+
+def _angle(a, b):
+    return rot.angle_between_quats(a, b)
+
+
+def test_same_skeleton_reproduces_global_rotations():
+    motion = _motion()
+    out = rt.retarget_motion(motion, motion.skeleton)
+    _, g0 = fk(motion)
+    _, g1 = fk(out)
+    assert np.max(_angle(g0, g1)) < 1e-6
+    assert np.allclose(out.root_positions - out.root_positions[0], motion.root_positions - motion.root_positions[0])
+
+
+def test_other_rest_rotations_keep_world_deltas():
+    """Target bones with rolled rest frames (same directions): world rotation deltas equal the source's."""
+    motion = _motion(seed=1)
+    rng = np.random.default_rng(2)
+    src = motion.skeleton
+    _, s_src = src.rest_globals()
+    # build a target with random rest rolls but the same global rest positions
+    rolls = Rotation.random(len(NAMES), random_state=3).as_quat()
+    positions, _ = src.rest_globals()
+    global_rest = rolls
+    offsets = np.zeros((len(NAMES), 3))
+    rest = np.zeros((len(NAMES), 4))
+    for j, p in enumerate(PARENTS):
+        if p < 0:
+            offsets[j], rest[j] = positions[0, j], global_rest[j]
+        else:
+            offsets[j] = rot.quat_apply(rot.quat_inv(global_rest[p]), positions[0, j] - positions[0, p])
+            rest[j] = rot.quat_mul(rot.quat_inv(global_rest[p]), global_rest[j])
+    target = Skeleton([f"mixamorig:{n}" for n in NAMES], PARENTS, offsets, rest)
+    assert rng is not None
+    out = rt.retarget_motion(motion, target)
+    _, g_src = fk(motion)
+    _, g_tgt = fk(out)
+    _, s_tgt = target.rest_globals()
+    d_src = rot.quat_mul(g_src, rot.quat_inv(s_src))
+    d_tgt = rot.quat_mul(g_tgt, rot.quat_inv(s_tgt))
+    assert np.max(_angle(d_src, d_tgt)) < 1e-6
+    # and positions agree because bone directions and lengths are the same
+    assert np.allclose(fk(out)[0] - out.root_positions[:, None], fk(motion)[0] - motion.root_positions[:, None], atol=1e-6)
+
+
+def test_a_pose_target_is_aligned_to_source_directions():
+    """An A-pose target (arms 45 degrees down) reaches the source's arm directions."""
+    motion = _motion(seed=4)
+    down = Rotation.from_euler("z", [[-45], [45]], degrees=True).as_quat()
+    offsets = np.array(OFFSETS, dtype=float)
+    rest = np.tile([0.0, 0.0, 0.0, 1.0], (len(NAMES), 1))
+    rest[3], rest[6] = down[1], down[0]  # right arm points -x: rotate +45 about z lowers it
+    target = Skeleton(NAMES, PARENTS, offsets, rest)
+    plain = rt.retarget_motion(motion, target, align_rest=False)
+    aligned = rt.retarget_motion(motion, target)
+    src_pos = fk(motion)[0]
+
+    def arm_dirs(positions):
+        d = positions[:, 4] - positions[:, 3]
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    err_aligned = np.max(np.abs(arm_dirs(fk(aligned)[0]) - arm_dirs(src_pos)))
+    err_plain = np.max(np.abs(arm_dirs(fk(plain)[0]) - arm_dirs(src_pos)))
+    assert err_aligned < 1e-6
+    assert err_plain > 0.3
+
+
+def test_unmappable_skeleton_raises():
+    motion = _motion()
+    other = Skeleton(["a", "b"], [-1, 0], [[0, 0, 0], [0, 1, 0]])
+    with pytest.raises(RetargetError, match="mapping"):
+        rt.retarget_motion(motion, other)
+
+
+@pytest.mark.parametrize("mode", ["QUATERNION", "AXIS_ANGLE", *rt.EULER_MODES])
+def test_channels_round_trip_and_continuity(mode):
+    # a spin of 3 pi about z with wobbles: quaternions cross hemispheres, eulers cross +-pi
+    t = np.linspace(0, 1, 400)
+    spin = Rotation.from_euler("xyz", np.stack([0.4 * np.sin(9 * t), 0.3 * np.cos(7 * t), 3 * np.pi * t], axis=1))
+    r = spin.as_rotvec()
+    values = rt.bone_channels(r, mode)
+    back = rt.channels_to_expmap(values, mode)
+    assert np.max(_angle(rot.expmap_to_quat(r), rot.expmap_to_quat(back))) < 1e-6
+    step = np.abs(np.diff(values, axis=0)).max()
+    assert step < 0.5  # no sign flips of quaternions, no 2 pi jumps of eulers
+    if mode in rt.EULER_MODES:
+        # the euler channels reproduce Blender's convention R = Rz Ry Rx for 'XYZ'
+        order = mode.lower()
+        m = Rotation.from_euler(order, values[:, ["xyz".index(a) for a in order]]).as_matrix()
+        assert np.allclose(m, Rotation.from_rotvec(r).as_matrix(), atol=1e-6)
+
+
+def test_euler_xyz_is_blender_order():
+    values = rt.bone_channels(Rotation.from_euler("xyz", [[0.3, -0.2, 0.5]]).as_rotvec(), "XYZ")
+    assert np.allclose(values, [[0.3, -0.2, 0.5]])
+    rz, ry, rx = (Rotation.from_euler(a, v).as_matrix() for a, v in (("z", 0.5), ("y", -0.2), ("x", 0.3)))
+    assert np.allclose(Rotation.from_rotvec(rt.channels_to_expmap(values, "XYZ")).as_matrix()[0], rz @ ry @ rx)
+
+
+def _blender_pose(rest: rt.ArmatureRest, basis):
+    """Blender's formula in numpy: pose_j = pose_p @ (Rest_p^-1 Rest_j) @ basis_j (armature space)."""
+    frames = basis.shape[0]
+    pose = np.zeros((frames, len(rest.names), 4, 4))
+    for j, p in enumerate(rest.parents):
+        b = np.tile(np.eye(4), (frames, 1, 1))
+        b[:, :3, :3] = Rotation.from_rotvec(basis[:, j]).as_matrix()
+        if p < 0:
+            pose[:, j] = rest.matrix_local[j] @ b
+        else:
+            pose[:, j] = pose[:, p] @ (np.linalg.inv(rest.matrix_local[p]) @ rest.matrix_local[j]) @ b
+    return rest.matrix_world @ pose
+
+
+def _random_rest(seed=0):
+    rng = np.random.default_rng(seed)
+    names = ["root", "spine", "arm.L", "arm.R"]
+    parents = [-1, 0, 1, 1]
+    mats = []
+    for k in range(4):
+        m = np.eye(4)
+        m[:3, :3] = Rotation.random(random_state=seed + k).as_matrix()
+        m[:3, 3] = rng.normal(size=3)
+        mats.append(m)
+    world = np.eye(4)
+    world[:3, :3] = Rotation.from_euler("xyz", [0.2, 0.4, 1.0]).as_matrix() * 2.0
+    world[:3, 3] = [1.0, -2.0, 0.5]
+    return rt.ArmatureRest(names, parents, np.array(mats), world)
+
+
+def test_armature_skeleton_fk_matches_blender_pose_formula():
+    rest = _random_rest()
+    basis = np.random.default_rng(5).normal(scale=0.7, size=(6, 4, 3))
+    motion = rt.armature_motion(rest, basis, 24.0)
+    positions, globals_ = fk(motion)
+    world = _blender_pose(rest, basis)
+    a = rt.Y_UP_TO_Z_UP
+    for j in range(4):
+        r_world = np.stack([rt._orthonormal(m[:3, :3]) for m in world[:, j]])
+        expected = Rotation.from_matrix(a.T @ r_world).as_quat()
+        assert np.max(_angle(globals_[:, j + 1], expected)) < 1e-6
+        assert np.allclose(positions[:, j + 1], (a.T @ world[:, j, :3, 3].T).T, atol=1e-6)
+
+
+def test_bone_location_reproduces_translation():
+    rest = _random_rest(1)
+    basis = np.zeros((3, 4, 3))
+    loc = {1: np.array([[0.0, 0, 0], [0.1, 0.2, -0.3], [0.5, 0, 0.1]])}
+    motion = rt.armature_motion(rest, basis, 24.0, loc)
+    back = rt.bone_location(motion, 2, rest.object_scale)
+    assert np.allclose(back, loc[1], atol=1e-9)
+
+
+def test_parents_first_order():
+    order = rt.parents_first_order([2, -1, 1, 0])
+    assert order.index(1) < order.index(2) < order.index(0) < order.index(3)
