@@ -222,3 +222,17 @@ def test_fgd_autoencoder_trains_saves_and_evaluates_deterministically(tmp_path):
     assert extractor.fgd(train, other) > extractor.fgd(train, same_kind)
     assert raw_pose_fgd(train, train) == pytest.approx(0.0, abs=1e-6)
     assert raw_pose_fgd(train, other) > raw_pose_fgd(train, same_kind)
+
+
+def test_windows_ignore_heading_when_facing_joints_given():
+    from core.evaluation.fgd import make_windows
+
+    p = _waving(90, 1.0)  # joint 1 at -x (right), joint 2 at +x (left)
+    theta = np.radians(35.0)
+    c, s = np.cos(theta), np.sin(theta)
+    turned = p.copy()
+    turned[..., 0] = c * p[..., 0] + s * p[..., 2]
+    turned[..., 2] = -s * p[..., 0] + c * p[..., 2]
+    base = make_windows([p], 30, facing_joints=(1, 2))
+    np.testing.assert_allclose(make_windows([turned], 30, facing_joints=(1, 2)), base, atol=1e-5)
+    assert np.abs(make_windows([turned], 30) - make_windows([p], 30)).max() > 0.05

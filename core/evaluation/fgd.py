@@ -31,6 +31,7 @@ class FGDConfig:
     channels: int
     fps: float = 20.0
     latent: int = LATENT
+    facing_joints: list | None = None  # (right, left) joint indices for heading removal
     mean: list = field(default_factory=list)   # (channels,) z-normalisation
     std: list = field(default_factory=list)
 
@@ -38,18 +39,34 @@ class FGDConfig:
         return asdict(self)
 
 
-def make_windows(positions_list, window: int, stride: int | None = None) -> np.ndarray:
-    """`(N, window, J*3)` float32 windows with stride window // 2 (GENEA), root x/z of each
-    window's first frame removed. Sequences shorter than a window contribute nothing."""
+def canonical_window(w: np.ndarray, facing_joints=None) -> np.ndarray:
+    """Remove the root's x/z at the window's first frame and, with facing_joints = (right, left)
+    joint indices, rotate about y so that the right-to-left line of that first frame lies along +x
+    (the character faces +z). Only the ground-plane placement and heading are removed."""
+    w = w.copy()
+    w[:, :, 0] -= w[0, 0, 0]
+    w[:, :, 2] -= w[0, 0, 2]
+    if facing_joints is not None:
+        right, left = facing_joints
+        d = w[0, left] - w[0, right]
+        angle = np.arctan2(-d[2], d[0])  # yaw of the shoulder line; rotate by -angle
+        c, s = np.cos(angle), np.sin(angle)
+        x, z = w[..., 0].copy(), w[..., 2].copy()
+        w[..., 0] = c * x - s * z
+        w[..., 2] = s * x + c * z
+    return w
+
+
+def make_windows(positions_list, window: int, stride: int | None = None, facing_joints=None) -> np.ndarray:
+    """`(N, window, J*3)` float32 windows with stride window // 2 (GENEA), placed by
+    canonical_window. Sequences shorter than a window contribute nothing."""
     stride = stride or max(1, window // 2)
     out = []
     for positions in positions_list:
         positions = np.asarray(positions, dtype=np.float64)
         T = positions.shape[0]
         for start in range(0, T - window + 1, stride):
-            w = positions[start:start + window].copy()
-            w[:, :, 0] -= w[0, 0, 0]
-            w[:, :, 2] -= w[0, 0, 2]
+            w = canonical_window(positions[start:start + window], facing_joints)
             out.append(w.reshape(window, -1))
     if not out:
         channels = np.asarray(positions_list[0]).shape[1] * 3 if len(positions_list) else 0
@@ -131,7 +148,8 @@ class FGDExtractor:
     def load(cls, path) -> "FGDExtractor":
         state, cfg = load_checkpoint(path)
         try:
-            config = FGDConfig(**{k: cfg[k] for k in ("window", "channels", "fps", "latent", "mean", "std")})
+            config = FGDConfig(**{k: cfg[k] for k in ("window", "channels", "fps", "latent", "mean", "std")},
+                               facing_joints=cfg.get("facing_joints"))
         except KeyError as error:
             raise CheckpointError(f"{path} is not an FGD autoencoder checkpoint (missing {error}). "
                                   "Train one with `python -m core train-fgd`.") from error
@@ -154,7 +172,8 @@ class FGDExtractor:
         return torch.cat([self.model.encode(x[i:i + batch]) for i in range(0, len(x), batch)]).numpy()
 
     def features(self, positions_list, stride: int | None = None) -> np.ndarray:
-        return self.features_of_windows(make_windows(positions_list, self.config.window, stride))
+        return self.features_of_windows(make_windows(positions_list, self.config.window, stride,
+                                                     self.config.facing_joints))
 
     def fgd(self, positions_a, positions_b) -> float:
         return frechet_distance(self.features(positions_a), self.features(positions_b))
@@ -173,25 +192,24 @@ def load_extractors(directory=None, windows=WINDOWS) -> dict[int, FGDExtractor]:
     return found
 
 
-def raw_pose_fgd(positions_a, positions_b) -> float:
+def raw_pose_fgd(positions_a, positions_b, facing_joints=None) -> float:
     """FGD in raw joint-position space, per frame: the Fréchet distance between the
-    distributions of (J*3)-d poses (root x/z of each frame removed, so it does not depend on
-    where the character stands). Per-frame rather than GENEA's flattened windows because our
-    validation set has far fewer windows than a window has dimensions."""
+    distributions of (J*3)-d poses, each frame placed by canonical_window (its own root x/z and,
+    with facing_joints, heading removed). Per-frame rather than GENEA's flattened windows because
+    our validation set has far fewer windows than a window has dimensions."""
     def frames(plist):
         out = []
         for p in plist:
-            p = np.asarray(p, dtype=np.float64).copy()
-            p[:, :, 0] -= p[:, :1, 0]
-            p[:, :, 2] -= p[:, :1, 2]
-            out.append(p.reshape(p.shape[0], -1))
+            p = np.asarray(p, dtype=np.float64)
+            out.append(np.stack([canonical_window(p[t:t + 1], facing_joints)[0] for t in range(len(p))])
+                       .reshape(len(p), -1))
         return np.concatenate(out)
     return frechet_distance(frames(positions_a), frames(positions_b))
 
 
 def train_autoencoder(windows: np.ndarray, window: int, *, steps: int = 3000, batch: int = 64,
                       lr: float = 5e-4, seed: int = 0, val_windows: np.ndarray | None = None,
-                      log=None, log_every: int = 100, fps: float = 20.0):
+                      log=None, log_every: int = 100, fps: float = 20.0, facing_joints=None):
     """Train one autoencoder (GENEA recipe: Adam lr 5e-4, betas (0.5, 0.999), batch 64,
     L1 + L1 on differences). Returns (model in eval mode, FGDConfig, history rows)."""
     if windows.shape[0] < 2:
@@ -203,7 +221,8 @@ def train_autoencoder(windows: np.ndarray, window: int, *, steps: int = 3000, ba
     mean = flat.mean(axis=0)
     std = flat.std(axis=0)
     std = np.where(std < 1e-4, 1.0, std)  # near-constant channels are left unscaled
-    config = FGDConfig(window=window, channels=channels, fps=fps, mean=mean.tolist(), std=std.tolist())
+    config = FGDConfig(window=window, channels=channels, fps=fps, mean=mean.tolist(), std=std.tolist(),
+                       facing_joints=None if facing_joints is None else [int(j) for j in facing_joints])
     x_all = torch.from_numpy(((windows - mean) / std).astype(np.float32))
     x_val = None
     if val_windows is not None and len(val_windows):
