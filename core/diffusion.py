@@ -138,9 +138,13 @@ class ConditionEncoder(nn.Module):
         self.style_token = StyleToken(cfg.hidden)
         self.downsampling = Downsampling(cfg.hidden, cfg.subframes, cfg.context_frames)
         self.step_embedding = StepEmbedding(cfg.hidden)
+        # speech feature statistics of the training data (saved with the weights)
+        self.register_buffer("speech_mean", torch.zeros(cfg.speech_dim))
+        self.register_buffer("speech_std", torch.ones(cfg.speech_dim))
 
     def speech(self, speech):
         """The step-independent part, computed once per sampling run: (B, T*k, D) -> (B, T, H)."""
+        speech = (speech - self.speech_mean) / self.speech_std
         z_a = self.speech_embedding(speech.transpose(1, 2))
         z_a = z_a + self.style_token(z_a)
         return self.downsampling(F.silu(z_a)).transpose(1, 2)
@@ -430,7 +434,7 @@ class DiffusionGenerator:
             raise CheckpointError(f"{path} does not match the DiffMotion-v2 model in this version: "
                                   f"{error}") from error
         return cls(model, PoseEncoding.from_dict(config["encoding"]),
-                   FeatureConfig(**config["features"]), config["fps"],
+                   FeatureConfig.from_dict(config["features"]), config["fps"],
                    config.get("default_steps", 20), config.get("default_sampler", "dpmpp"))
 
     def speech_features(self, audio16k: np.ndarray) -> torch.Tensor:
@@ -461,7 +465,73 @@ class DiffusionGenerator:
             poses = self.generate_normalised(audio16k, seed=seed, takes=takes, steps=steps,
                                              temperature=temperature, sampler=sampler,
                                              progress=progress, should_cancel=should_cancel)
-        return [self.encoding.decode(p.numpy(), fps=self.fps) for p in poses]
+        return [self.encoding.decode(p.numpy()) for p in poses]
 
     def config_dict(self) -> dict:
         return asdict(self.model.cfg)
+
+
+# ----------------------------------------------------------------------------- training hook
+
+LICENCE = ("non-commercial: trained on ZEGGS data (c) 2022 Ubisoft, CC BY-NC-ND 4.0; the weights "
+           "inherit its terms")
+
+
+def add_training_arguments(parser) -> None:
+    """Options of `python -m core train --generator diffusion` (prefixed: the parser is shared)."""
+    defaults = DiffusionConfig(pose_dim=0, speech_dim=0)
+    parser.add_argument("--diffusion-hidden", type=int, default=defaults.hidden)
+    parser.add_argument("--diffusion-blocks", type=int, default=defaults.blocks, help="M adaLN blocks")
+    parser.add_argument("--diffusion-heads", type=int, default=defaults.heads)
+    parser.add_argument("--diffusion-window", type=int, default=defaults.window,
+                        help="frames per training window (also the sampling window)")
+    parser.add_argument("--diffusion-stride", type=int, default=10, help="frames between training windows")
+    parser.add_argument("--diffusion-context", type=int, default=defaults.context_frames,
+                        help="speech frames seen by the downsampling Conv1D (odd)")
+    parser.add_argument("--diffusion-dropout", type=float, default=defaults.dropout)
+    parser.add_argument("--diffusion-default-steps", type=int, default=20,
+                        help="fast-sampler steps stored as the checkpoint default")
+
+
+def _clip_summary(clips):
+    return {"clips": [c.name for c in clips], "frames": int(sum(c.motion.num_frames for c in clips)),
+            "seconds": round(float(sum(c.motion.duration for c in clips)), 1)}
+
+
+def build_diffusion_for_training(args, dataset):
+    """core.train's hook -> (model, train windows, val windows, checkpoint config)."""
+    from .dataset import windows as make_windows
+
+    window = args.diffusion_window
+    encoding, features = dataset.encoding, dataset.features
+    parts = {}
+    for split, clips, stride in (("train", dataset.train, args.diffusion_stride),
+                                 ("val", dataset.val, max(1, window // 2))):
+        if not clips:
+            parts[split] = None
+            continue
+        w = make_windows(clips, window, stride, encoding)
+        parts[split] = {"pose": torch.as_tensor(np.asarray(w["pose"]), dtype=torch.float32).contiguous(),
+                        "speech": torch.as_tensor(np.asarray(w["speech"]), dtype=torch.float32).contiguous()}
+    if parts["train"] is None or parts["train"]["pose"].shape[0] == 0:
+        raise GestureError(f"no training windows of {window} frames in {args.data}; use a smaller "
+                           "--diffusion-window or a folder with longer takes")
+    speech = parts["train"]["speech"].reshape(-1, parts["train"]["speech"].shape[-1])
+    cfg = DiffusionConfig(pose_dim=int(parts["train"]["pose"].shape[-1]), speech_dim=int(speech.shape[-1]),
+                          subframes=features.subframes, hidden=args.diffusion_hidden,
+                          blocks=args.diffusion_blocks, heads=args.diffusion_heads, window=window,
+                          context_frames=args.diffusion_context, dropout=args.diffusion_dropout)
+    model = DiffMotionV2(cfg)
+    with torch.no_grad():
+        model.condition_encoder.speech_mean.copy_(speech.mean(0))
+        model.condition_encoder.speech_std.copy_(speech.std(0).clamp_min(1e-4))
+    config = {"kind": "diffusion", "model": asdict(cfg), "encoding": encoding.to_dict(),
+              "features": features.to_dict(), "fps": float(args.fps),
+              "default_steps": args.diffusion_default_steps, "default_sampler": "dpmpp",
+              "schedule": f"DDPM linear beta {cfg.beta_start:g}..{cfg.beta_end:g}, N={cfg.diffusion_steps}",
+              "data": {"root": str(args.data), "train": _clip_summary(dataset.train),
+                       "val": _clip_summary(dataset.val),
+                       "train_windows": int(parts["train"]["pose"].shape[0]),
+                       "val_windows": 0 if parts["val"] is None else int(parts["val"]["pose"].shape[0])},
+              "licence": LICENCE}
+    return model, parts["train"], parts["val"], config

@@ -1,0 +1,213 @@
+"""`python -m core benchmark`: time each stage of generation on this machine -> docs/BENCHMARK.md.
+
+Stages: load (checkpoint -> generator), features (speech features), sampling (the network),
+conversion (pose vectors -> Motion), write (BVH). For each: seconds, network evaluations, ms per
+evaluation and the peak resident memory of the process during the stage (sampled from
+/proc/self/statm every 2 ms). Diffusion runs the fast sampler and the paper's DDPM-500; the flow
+generator is timed too when its checkpoint exists (as one generate() call: its stages are internal).
+"""
+import datetime
+import os
+import platform
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import GestureError
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def add_arguments(parser):
+    parser.add_argument("--audio", default=None,
+                        help="speech file to cut the clips from (default: the ZEGGS 067 WAV in ../shared/data, "
+                             "else assets/; repeated when shorter)")
+    parser.add_argument("--seconds", type=float, nargs="+", default=[20.0, 60.0])
+    parser.add_argument("--steps", type=int, nargs="+", default=None,
+                        help="fast-sampler step counts (default: the checkpoint's default)")
+    parser.add_argument("--no-ddpm", action="store_true", help="skip the 500-step DDPM reference")
+    parser.add_argument("--generators", nargs="+", default=["diffusion", "flow"])
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    parser.add_argument("--repeats", type=int, default=1, help="best of N for the fast runs")
+    parser.add_argument("--out", default=str(REPO / "docs" / "BENCHMARK.md"))
+
+
+class PeakMemory:
+    """Peak resident set size (MiB) of this process while the block runs."""
+
+    def __init__(self):
+        self.page = os.sysconf("SC_PAGE_SIZE")
+        self.peak = 0
+
+    def _rss(self):
+        with open("/proc/self/statm") as handle:
+            return int(handle.read().split()[1]) * self.page
+
+    def _poll(self):
+        while not self._stop.is_set():
+            self.peak = max(self.peak, self._rss())
+            time.sleep(0.002)
+
+    def __enter__(self):
+        self.peak = self._rss()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, self._rss())
+        self.mib = self.peak / 2 ** 20
+
+
+def timed(function):
+    with PeakMemory() as memory:
+        start = time.perf_counter()
+        result = function()
+        seconds = time.perf_counter() - start
+    return result, seconds, memory.mib
+
+
+def machine_description():
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+    return (f"{cpu}, {os.cpu_count()} logical cores visible, torch {torch.__version__} with "
+            f"{torch.get_num_threads()} threads, Python {platform.python_version()}, {platform.system()} "
+            f"{platform.release()}")
+
+
+def speech_clip(path, seconds):
+    from .audio import load_audio
+    audio = load_audio(path)
+    needed = int(round(seconds * 16000))
+    if len(audio) < needed:
+        audio = np.tile(audio, int(np.ceil(needed / len(audio))))
+    return audio[:needed]
+
+
+def default_audio():
+    candidates = [REPO.parent / "shared" / "data" / "zeggs" / "067_Speech_2_x_1_0.wav"]
+    candidates += sorted((REPO / "assets").glob("**/*.wav"))
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise GestureError("no speech file found for the benchmark; pass --audio SPEECH.wav")
+
+
+def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
+    from .bvh import write_bvh
+    import torch
+
+    rows = []
+    features, t_features, m_features = timed(lambda: generator.speech_features(audio))
+    best = None
+    for _ in range(repeats):
+        stats = {}
+        with torch.inference_mode():
+            poses, t_sampling, m_sampling = timed(lambda: _sample(generator, features, sampler, steps, stats))
+        if best is None or t_sampling < best[1]:
+            best = (poses, t_sampling, m_sampling, dict(stats))
+    poses, t_sampling, m_sampling, stats = best
+    motion, t_convert, m_convert = timed(lambda: generator.encoding.decode(poses[0].numpy(), fps=generator.fps))
+    with tempfile.TemporaryDirectory() as folder:
+        _, t_write, m_write = timed(lambda: write_bvh(Path(folder) / "take.bvh", motion))
+    label = f"{sampler} {stats['evaluations']} steps"
+    evals = stats["evaluations"]
+    rows.append((seconds, label, "features", t_features, "", "", m_features))
+    rows.append((seconds, label, "sampling", t_sampling, evals, 1000 * t_sampling / evals, m_sampling))
+    rows.append((seconds, label, "conversion", t_convert, "", "", m_convert))
+    rows.append((seconds, label, "write", t_write, "", "", m_write))
+    total = t_features + t_sampling + t_convert + t_write
+    rows.append((seconds, label, "**total (after load)**", total, evals, "", max(m_features, m_sampling, m_convert, m_write)))
+    return rows, stats
+
+
+def _sample(generator, features, sampler, steps, stats):
+    from .diffusion import sample
+    return sample(generator.model, features, sampler=sampler, steps=steps, stats=stats)
+
+
+def run(args) -> int:
+    import torch
+
+    from .generator import DEFAULT_CHECKPOINTS, load_generator
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    audio_path = Path(args.audio) if args.audio else default_audio()
+    clips = {s: speech_clip(audio_path, s) for s in args.seconds}
+    rows = []
+    notes = []
+    for kind in args.generators:
+        if not DEFAULT_CHECKPOINTS[kind].is_file():
+            notes.append(f"{kind}: no checkpoint at {DEFAULT_CHECKPOINTS[kind].relative_to(REPO)}, not timed")
+            continue
+        generator, t_load, m_load = timed(lambda: load_generator(kind))
+        rows.append(("-", f"{kind}", "load", t_load, "", "", m_load))
+        if kind == "diffusion":
+            step_list = args.steps or [generator.default_steps]
+            for seconds, audio in clips.items():
+                for steps in step_list:
+                    new_rows, _ = diffusion_rows(generator, audio, seconds, "dpmpp", steps, args.repeats)
+                    rows += new_rows
+                    print(new_rows[-1], flush=True)
+                if not args.no_ddpm:
+                    new_rows, _ = diffusion_rows(generator, audio, seconds, "ddpm", None, 1)
+                    rows += new_rows
+                    print(new_rows[-1], flush=True)
+        else:
+            for seconds, audio in clips.items():
+                motions, t_gen, m_gen = timed(lambda: generator.generate(audio, seed=0))
+                from .bvh import write_bvh
+                with tempfile.TemporaryDirectory() as folder:
+                    _, t_write, m_write = timed(lambda: write_bvh(Path(folder) / "take.bvh", motions[0]))
+                rows.append((seconds, kind, "generate (features + sampling + conversion)", t_gen, "", "", m_gen))
+                rows.append((seconds, kind, "write", t_write, "", "", m_write))
+                rows.append((seconds, kind, "**total (after load)**", t_gen + t_write, "", "", max(m_gen, m_write)))
+                print(rows[-1], flush=True)
+
+    def cell(value, digits):
+        return value if isinstance(value, str) else f"{value:.{digits}f}"
+
+    lines = ["# Benchmark: speech -> gestures, per stage", "",
+             f"Command: `python -m core benchmark {' '.join(_argv_for_doc(args))}`  ",
+             f"Run: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC  ",
+             f"Machine: {machine_description()}  ",
+             f"Speech: {audio_path.name} (cut to length; repeated when shorter). Memory: peak resident set of "
+             "the whole process during the stage (includes everything loaded before). Network evaluations: "
+             "one per denoising step; each is one batched forward pass over all windows.", "",
+             "| speech (s) | generator / sampler | stage | seconds | network evaluations | ms / evaluation | peak RSS (MiB) |",
+             "|---|---|---|---|---|---|---|"]
+    for seconds, label, stage, t, evals, ms, mib in rows:
+        lines.append(f"| {seconds} | {label} | {stage} | {t:.3f} | {evals} | {cell(ms, 1)} | {mib:.0f} |")
+    lines += [""] + [f"- {note}" for note in notes]
+    lines.append("")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text("\n".join(lines))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _argv_for_doc(args):
+    parts = []
+    if args.steps:
+        parts += ["--steps"] + [str(s) for s in args.steps]
+    if args.no_ddpm:
+        parts.append("--no-ddpm")
+    if args.threads:
+        parts += ["--threads", str(args.threads)]
+    if args.repeats != 1:
+        parts += ["--repeats", str(args.repeats)]
+    return parts

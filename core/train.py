@@ -1,0 +1,90 @@
+"""`python -m core train --generator diffusion|flow --data DIR --out DIR ...`
+
+Loads the dataset once, asks the generator's module for its model and windows, and runs the shared
+loop (`core.training.fit`). Each generator module provides
+
+    add_training_arguments(parser)                    its own options (optional)
+    build_<kind>_for_training(args, dataset) -> (model, train_windows, val_windows, checkpoint_config)
+
+Launch under `torchrun --nproc_per_node=P -m core train ...` for DistributedDataParallel.
+Re-running the same command with the same --out resumes from `--out/resume.safetensors`.
+"""
+import importlib
+import shlex
+import sys
+from pathlib import Path
+
+from .errors import DatasetError, GestureError
+
+BUILDERS = {"diffusion": ("diffusion", "build_diffusion_for_training"),
+            "flow": ("flow", "build_flow_for_training")}
+
+
+def _module(kind):
+    return importlib.import_module(f".{BUILDERS[kind][0]}", __package__)
+
+
+def add_arguments(parser):
+    parser.add_argument("--generator", choices=sorted(BUILDERS), default="diffusion")
+    parser.add_argument("--data", required=True, help="dataset folder (e.g. ../shared/data)")
+    parser.add_argument("--out", required=True, help="output folder: model.safetensors, train_log.csv, resume state")
+    parser.add_argument("--fps", type=float, default=20.0, help="model frame rate")
+    loop = parser.add_argument_group("training loop (core.training.TrainConfig)")
+    loop.add_argument("--steps", type=int, default=5000)
+    loop.add_argument("--batch-size", type=int, default=32, help="per process")
+    loop.add_argument("--lr", type=float, default=2e-4)
+    loop.add_argument("--weight-decay", type=float, default=0.0)
+    loop.add_argument("--warmup-steps", type=int, default=500)
+    loop.add_argument("--grad-clip", type=float, default=1.0)
+    loop.add_argument("--ema-decay", type=float, default=0.999, help="0 ships the raw weights")
+    loop.add_argument("--log-every", type=int, default=50)
+    loop.add_argument("--val-every", type=int, default=250)
+    loop.add_argument("--checkpoint-every", type=int, default=500, help="steps")
+    loop.add_argument("--checkpoint-minutes", type=float, default=5.0)
+    loop.add_argument("--max-minutes", type=float, default=None, help="stop and save after this long")
+    loop.add_argument("--seed", type=int, default=0)
+    loop.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    loop.add_argument("--device", default=None, help="cpu / cuda (default: cuda when available)")
+    for kind in BUILDERS:
+        try:
+            module = _module(kind)
+        except ImportError:
+            continue
+        if hasattr(module, "add_training_arguments"):
+            module.add_training_arguments(parser.add_argument_group(f"{kind} model"))
+
+
+def run(args) -> int:
+    from .dataset import load_dataset
+    from .training import TrainConfig, fit
+
+    import torch
+
+    data = Path(args.data)
+    if not data.is_dir():
+        raise DatasetError(f"dataset folder not found: {data}. Pass --data pointing at a folder of "
+                           "takes (e.g. ../shared/data).")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    module_name, builder_name = BUILDERS[args.generator]
+    builder = getattr(_module(args.generator), builder_name, None)
+    if builder is None:
+        raise GestureError(f"core.{module_name} has no {builder_name}(); training the "
+                           f"{args.generator} generator is not available in this version")
+    dataset = load_dataset(data, fps=args.fps)
+    torch.manual_seed(args.seed)
+    model, train_windows, val_windows, checkpoint_config = builder(args, dataset)
+    checkpoint_config = dict(checkpoint_config)
+    checkpoint_config.setdefault("command", "python -m core " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    config = TrainConfig(
+        steps=args.steps, batch_size=args.batch_size, lr=args.lr, weight_decay=args.weight_decay,
+        warmup_steps=args.warmup_steps, grad_clip=args.grad_clip, ema_decay=args.ema_decay or None,
+        log_every=args.log_every, val_every=args.val_every, checkpoint_every=args.checkpoint_every,
+        checkpoint_every_minutes=args.checkpoint_minutes, max_minutes=args.max_minutes, seed=args.seed,
+        num_threads=args.threads, device=args.device)
+    result = fit(model, train_windows, val_windows, config, args.out, checkpoint_config,
+                 log=lambda line: print(line, flush=True))
+    val = "n/a" if result.val_loss is None else f"{result.val_loss:.4f}"
+    print(f"done: {result.steps} steps, {result.samples_seen} windows seen, {result.seconds / 60:.1f} min, "
+          f"val loss {val} -> {result.model_path}", flush=True)
+    return 0
