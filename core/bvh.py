@@ -1,0 +1,308 @@
+"""BVH read/write. Inside core lengths are metres; files keep their own units (scale converts).
+
+Conventions (as Blender's bundled importer reads them):
+- rotation channels in the order listed, local R = R(first) @ R(second) @ R(third), degrees;
+- position channels *replace* the joint's OFFSET on their axes (ZEGGS's root OFFSET is not added);
+- joints without position channels use their OFFSET.
+"""
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import rotations as rot
+from .errors import MotionFileError
+from .motion import Motion
+from .skeleton import Skeleton, fk_arrays
+
+# Frame Times at or above this are not capture rates (hand-keyed poses, trajectories with 1.0).
+MAX_FRAME_TIME = 0.25
+_UNIT_SCALES = (("m", 1.0), ("cm", 0.01), ("mm", 0.001))
+# a character's largest extent in metres for the unit guess; outside all -> normalised height
+_PLAUSIBLE_EXTENT_M = (0.3, 3.0)
+NOMINAL_HEIGHT_M = 1.7
+
+
+@dataclass
+class BVHInfo:
+    path: str
+    frame_time: float
+    fps: float
+    scale: float                   # metres per file unit used
+    units: str                     # "m", "cm", "mm", "given" or "normalised"
+    rotation_orders: list          # per joint, e.g. "ZYX" (empty string: no rotation channels)
+    position_channels: list        # per joint, e.g. "XYZ" ("" if none)
+    raw_extent: float = 0.0        # largest extent of frame 0 in file units
+    notes: list = field(default_factory=list)
+
+
+class _Tokens:
+    def __init__(self, text, path):
+        self.words = text.split()
+        self.i = 0
+        self.path = path
+
+    def next(self, what="a token"):
+        if self.i >= len(self.words):
+            raise MotionFileError(f"{self.path}: BVH ends early while reading {what}; the file is truncated "
+                                  "or not a BVH file")
+        word = self.words[self.i]
+        self.i += 1
+        return word
+
+    def expect(self, word):
+        got = self.next(repr(word))
+        if got.upper() != word.upper():
+            raise MotionFileError(f"{self.path}: expected {word!r} in the BVH hierarchy, found {got!r}")
+
+    def number(self, what):
+        word = self.next(what)
+        try:
+            return float(word)
+        except ValueError:
+            raise MotionFileError(f"{self.path}: expected a number for {what}, found {word!r}") from None
+
+
+def _parse_hierarchy(tokens):
+    names, parents, offsets, channels, end_sites = [], [], [], [], {}
+    tokens.expect("HIERARCHY")
+    keyword = tokens.next("ROOT")
+    if keyword.upper() != "ROOT":
+        raise MotionFileError(f"{tokens.path}: expected ROOT after HIERARCHY, found {keyword!r}")
+
+    def joint(parent):
+        name = tokens.next("a joint name")
+        # names may contain spaces in some exporters; join until the brace
+        while tokens.i < len(tokens.words) and tokens.words[tokens.i] != "{":
+            name += " " + tokens.next()
+        tokens.expect("{")
+        index = len(names)
+        names.append(name)
+        parents.append(parent)
+        offsets.append([0.0, 0.0, 0.0])
+        channels.append([])
+        while True:
+            word = tokens.next(f"the body of joint {name!r}")
+            upper = word.upper()
+            if upper == "OFFSET":
+                offsets[index] = [tokens.number(f"OFFSET of {name!r}") for _ in range(3)]
+            elif upper == "CHANNELS":
+                count = int(tokens.number(f"CHANNELS of {name!r}"))
+                channels[index] = [tokens.next("a channel name") for _ in range(count)]
+            elif upper == "JOINT":
+                joint(index)
+            elif upper == "END":
+                tokens.expect("Site")
+                tokens.expect("{")
+                tokens.expect("OFFSET")
+                end_sites[index] = np.array([tokens.number("End Site OFFSET") for _ in range(3)])
+                tokens.expect("}")
+            elif word == "}":
+                return
+            else:
+                raise MotionFileError(f"{tokens.path}: unexpected {word!r} inside joint {name!r}")
+
+    joint(-1)
+    return names, parents, offsets, channels, end_sites
+
+
+def _channel_layout(names, channels, path):
+    """Per joint: (position axes string, their column indices), (rotation order, column indices)."""
+    layout = []
+    column = 0
+    for name, chans in zip(names, channels):
+        pos_axes, pos_cols, rot_axes, rot_cols = "", [], "", []
+        for c in chans:
+            lower = c.lower()
+            if len(c) < 2 or c[0].upper() not in "XYZ" or lower[1:] not in ("position", "rotation"):
+                raise MotionFileError(f"{path}: joint {name!r} has an unknown channel {c!r}")
+            if lower.endswith("position"):
+                pos_axes += c[0].upper()
+                pos_cols.append(column)
+            else:
+                rot_axes += c[0].upper()
+                rot_cols.append(column)
+            column += 1
+        if rot_axes and (len(rot_axes) != 3 or len(set(rot_axes)) != 3):
+            raise MotionFileError(f"{path}: joint {name!r} has rotation channels {rot_axes!r}; "
+                                  "expected three distinct axes")
+        layout.append((pos_axes, pos_cols, rot_axes, rot_cols))
+    return layout, column
+
+
+@dataclass
+class BVHData:
+    """A parsed BVH before conversion: channel values exactly as in the file."""
+    path: str
+    names: list
+    parents: list
+    offsets: np.ndarray   # (J, 3) file units
+    end_sites: dict
+    layout: list          # per joint (position axes, their columns, rotation order, their columns)
+    data: np.ndarray      # (frames, channels) file values
+    frame_time: float
+
+
+def parse_bvh(path) -> BVHData:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as error:
+        raise MotionFileError(f"cannot read BVH file {path}: {error.strerror or error}") from error
+    tokens = _Tokens(text, path)
+    if not tokens.words or tokens.words[0].upper() != "HIERARCHY":
+        raise MotionFileError(f"{path}: not a BVH file (it must start with HIERARCHY)")
+    names, parents, offsets, channels, end_sites = _parse_hierarchy(tokens)
+    layout, width = _channel_layout(names, channels, path)
+    tokens.expect("MOTION")
+    tokens.expect("Frames:")
+    frames = int(tokens.number("Frames"))
+    tokens.expect("Frame")
+    tokens.expect("Time:")
+    frame_time = tokens.number("Frame Time")
+    if frames < 1:
+        raise MotionFileError(f"{path}: the BVH has no frames")
+    values = tokens.words[tokens.i:]
+    if len(values) != frames * width:
+        raise MotionFileError(f"{path}: expected {frames} frames x {width} channels = {frames * width} numbers "
+                              f"after the header, found {len(values)}; the file is truncated or damaged")
+    try:
+        data = np.array(values, dtype=np.float64).reshape(frames, width)
+    except ValueError:
+        raise MotionFileError(f"{path}: the MOTION section contains something that is not a number") from None
+    if not np.isfinite(data).all():
+        raise MotionFileError(f"{path}: the MOTION section contains NaN or infinite values")
+    return BVHData(str(path), names, parents, np.array(offsets, dtype=np.float64), end_sites, layout, data,
+                   frame_time)
+
+
+def bvh_to_motion(parsed: BVHData, scale=None, fps=None):
+    """Convert parsed channels to a Motion in metres; see read_bvh_with_info."""
+    path, frame_time, data, layout = parsed.path, parsed.frame_time, parsed.data, parsed.layout
+    if fps is None:
+        if not (0 < frame_time < MAX_FRAME_TIME):
+            raise MotionFileError(
+                f"{path}: Frame Time {frame_time:g} s ({1 / frame_time if frame_time > 0 else 0:g} fps) is "
+                "not a capture rate (key poses or a trajectory, not a recording). Give the real frame "
+                "rate (CLI: --fps) if you know it.")
+        fps = 1.0 / frame_time
+    elif not fps > 0:
+        raise MotionFileError(f"{path}: fps must be positive, got {fps}")
+    frames = data.shape[0]
+    joints = len(parsed.names)
+    offsets = parsed.offsets
+    rotations = np.zeros((frames, joints, 4))
+    rotations[..., 3] = 1.0
+    translations = np.repeat(offsets[None], frames, axis=0)
+    has_positions = False
+    for j, (pos_axes, pos_cols, rot_axes, rot_cols) in enumerate(layout):
+        for axis, col in zip(pos_axes, pos_cols):
+            translations[:, j, "XYZ".index(axis)] = data[:, col]
+            has_positions = has_positions or j > 0
+        if rot_axes:
+            rotations[:, j] = rot.euler_to_quat(data[:, rot_cols], rot_axes, degrees=True)
+    skeleton = Skeleton(parsed.names, parsed.parents, offsets,
+                        end_sites={k: v.copy() for k, v in parsed.end_sites.items()})
+    root = translations[:, 0].copy()
+
+    # size of frame 0 in file units (all-zero rotations need not be a standing pose: Bandai)
+    first, _ = fk_arrays(skeleton, rot.quat_to_expmap(rotations[:1]), root[:1], translations[:1])
+    extent = float(np.ptp(first[0], axis=0).max())
+    notes = []
+    if scale is not None:
+        units = "given"
+    else:
+        units, scale = "normalised", None
+        for unit, factor in _UNIT_SCALES:
+            if _PLAUSIBLE_EXTENT_M[0] <= extent * factor <= _PLAUSIBLE_EXTENT_M[1]:
+                units, scale = unit, factor
+                break
+        if scale is None:
+            scale = NOMINAL_HEIGHT_M / extent if extent > 0 else 1.0
+            notes.append(f"units unknown (extent {extent:g}); scaled to {NOMINAL_HEIGHT_M} m")
+    skeleton = skeleton.scaled(scale)
+    motion = Motion(skeleton, rot.quat_to_expmap_continuous(rotations, axis=0), root * scale, float(fps),
+                    translations * scale if has_positions else None)
+    info = BVHInfo(path, frame_time, float(fps), scale, units, [l[2] for l in layout],
+                   [l[0] for l in layout], extent, notes)
+    return motion, info
+
+
+def read_bvh_with_info(path, scale=None, fps=None):
+    """Read a BVH. scale: metres per file unit (None = guess m/cm/mm from the size of frame 0,
+    else normalise the height to 1.7 m). fps: override the file's Frame Time (needed for files
+    whose Frame Time is not a capture rate). Returns (Motion in metres, BVHInfo)."""
+    return bvh_to_motion(parse_bvh(path), scale=scale, fps=fps)
+
+
+def read_bvh(path, scale=None, fps=None) -> Motion:
+    return read_bvh_with_info(path, scale=scale, fps=fps)[0]
+
+
+def write_bvh(path, motion: Motion, order="ZYX", unit_scale=100.0, decimals=6) -> None:
+    """Write `motion` as BVH. unit_scale: file units per metre (100 = cm, the ZEGGS convention).
+    Rest rotations are folded into the channels. Joints whose translations differ from their
+    offsets get position channels."""
+    order = order.upper()
+    if order not in rot.EULER_ORDERS:
+        raise ValueError(f"order must be one of {rot.EULER_ORDERS}")
+    skeleton = motion.skeleton
+    joints = skeleton.num_joints
+    local = rot.quat_mul(skeleton.rest_rotations[None], rot.expmap_to_quat(motion.rotations))
+    angles = rot.quat_to_euler(local, order, degrees=True)  # (T, J, 3)
+    with_position = np.zeros(joints, dtype=bool)
+    with_position[0] = True
+    if motion.translations is not None:
+        moving = np.abs(motion.translations - skeleton.offsets[None]).max(axis=0).max(axis=-1) > 1e-9
+        with_position |= moving
+    rotation_channels = " ".join(f"{axis}rotation" for axis in order)
+    fmt = f"{{:.{decimals}f}}"
+    lines = ["HIERARCHY"]
+
+    def write_joint(j, depth):
+        indent = "\t" * depth
+        keyword = "ROOT" if j == 0 else "JOINT"
+        lines.append(f"{indent}{keyword} {skeleton.names[j]}")
+        lines.append(f"{indent}{{")
+        offset = skeleton.offsets[j] * unit_scale
+        lines.append(f"{indent}\tOFFSET " + " ".join(fmt.format(v) for v in offset))
+        if with_position[j]:
+            lines.append(f"{indent}\tCHANNELS 6 Xposition Yposition Zposition {rotation_channels}")
+        else:
+            lines.append(f"{indent}\tCHANNELS 3 {rotation_channels}")
+        children = skeleton.children(j)
+        for c in children:
+            write_joint(c, depth + 1)
+        if not children:
+            end = skeleton.end_sites.get(j)
+            if end is None:  # keep a visible end bone: a tenth of this bone's length, same direction
+                end = skeleton.offsets[j] * 0.1 if j > 0 else np.array([0.0, 0.05, 0.0])
+            lines.append(f"{indent}\tEnd Site")
+            lines.append(f"{indent}\t{{")
+            lines.append(f"{indent}\t\tOFFSET " + " ".join(fmt.format(v) for v in np.asarray(end) * unit_scale))
+            lines.append(f"{indent}\t}}")
+        lines.append(f"{indent}}}")
+
+    write_joint(0, 0)
+    lines.append("MOTION")
+    lines.append(f"Frames: {motion.num_frames}")
+    lines.append(f"Frame Time: {1.0 / motion.fps:.10f}")
+    columns = []
+    # joint order in the file is depth-first, which equals index order only for DFS-sorted skeletons
+    order_in_file = []
+
+    def dfs(j):
+        order_in_file.append(j)
+        for c in skeleton.children(j):
+            dfs(c)
+
+    dfs(0)
+    for j in order_in_file:
+        if with_position[j]:
+            position = motion.root_positions if j == 0 else motion.translations[:, j]
+            columns.append(position * unit_scale)
+        columns.append(angles[:, j])
+    table = np.concatenate(columns, axis=1)
+    body = "\n".join(" ".join(fmt.format(v) for v in row) for row in table)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text("\n".join(lines) + "\n" + body + "\n")

@@ -1,0 +1,271 @@
+"""Paired speech + motion datasets, the train/validation split and training windows.
+
+Layouts `load_dataset(root)` understands:
+- the shared development data (a folder with `zeggs_upper9/` and/or `zeggs/`, see DATA.md);
+- a folder of BVH + audio pairs with the same file stem anywhere below it, which covers
+  ZEGGS (`*.bvh` + `*.wav`), Trinity/GENEA-2020 (`Motion/*.bvh` + `Audio/*.wav`) and BEAT
+  (`<speaker>/*.bvh` + `*.wav`). The BVH must contain the nine ZEGGS-named joints (Hips, Spine2,
+  Spine3, Right/Left Arm, ForeArm, Hand; a `prefix:` namespace is ignored).
+
+Split (documented in docs/DATA.md): `group` = take name without "_mirror", so a take and its
+mirror always share a side. Default "tail": the last `val_fraction` of every group's timeline is
+validation and the rest training (every take, style and recording contributes to both, the two
+parts never overlap in time; mirrored takes share their original's timeline). "take": whole
+groups listed in `val_groups` are validation.
+"""
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .audio import n_frames
+from .errors import DatasetError, GestureError
+from .features import FeatureConfig, features_for_file
+from .motion import Motion
+from .representation import PoseEncoding
+from .zeggs import UPPER9_NAMES, load_upper9, read_zeggs_bvh, zeggs_bvh_to_upper9, zeggs_upper9_skeleton
+
+AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3")
+DEFAULT_VAL_GROUPS = ("067_Speech_2",)
+
+
+@dataclass
+class Clip:
+    name: str
+    motion: Motion             # on the model skeleton, at the dataset fps
+    features: np.ndarray       # (T * k, D) float32
+    audio_path: str
+    group: str
+    start_frame: int = 0       # where this clip starts in its audio file, in motion frames
+    mirrored: bool = False
+
+    @property
+    def num_frames(self) -> int:
+        return self.motion.num_frames
+
+
+@dataclass
+class Dataset:
+    train: list
+    val: list
+    skeleton: object
+    fps: float
+    features: FeatureConfig
+    split: str
+    notes: list = field(default_factory=list)
+
+    def fit_encoding(self) -> PoseEncoding:
+        """Pose statistics from the training clips only."""
+        return PoseEncoding(self.skeleton, self.fps).fit([c.motion for c in self.train])
+
+    def summary(self) -> str:
+        lines = [f"{len(self.train)} train / {len(self.val)} val clips at {self.fps:g} fps, split {self.split!r}"]
+        for side, clips in (("train", self.train), ("val", self.val)):
+            seconds = sum(c.num_frames for c in clips) / self.fps
+            lines.append(f"  {side}: {seconds / 60:.2f} min")
+            for c in clips:
+                lines.append(f"    {c.name:<40} group {c.group:<16} {c.num_frames:>6} frames"
+                             f"{' (mirror)' if c.mirrored else ''}")
+        return "\n".join(lines + self.notes)
+
+
+def group_name(take: str) -> str:
+    """Take name -> split group: ZEGGS '001_Neutral_0_mirror_x_1_0' and its original -> '001_Neutral_0'."""
+    name = take.replace("_mirror", "")
+    if name.endswith("_x_1_0"):
+        name = name[: -len("_x_1_0")]
+    return name
+
+
+def _pair(name, motion: Motion, audio_path, fps, config, group, mirrored=False, cache=None):
+    features = features_for_file(audio_path, fps, config, cache=cache)
+    frames = len(features) // config.subframes
+    motion = motion.resample(fps)
+    # The audio defines the length (n_frames); motion and audio of a pair agree to within a
+    # frame after resampling, anything more means a wrong pairing.
+    if abs(motion.num_frames - frames) > 1:
+        raise DatasetError(f"{name}: motion is {motion.num_frames / fps:.2f} s but its audio {audio_path} is "
+                           f"{frames / fps:.2f} s; motion and speech of a pair must have the same length")
+    motion = motion.with_length(frames)
+    return Clip(name, motion, features, str(audio_path), group, 0, mirrored)
+
+
+def _find_audio(folder: Path, stem: str):
+    for suffix in AUDIO_SUFFIXES:
+        candidate = folder / f"{stem}{suffix}"
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _shared_clips(root: Path, fps, config, cache):
+    clips = []
+    upper = root / "zeggs_upper9"
+    if upper.is_dir():
+        arrays = sorted(upper.glob("*.npy"))
+        if not arrays:
+            raise DatasetError(f"{upper} has no .npy files")
+        for path in arrays:
+            audio = _find_audio(upper, path.stem)
+            if audio is None:
+                raise DatasetError(f"{path}: no audio file {path.stem}.wav beside it; every take needs its speech")
+            clips.append(_pair(path.stem, load_upper9(path), audio, fps, config, group_name(path.stem),
+                               mirrored="_mirror" in path.stem, cache=cache))
+    zeggs = root / "zeggs"
+    if zeggs.is_dir():
+        for path in sorted(zeggs.glob("*.bvh")):
+            audio = _find_audio(zeggs, path.stem)
+            if audio is None:
+                raise DatasetError(f"{path}: no audio file {path.stem}.wav beside it; every take needs its speech")
+            motion = zeggs_bvh_to_upper9(read_zeggs_bvh(path))
+            clip = _pair(path.stem, motion, audio, fps, config, group_name(path.stem), cache=cache)
+            clips.append(clip)
+            # mirror augmentation (the dataset ships no mirror of this take): reflect and swap
+            # sides, keep the model skeleton's bone lengths (models see rotations + root only)
+            clips.append(Clip(path.stem + "_mirror_aug", clip.motion.mirrored(keep_skeleton=True),
+                              clip.features, clip.audio_path, clip.group, 0, True))
+    return clips
+
+
+def _strip_namespace(name: str) -> str:
+    return name.rsplit(":", 1)[-1]
+
+
+def _user_clips(root: Path, fps, config, cache):
+    bvhs = sorted(p for p in root.rglob("*.bvh") if p.is_file())
+    if not bvhs:
+        raise DatasetError(f"{root}: no BVH files found. A dataset folder holds BVH + WAV pairs with the same "
+                           "name (ZEGGS, Trinity/GENEA-2020 Motion/ + Audio/, BEAT), or zeggs_upper9/ .npy + WAV.")
+    audio_by_stem = {}
+    for path in sorted(root.rglob("*")):
+        if path.suffix.lower() in AUDIO_SUFFIXES and path.is_file():
+            if path.stem in audio_by_stem:
+                raise DatasetError(f"two audio files are named {path.stem}: {audio_by_stem[path.stem]} and {path}; "
+                                   "the pairing by name is ambiguous")
+            audio_by_stem[path.stem] = path
+    missing = [str(p) for p in bvhs if p.stem not in audio_by_stem]
+    if missing:
+        raise DatasetError(f"{len(missing)} BVH file(s) have no audio file of the same name, e.g. {missing[0]}. "
+                           "Add the speech (WAV/FLAC/OGG/MP3) or move the BVH out of the dataset folder.")
+    clips = []
+    from .bvh import read_bvh
+
+    for path in bvhs:
+        try:
+            names = [_strip_namespace(n) for n in read_bvh_names(path)]
+            if "RightShoulder" in names and "RightArmEnd" in names:
+                motion = read_zeggs_bvh(path)  # ZEGGS layout: corrects re-expressed arm frames if present
+            else:
+                motion = read_bvh(path)
+            motion.skeleton.names = [_strip_namespace(n) for n in motion.skeleton.names]
+            absent = [n for n in UPPER9_NAMES if n not in motion.skeleton.names]
+            if absent:
+                raise DatasetError(f"{path}: the skeleton lacks the joints {', '.join(absent)} that the model "
+                                   "needs (ZEGGS names: " + ", ".join(UPPER9_NAMES) + ")")
+            motion = motion.subset(UPPER9_NAMES)
+        except GestureError as error:
+            if isinstance(error, DatasetError):
+                raise
+            raise DatasetError(f"bad motion file in the dataset: {error}") from error
+        clips.append(_pair(path.stem, motion, audio_by_stem[path.stem], fps, config, group_name(path.stem),
+                           mirrored="_mirror" in path.stem, cache=cache))
+    return clips
+
+
+def read_bvh_names(path) -> list:
+    """Joint names from a BVH header without reading the motion."""
+    names = []
+    with open(path, encoding="utf-8", errors="replace") as handle:
+        for line in handle:
+            words = line.split()
+            if words and words[0] in ("ROOT", "JOINT") and len(words) > 1:
+                names.append(" ".join(words[1:]))
+            if words and words[0] == "MOTION":
+                break
+    return names
+
+
+def _split_tail(clips, fraction):
+    """Cut every group at the same time: members of a group share one timeline."""
+    train, val = [], []
+    longest = {}
+    for c in clips:
+        longest[c.group] = max(longest.get(c.group, 0), c.num_frames)
+    for c in clips:
+        cut = int(round(longest[c.group] * (1.0 - fraction)))
+        k = c.features.shape[0] // c.num_frames if c.num_frames else 1
+        if cut > 0:
+            train.append(_segment(c, 0, min(cut, c.num_frames), k, "train"))
+        if cut < c.num_frames:
+            val.append(_segment(c, cut, c.num_frames, k, "val"))
+    return train, val
+
+
+def _segment(clip: Clip, start, stop, k, part):
+    if start == 0 and stop == clip.num_frames:
+        return clip
+    return Clip(f"{clip.name}[{part}]", clip.motion.slice(start, stop), clip.features[start * k:stop * k],
+                clip.audio_path, clip.group, clip.start_frame + start, clip.mirrored)
+
+
+def load_dataset(root, fps: float = 20.0, features: FeatureConfig | None = None, split: str = "tail",
+                 val_fraction: float = 0.2, val_groups=DEFAULT_VAL_GROUPS, cache=None) -> Dataset:
+    """Load all paired data below `root` on the 9-joint model skeleton, resampled to `fps`."""
+    features = features or FeatureConfig()
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"dataset folder not found: {root}")
+    if (root / "zeggs_upper9").is_dir() or (root / "zeggs").is_dir():
+        clips = _shared_clips(root, fps, features, cache)
+        skeleton = zeggs_upper9_skeleton()
+    else:
+        clips = _user_clips(root, fps, features, cache)
+        # one skeleton per dataset: the mean local offsets of its first clip
+        skeleton = clips[0].motion.skeleton
+        clips = [Clip(c.name, Motion(skeleton, c.motion.rotations, c.motion.root_positions, c.motion.fps,
+                                     c.motion.translations), c.features, c.audio_path, c.group,
+                      c.start_frame, c.mirrored) for c in clips]
+    if not clips:
+        raise DatasetError(f"{root}: no paired speech and motion found")
+    for c in clips:
+        if c.motion.skeleton.names != skeleton.names:
+            raise DatasetError(f"{c.name}: not on the model skeleton")
+    if split == "tail":
+        if not 0.0 < val_fraction < 1.0:
+            raise DatasetError("val_fraction must be between 0 and 1")
+        train, val = _split_tail(clips, val_fraction)
+        description = f"tail {val_fraction:g}"
+    elif split == "take":
+        val_groups = set(val_groups)
+        train = [c for c in clips if c.group not in val_groups]
+        val = [c for c in clips if c.group in val_groups]
+        if not train or not val:
+            raise DatasetError(f"split 'take' with validation groups {sorted(val_groups)} leaves an empty side; "
+                               f"groups here: {sorted({c.group for c in clips})}")
+        description = "take " + ",".join(sorted(val_groups))
+    else:
+        raise DatasetError(f"unknown split {split!r}: use 'tail' or 'take'")
+    return Dataset(train, val, skeleton, float(fps), features, description)
+
+
+def windows(clips, length: int, stride: int, encoding: PoseEncoding) -> dict:
+    """Training windows: pose (N, L, C) normalised, speech (N, L * k, D), and where each came from
+    (clip index, start frame). Clips shorter than `length` give no window."""
+    if length < 1 or stride < 1:
+        raise DatasetError("window length and stride must be positive")
+    poses, speech, origin = [], [], []
+    for index, clip in enumerate(clips):
+        encoded = encoding.encode(clip.motion)
+        frames = encoded.shape[0]
+        k = clip.features.shape[0] // frames
+        if clip.features.shape[0] != frames * k:
+            raise DatasetError(f"{clip.name}: {clip.features.shape[0]} feature rows for {frames} motion frames")
+        for start in range(0, frames - length + 1, stride):
+            poses.append(encoded[start:start + length])
+            speech.append(clip.features[start * k:(start + length) * k])
+            origin.append((index, start))
+    if not poses:
+        longest = max((c.num_frames for c in clips), default=0)
+        raise DatasetError(f"no training window of {length} frames fits: the longest clip has {longest} frames")
+    return {"pose": np.stack(poses).astype(np.float32), "speech": np.stack(speech).astype(np.float32),
+            "clip": np.array([o[0] for o in origin]), "start": np.array([o[1] for o in origin])}

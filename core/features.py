@@ -1,0 +1,277 @@
+"""Speech features aligned exactly to motion frames.
+
+Motion frame t covers audio time [t/fps, (t+1)/fps); with k = config.subframes, feature row
+t*k + s covers [(t + s/k)/fps, (t + (s+1)/k)/fps) and its analysis window is centred on the middle
+of that interval. The number of rows is always n_frames(len(audio), fps) * k, for any length.
+
+Default ("logmel", shipped): log-mel spectrum + log energy + spectral flux (onset strength),
+numpy/scipy only. Optional ("wavlm", seed 1): a Hugging Face WavLMModel from a local folder.
+"""
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from .audio import SAMPLE_RATE, load_audio, n_frames
+from .errors import AudioError
+
+FEATURE_VERSION = 1  # bump when the computation changes: invalidates caches
+_BLOCK_ROWS = 4096   # analysis windows per block (bounded memory for long input)
+
+
+class FeatureError(AudioError):
+    """Feature extraction cannot run (e.g. the WavLM folder is missing)."""
+
+
+@dataclass
+class FeatureConfig:
+    kind: str = "logmel"            # "logmel" | "wavlm"
+    subframes: int = 2              # feature rows per motion frame (k)
+    n_mels: int = 64
+    win_length: int = 800           # samples (50 ms): a little longer than a sub-frame at 20 fps, k=2
+    n_fft: int = 1024
+    fmin: float = 60.0
+    fmax: float = 7600.0
+    energy: bool = True
+    flux: bool = True
+    loudness_normalise: bool = True  # gain so that speech RMS is -20 dBFS: recordings differ by >12 dB
+    wavlm_path: str | None = None   # local folder with config.json + weights (save_pretrained layout)
+    wavlm_layer: int | str = -1     # hidden-state index, or "mean" of all layers
+    wavlm_chunk_seconds: float = 20.0
+
+    def __post_init__(self):
+        if self.kind not in ("logmel", "wavlm"):
+            raise FeatureError(f"unknown feature kind {self.kind!r}: use 'logmel' or 'wavlm'")
+        if int(self.subframes) < 1:
+            raise FeatureError("subframes must be at least 1")
+        self.subframes = int(self.subframes)
+
+    @property
+    def dim(self) -> int:
+        if self.kind == "wavlm":
+            return _wavlm_model(self.wavlm_path).config.hidden_size
+        return self.n_mels + int(self.energy) + int(self.flux)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "FeatureConfig":
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+
+def frame_centres(num_rows: int, fps: float, subframes: int) -> np.ndarray:
+    """Centre time (seconds) of every feature row."""
+    return (np.arange(num_rows) + 0.5) / (fps * subframes)
+
+
+def _mel_filterbank(config: FeatureConfig) -> np.ndarray:
+    """(n_fft//2+1, n_mels) triangular filters on the HTK mel scale."""
+    def hz_to_mel(f):
+        return 2595.0 * np.log10(1.0 + f / 700.0)
+
+    def mel_to_hz(m):
+        return 700.0 * (10.0 ** (m / 2595.0) - 1.0)
+
+    fmax = min(config.fmax, SAMPLE_RATE / 2)
+    edges = mel_to_hz(np.linspace(hz_to_mel(config.fmin), hz_to_mel(fmax), config.n_mels + 2))
+    bins = np.fft.rfftfreq(config.n_fft, 1.0 / SAMPLE_RATE)
+    lower, centre, upper = edges[:-2, None], edges[1:-1, None], edges[2:, None]
+    rising = (bins[None] - lower) / (centre - lower)
+    falling = (upper - bins[None]) / (upper - centre)
+    bank = np.maximum(0.0, np.minimum(rising, falling))
+    bank *= (2.0 / (upper - lower))  # equal area (Slaney normalisation): bands comparable in level
+    return bank.T.astype(np.float32)
+
+
+def _loudness_gain(audio: np.ndarray) -> float:
+    """Gain bringing the RMS of the non-silent 50 ms frames to -20 dBFS (1.0 for silence)."""
+    frame = 800
+    usable = len(audio) // frame * frame
+    if usable == 0:
+        return 1.0
+    rms = np.sqrt(np.mean(audio[:usable].reshape(-1, frame).astype(np.float64) ** 2, axis=1))
+    active = rms[rms > 10 ** (-50 / 20)]
+    if active.size == 0:
+        return 1.0
+    level = np.sqrt(np.mean(active ** 2))
+    return float(np.clip(0.1 / level, 10 ** (-40 / 20), 10 ** (40 / 20)))
+
+
+def _logmel_features(audio: np.ndarray, fps: float, config: FeatureConfig) -> np.ndarray:
+    rows = n_frames(len(audio), fps) * config.subframes
+    dim = config.dim
+    if rows == 0:
+        return np.zeros((0, dim), dtype=np.float32)
+    gain = _loudness_gain(audio) if config.loudness_normalise else 1.0
+    win = config.win_length
+    padded = np.concatenate([np.zeros(win, np.float32), audio.astype(np.float32) * gain, np.zeros(win, np.float32)])
+    starts = np.round(frame_centres(rows, fps, config.subframes) * SAMPLE_RATE - win / 2).astype(np.int64) + win
+    window = np.hanning(win + 2)[1:-1].astype(np.float32)
+    bank = _mel_filterbank(config)
+    out = np.zeros((rows, dim), dtype=np.float32)
+    offsets = np.arange(win)
+    for begin in range(0, rows, _BLOCK_ROWS):
+        block_starts = starts[begin:begin + _BLOCK_ROWS]
+        frames = padded[block_starts[:, None] + offsets[None]]
+        spectrum = np.abs(np.fft.rfft(frames * window, n=config.n_fft, axis=1)) ** 2
+        mel = np.log(spectrum.astype(np.float32) @ bank + 1e-6)
+        out[begin:begin + len(block_starts), :config.n_mels] = mel
+        column = config.n_mels
+        if config.energy:
+            out[begin:begin + len(block_starts), column] = np.log(np.mean(frames ** 2, axis=1) + 1e-8)
+    if config.flux:
+        mel = out[:, :config.n_mels]
+        flux = np.zeros(rows, dtype=np.float32)
+        flux[1:] = np.maximum(mel[1:] - mel[:-1], 0.0).mean(axis=1)
+        out[:, dim - 1] = flux
+    return out
+
+
+_WAVLM_CACHE = {}
+
+
+def _wavlm_model(path):
+    if not path:
+        raise FeatureError("WavLM features need a local model folder (wavlm_path); weights cannot be "
+                           "downloaded here. Download e.g. microsoft/wavlm-base-plus elsewhere and point "
+                           "to the folder with its config.json.")
+    path = Path(path).expanduser()
+    if not (path / "config.json").is_file():
+        raise FeatureError(f"WavLM model folder {path} not found or has no config.json. Give the folder "
+                           "written by save_pretrained() (config.json + model weights).")
+    key = str(path.resolve())
+    if key not in _WAVLM_CACHE:
+        try:
+            from transformers import WavLMModel
+        except ImportError as error:
+            raise FeatureError("WavLM features need the optional package 'transformers' "
+                               "(pip install transformers); the default log-mel features do not.") from error
+        try:
+            model = WavLMModel.from_pretrained(str(path))
+        except Exception as error:  # transformers raises OSError/ValueError/... for bad folders
+            raise FeatureError(f"cannot load WavLM from {path}: {error}") from error
+        model.eval()
+        _WAVLM_CACHE[key] = model
+    return _WAVLM_CACHE[key]
+
+
+def _wavlm_features(audio: np.ndarray, fps: float, config: FeatureConfig) -> np.ndarray:
+    import torch
+
+    model = _wavlm_model(config.wavlm_path)
+    rows = n_frames(len(audio), fps) * config.subframes
+    dim = model.config.hidden_size
+    out = np.zeros((rows, dim), dtype=np.float32)
+    if rows == 0:
+        return out
+    # WavLM's conv front end: receptive field 400 samples, stride 320 -> frame i centred at 320 i + 200
+    stride, field = 320, 400
+    targets = frame_centres(rows, fps, config.subframes) * SAMPLE_RATE  # in samples
+    chunk = int(config.wavlm_chunk_seconds * SAMPLE_RATE)
+    context = SAMPLE_RATE  # 1 s each side so chunk borders do not change the features much
+    signal = audio.astype(np.float32)
+    # per-utterance normalisation, as Wav2Vec2FeatureExtractor(do_normalize=True) does
+    signal = (signal - signal.mean()) / np.sqrt(signal.var() + 1e-7)
+    with torch.no_grad():
+        for begin in range(0, len(signal), chunk):
+            end = min(len(signal), begin + chunk)
+            selected = np.nonzero((targets >= begin) & (targets < end))[0]
+            if begin + chunk >= len(signal):
+                selected = np.nonzero(targets >= begin)[0]
+            if selected.size == 0:
+                continue
+            left = max(0, begin - context)
+            piece = signal[left:min(len(signal), end + context)]
+            if len(piece) < field:
+                piece = np.pad(piece, (0, field - len(piece)))
+            result = model(torch.from_numpy(piece)[None], output_hidden_states=True)
+            states = result.hidden_states
+            if config.wavlm_layer == "mean":
+                hidden = torch.stack(states).mean(0)[0]
+            else:
+                hidden = states[int(config.wavlm_layer)][0]
+            hidden = hidden.numpy()
+            centres = left + np.arange(hidden.shape[0]) * stride + field / 2
+            for d in range(dim):
+                out[selected, d] = np.interp(targets[selected], centres, hidden[:, d])
+    return out
+
+
+def compute_features(audio16k: np.ndarray, fps: float, config: FeatureConfig | None = None) -> np.ndarray:
+    """(n_frames(len(audio16k), fps) * config.subframes, config.dim) float32."""
+    config = config or FeatureConfig()
+    audio16k = np.asarray(audio16k, dtype=np.float32)
+    if audio16k.ndim != 1:
+        raise AudioError(f"audio must be mono 1-D at 16 kHz, got shape {audio16k.shape}; use load_audio()")
+    if not np.isfinite(audio16k).all():
+        raise AudioError("audio contains NaN or infinite samples")
+    if config.kind == "wavlm":
+        return _wavlm_features(audio16k, fps, config)
+    return _logmel_features(audio16k, fps, config)
+
+
+# --- cache ---------------------------------------------------------------------------------------
+
+def cache_dir(override=None) -> Path:
+    """Feature cache folder: the argument, $GESTURE_ADDON_CACHE, or ~/.cache/gesture_addon."""
+    base = override or os.environ.get("GESTURE_ADDON_CACHE") or Path.home() / ".cache" / "gesture_addon"
+    return Path(base) / "features"
+
+
+def file_digest(path) -> bytes:
+    """sha256 of a file, read in blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.digest()
+
+
+def feature_cache_key(content_digest: bytes, fps: float, config: FeatureConfig) -> str:
+    settings = config.to_dict()
+    if config.kind == "wavlm" and config.wavlm_path:
+        # the model folder's weights are part of the key (by size and mtime: hashing GBs is slow)
+        folder = Path(config.wavlm_path).expanduser()
+        settings["wavlm_files"] = sorted((p.name, p.stat().st_size, int(p.stat().st_mtime))
+                                         for p in folder.glob("*") if p.is_file())
+    description = json.dumps({"v": FEATURE_VERSION, "fps": float(fps), "config": settings}, sort_keys=True)
+    digest = hashlib.sha256()
+    digest.update(content_digest)
+    digest.update(description.encode())
+    return digest.hexdigest()
+
+
+def features_for_file(path, fps: float, config: FeatureConfig | None = None, cache=None,
+                      use_cache: bool = True) -> np.ndarray:
+    """compute_features(load_audio(path)) with an on-disk cache keyed by file content + settings."""
+    config = config or FeatureConfig()
+    path = Path(path)
+    if not path.is_file():
+        raise AudioError(f"audio file not found: {path}. Choose an existing WAV/FLAC/OGG/MP3 file.")
+    target = None
+    if use_cache:
+        try:
+            content_digest = file_digest(path)
+        except OSError as error:
+            raise AudioError(f"cannot read audio file {path}: {error.strerror or error}") from error
+        target = cache_dir(cache) / (feature_cache_key(content_digest, fps, config) + ".npy")
+        if target.is_file():
+            try:
+                return np.load(target, allow_pickle=False)
+            except (OSError, ValueError):
+                pass  # damaged cache entry: recompute and overwrite
+    features = compute_features(load_audio(path), fps, config)
+    if target is not None:
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            tmp = target.with_suffix(f".{os.getpid()}.tmp.npy")
+            np.save(tmp, features)
+            tmp.replace(target)
+        except OSError:
+            pass  # a read-only cache must not stop feature extraction
+    return features

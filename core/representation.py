@@ -1,0 +1,147 @@
+"""Pose vectors for the models: Motion on the model skeleton <-> (T, C) float32.
+
+Full channel layout per frame (C_full = 3 + 3 J):
+  0, 1   root x and z velocity in metres per second, in the heading frame (yaw of joint 0 about +y),
+         v[t] = R_heading(t)^-1 (p[t] - p[t-1]) * fps, v[0] = 0; decoding integrates from x = z = 0;
+  2      root height (y, metres);
+  3 ...  J * 3 local exp-maps (radians), joint 0's being its global rotation (heading included).
+Velocities make the representation invariant to where the speaker stands; the heading stays in
+the root rotation so decoding needs nothing else.
+
+Normalisation: (x - mean) / std per channel; channels whose std is below `constant_std` are
+dropped (they decode to their mean), so models see `dim` channels.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import rotations as rot
+from .errors import GestureError
+from .motion import Motion
+from .skeleton import Skeleton
+
+ROOT_CHANNELS = 3
+
+
+def _heading_quat(angle):
+    half = 0.5 * np.asarray(angle)
+    zeros = np.zeros_like(half)
+    return np.stack([zeros, np.sin(half), zeros, np.cos(half)], axis=-1)
+
+
+@dataclass
+class PoseEncoding:
+    skeleton: Skeleton
+    fps: float = 20.0
+    mean: np.ndarray = None       # (C_full,)
+    std: np.ndarray = None        # (C_full,)
+    mask: np.ndarray = None       # (C_full,) bool, True = channel kept
+    constant_std: float = 1e-4
+
+    @property
+    def full_dim(self) -> int:
+        return ROOT_CHANNELS + 3 * self.skeleton.num_joints
+
+    @property
+    def dim(self) -> int:
+        self._require_stats()
+        return int(self.mask.sum())
+
+    def channel_names(self) -> list:
+        names = ["root_vx", "root_vz", "root_y"]
+        for joint in self.skeleton.names:
+            names += [f"{joint}_rx", f"{joint}_ry", f"{joint}_rz"]
+        return names
+
+    def _require_stats(self):
+        if self.mean is None or self.std is None or self.mask is None:
+            raise GestureError("PoseEncoding has no statistics: call fit() on training motions first")
+
+    def _check(self, motion: Motion):
+        if motion.skeleton.names != self.skeleton.names:
+            raise GestureError(f"motion skeleton ({motion.skeleton.num_joints} joints) is not the model "
+                               f"skeleton ({', '.join(self.skeleton.names)})")
+        if abs(motion.fps - self.fps) > 1e-6:
+            raise GestureError(f"motion is at {motion.fps:g} fps; resample it to {self.fps:g} fps first")
+
+    # --- raw (unnormalised) ---------------------------------------------------------------
+
+    def to_raw(self, motion: Motion) -> np.ndarray:
+        """(T, C_full) float64 without normalisation."""
+        self._check(motion)
+        frames = motion.num_frames
+        root_rotation = rot.expmap_to_quat(motion.rotations[:, 0])
+        heading = rot.heading_angle(root_rotation)
+        step = np.zeros((frames, 3))
+        step[1:] = motion.root_positions[1:] - motion.root_positions[:-1]
+        local_step = rot.quat_apply(rot.quat_inv(_heading_quat(heading)), step) * motion.fps
+        raw = np.zeros((frames, self.full_dim))
+        raw[:, 0] = local_step[:, 0]
+        raw[:, 1] = local_step[:, 2]
+        raw[:, 2] = motion.root_positions[:, 1]
+        raw[:, ROOT_CHANNELS:] = rot.expmap_continuity(motion.rotations, axis=0).reshape(frames, -1)
+        return raw
+
+    def from_raw(self, raw: np.ndarray, start_xz=(0.0, 0.0)) -> Motion:
+        raw = np.asarray(raw, dtype=np.float64)
+        frames = raw.shape[0]
+        rotations = raw[:, ROOT_CHANNELS:].reshape(frames, self.skeleton.num_joints, 3)
+        heading = rot.heading_angle(rot.expmap_to_quat(rotations[:, 0]))
+        local_step = np.zeros((frames, 3))
+        local_step[:, 0] = raw[:, 0]
+        local_step[:, 2] = raw[:, 1]
+        step = rot.quat_apply(_heading_quat(heading), local_step) / self.fps
+        step[0] = 0.0
+        root = np.cumsum(step, axis=0)
+        root[:, 0] += start_xz[0]
+        root[:, 2] += start_xz[1]
+        root[:, 1] = raw[:, 2]
+        return Motion(self.skeleton, rotations, root, self.fps)
+
+    # --- statistics -----------------------------------------------------------------------
+
+    def fit(self, motions) -> "PoseEncoding":
+        """Channel mean/std over all frames of `motions` (Motions or raw (T, C_full) arrays)."""
+        raws = [m if isinstance(m, np.ndarray) else self.to_raw(m) for m in motions]
+        if not raws:
+            raise GestureError("cannot fit pose statistics on no motions")
+        stacked = np.concatenate(raws, axis=0)
+        self.mean = stacked.mean(axis=0)
+        self.std = stacked.std(axis=0)
+        self.mask = self.std > self.constant_std
+        return self
+
+    def normalise(self, raw: np.ndarray) -> np.ndarray:
+        self._require_stats()
+        values = (raw - self.mean) / np.where(self.mask, self.std, 1.0)
+        return values[..., self.mask].astype(np.float32)
+
+    def denormalise(self, values: np.ndarray) -> np.ndarray:
+        self._require_stats()
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape[-1] != self.dim:
+            raise GestureError(f"pose vectors have {values.shape[-1]} channels, the encoding expects {self.dim}")
+        raw = np.broadcast_to(self.mean, values.shape[:-1] + (self.full_dim,)).copy()
+        raw[..., self.mask] = values * self.std[self.mask] + self.mean[self.mask]
+        return raw
+
+    def encode(self, motion: Motion) -> np.ndarray:
+        """Motion -> (T, dim) float32, normalised, near-constant channels removed."""
+        return self.normalise(self.to_raw(motion))
+
+    def decode(self, values: np.ndarray, start_xz=(0.0, 0.0)) -> Motion:
+        """(T, dim) normalised pose vectors -> Motion on the model skeleton (rest offsets)."""
+        return self.from_raw(self.denormalise(values), start_xz=start_xz)
+
+    # --- serialisation (inside checkpoint configs) -------------------------------------------
+
+    def to_dict(self) -> dict:
+        self._require_stats()
+        return {"skeleton": self.skeleton.to_dict(), "fps": float(self.fps), "mean": self.mean.tolist(),
+                "std": self.std.tolist(), "mask": self.mask.astype(bool).tolist(),
+                "constant_std": self.constant_std, "layout": "root_vxz_heading,root_y,expmap"}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "PoseEncoding":
+        return cls(Skeleton.from_dict(data["skeleton"]), float(data["fps"]), np.array(data["mean"]),
+                   np.array(data["std"]), np.array(data["mask"], dtype=bool), float(data["constant_std"]))

@@ -1,0 +1,263 @@
+"""Rotation conversions. numpy side uses scipy's Rotation (quaternions xyzw); torch side for training.
+
+Euler orders are BVH channel orders: order "ZYX" means the channels are (z, y, x) and the local
+rotation is R = Rz @ Ry @ Rx (scipy's intrinsic upper-case convention).
+Every numpy function accepts any leading batch shape.
+"""
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+
+
+def _flat(array, width):
+    array = np.asarray(array, dtype=np.float64)
+    return array.reshape(-1, *width), array.shape[: array.ndim - len(width)]
+
+
+def _check_order(order):
+    order = order.upper()
+    if order not in EULER_ORDERS:
+        raise ValueError(f"euler order {order!r} is not one of {EULER_ORDERS}")
+    return order
+
+
+# --- numpy: conversions ---------------------------------------------------------------------
+
+def euler_to_quat(angles, order="ZYX", degrees=True):
+    """angles (..., 3) in channel order -> (..., 4) xyzw."""
+    flat, batch = _flat(angles, (3,))
+    q = Rotation.from_euler(_check_order(order), flat, degrees=degrees).as_quat()
+    return q.reshape(*batch, 4)
+
+
+def quat_to_euler(q, order="ZYX", degrees=True):
+    """(..., 4) xyzw -> (..., 3) angles in channel order (gimbal lock resolved by scipy)."""
+    import warnings
+
+    flat, batch = _flat(q, (4,))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "Gimbal lock detected": the result is still a valid euler triple
+        angles = Rotation.from_quat(flat).as_euler(_check_order(order), degrees=degrees)
+    return angles.reshape(*batch, 3)
+
+
+def euler_to_matrix(angles, order="ZYX", degrees=True):
+    flat, batch = _flat(angles, (3,))
+    return Rotation.from_euler(_check_order(order), flat, degrees=degrees).as_matrix().reshape(*batch, 3, 3)
+
+
+def matrix_to_euler(m, order="ZYX", degrees=True):
+    return quat_to_euler(matrix_to_quat(m), order, degrees)
+
+
+def quat_to_matrix(q):
+    flat, batch = _flat(q, (4,))
+    return Rotation.from_quat(flat).as_matrix().reshape(*batch, 3, 3)
+
+
+def matrix_to_quat(m):
+    flat, batch = _flat(m, (3, 3))
+    return Rotation.from_matrix(flat).as_quat().reshape(*batch, 4)
+
+
+def expmap_to_quat(r):
+    flat, batch = _flat(r, (3,))
+    return Rotation.from_rotvec(flat).as_quat().reshape(*batch, 4)
+
+
+def quat_to_expmap(q):
+    """Shortest exp-map (angle in [0, pi]); use quat_to_expmap_continuous for time series."""
+    flat, batch = _flat(q, (4,))
+    return Rotation.from_quat(flat).as_rotvec().reshape(*batch, 3)
+
+
+def expmap_to_matrix(r):
+    flat, batch = _flat(r, (3,))
+    return Rotation.from_rotvec(flat).as_matrix().reshape(*batch, 3, 3)
+
+
+def matrix_to_expmap(m):
+    flat, batch = _flat(m, (3, 3))
+    return Rotation.from_matrix(flat).as_rotvec().reshape(*batch, 3)
+
+
+def euler_to_expmap(angles, order="ZYX", degrees=True):
+    return quat_to_expmap(euler_to_quat(angles, order, degrees))
+
+
+def expmap_to_euler(r, order="ZYX", degrees=True):
+    return quat_to_euler(expmap_to_quat(r), order, degrees)
+
+
+# --- numpy: algebra -------------------------------------------------------------------------
+
+def quat_normalize(q):
+    q = np.asarray(q, dtype=np.float64)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quat_mul(a, b):
+    """Hamilton product a * b (apply b first, then a), xyzw, broadcasting."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ], axis=-1)
+
+
+def quat_inv(q):
+    q = np.asarray(q, dtype=np.float64)
+    return q * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def quat_apply(q, v):
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4), broadcasting."""
+    q = np.asarray(q, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    xyz = q[..., :3]
+    w = q[..., 3:]
+    t = 2.0 * np.cross(xyz, v)
+    return v + w * t + np.cross(xyz, t)
+
+
+def quat_continuity(q, axis=0):
+    """Flip signs along `axis` so that consecutive quaternions have a non-negative dot product."""
+    q = np.array(q, dtype=np.float64, copy=True)
+    q = np.moveaxis(q, axis, 0)
+    if q.shape[0] > 1:
+        dots = np.sum(q[1:] * q[:-1], axis=-1)
+        # cumulative parity of flips: a flip at step t carries over to every later frame
+        flips = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
+        q[1:] *= flips[..., None]
+    return np.moveaxis(q, 0, axis)
+
+
+def quat_log_unsigned(q):
+    """exp-map of q keeping its sign: angle = 2 atan2(|v|, w) in [0, 2 pi]. Continuous when q is."""
+    q = np.asarray(q, dtype=np.float64)
+    v = q[..., :3]
+    w = q[..., 3]
+    s = np.linalg.norm(v, axis=-1)
+    angle = 2.0 * np.arctan2(s, w)
+    # angle / sin(angle / 2): finite limit 2 / w near 0 (Taylor), avoids 0/0
+    small = s < 1e-8
+    safe_s = np.where(small, 1.0, s)
+    scale = np.where(small, 2.0 / np.where(np.abs(w) < 1e-12, 1.0, w), angle / safe_s)
+    return v * scale[..., None]
+
+
+def quat_to_expmap_continuous(q, axis=0):
+    """Exp-maps without 2 pi jumps along `axis` (time)."""
+    return quat_log_unsigned(quat_continuity(quat_normalize(q), axis=axis))
+
+
+def expmap_continuity(r, axis=0):
+    """Re-express exp-maps along `axis` so they have no 2 pi jumps (same rotations)."""
+    return quat_to_expmap_continuous(expmap_to_quat(r), axis=axis)
+
+
+def quat_slerp(q0, q1, t):
+    """Spherical interpolation between unit quaternions (..., 4) with weights t (...), shortest arc."""
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)[..., None]
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin_theta = np.sin(theta)
+    near = sin_theta < 1e-6  # nearly equal: linear interpolation is exact enough and stable
+    safe = np.where(near, 1.0, sin_theta)
+    w0 = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    w1 = np.where(near, t, np.sin(t * theta) / safe)
+    return quat_normalize(w0 * q0 + w1 * q1)
+
+
+def heading_angle(q):
+    """Yaw about +y of the rotated +z axis (radians, 0 = facing +z), for (..., 4) xyzw."""
+    forward = quat_apply(q, np.array([0.0, 0.0, 1.0]))
+    return np.arctan2(forward[..., 0], forward[..., 2])
+
+
+def angle_between_quats(a, b):
+    """Rotation angle (radians) of a^-1 b."""
+    d = quat_mul(quat_inv(a), b)
+    return 2.0 * np.arctan2(np.linalg.norm(d[..., :3], axis=-1), np.abs(d[..., 3]))
+
+
+# --- torch (training) -----------------------------------------------------------------------
+
+def expmap_to_quat_torch(r):
+    """(..., 3) exp-map -> (..., 4) xyzw, differentiable and stable at 0."""
+    import torch
+
+    angle = torch.linalg.norm(r, dim=-1, keepdim=True)
+    half = 0.5 * angle
+    # sin(half)/angle with its Taylor series near 0 (gradient stays finite)
+    small = angle < 1e-4
+    safe = torch.where(small, torch.ones_like(angle), angle)
+    scale = torch.where(small, 0.5 - angle * angle / 48.0, torch.sin(half) / safe)
+    return torch.cat([r * scale, torch.cos(half)], dim=-1)
+
+
+def quat_to_matrix_torch(q):
+    import torch
+
+    q = q / torch.linalg.norm(q, dim=-1, keepdim=True)
+    x, y, z, w = q.unbind(-1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    ], dim=-1).reshape(*q.shape[:-1], 3, 3)
+
+
+def expmap_to_matrix_torch(r):
+    return quat_to_matrix_torch(expmap_to_quat_torch(r))
+
+
+def quat_mul_torch(a, b):
+    import torch
+
+    ax, ay, az, aw = a.unbind(-1)
+    bx, by, bz, bw = b.unbind(-1)
+    return torch.stack([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ], dim=-1)
+
+
+def quat_apply_torch(q, v):
+    import torch
+
+    xyz = q[..., :3]
+    w = q[..., 3:]
+    t = 2.0 * torch.cross(xyz, v, dim=-1)
+    return v + w * t + torch.cross(xyz, t, dim=-1)
+
+
+def quat_to_expmap_torch(q):
+    """(..., 4) xyzw -> exp-map, shortest arc (sign of q ignored)."""
+    import torch
+
+    q = torch.where(q[..., 3:] < 0, -q, q)
+    v = q[..., :3]
+    s = torch.linalg.norm(v, dim=-1, keepdim=True)
+    w = q[..., 3:]
+    angle = 2.0 * torch.atan2(s, w)
+    small = s < 1e-6
+    scale = torch.where(small, 2.0 / w.clamp_min(1e-6), angle / torch.where(small, torch.ones_like(s), s))
+    return v * scale
+
+
+def matrix_to_6d_torch(m):
+    """First two columns of a rotation matrix (Zhou et al. 2019), (..., 3, 3) -> (..., 6)."""
+    return m[..., :, :2].transpose(-1, -2).reshape(*m.shape[:-2], 6)
