@@ -20,6 +20,7 @@ from . import metrics as M
 from .common import DEFAULT_DATA, REPO, command_line, machine_description, positions_of, relative
 from .fgd import FGD_DIR, MAIN_WINDOW, load_extractors, raw_pose_fgd
 
+EVAL_STRIDE = 10  # frames between scored windows (0.5 s): denser than training's n/2 for stabler covariances
 SIGMAS = (0.1, 0.3)  # beat-alignment tolerance in seconds (0.3 s = BEAT/EMAGE; 0.1 s stricter)
 DEFAULT_REPORT = REPO / "EVALUATION.md"
 DEFAULT_PLOTS = REPO / "docs" / "evaluation"
@@ -41,6 +42,8 @@ def add_arguments(parser) -> None:
                         help="DDPM-500 is scored on the first SECONDS of each segment (default 20; 0 = skip)")
     parser.add_argument("--flow-temperatures", type=float, nargs="*", default=[0.6, 0.8, 1.0],
                         help="flow sampling temperatures (default 0.6 0.8 1.0)")
+    parser.add_argument("--include-mirrors", action="store_true",
+                        help="also score the mirrored validation clips (same speech as their originals)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
 
 
@@ -81,7 +84,7 @@ def _audio_for(clip, fps: float) -> np.ndarray:
     from ..audio import load_audio, n_frames
 
     audio = load_audio(clip.audio_path)
-    start = float(getattr(clip, "audio_start", 0.0) or 0.0)  # seconds into the file, if the clip is a part
+    start = int(getattr(clip, "start_frame", 0) or 0) / fps  # where the clip starts in its audio file
     audio = audio[int(round(start * 16000)):]
     frames = clip.motion.num_frames
     needed = int(round(frames / fps * 16000))
@@ -119,7 +122,7 @@ class Scorer:
     def __init__(self, extractors, train_positions, segments: list[Segment]):
         self.extractors = extractors
         self.train_positions = train_positions
-        self.ref_features = {w: e.features(train_positions) for w, e in extractors.items()}
+        self.ref_features = {w: e.features(train_positions, EVAL_STRIDE) for w, e in extractors.items()}
         self.ref_stats = {w: M.gaussian_stats(f) for w, f in self.ref_features.items()}
         self.facing = next(iter(extractors.values())).config.facing_joints
         self.set_segments(segments)
@@ -133,7 +136,7 @@ class Scorer:
         self.real_acc = _weighted([M.acceleration(p, fps) for p in real], real)
 
     def main_features(self, positions_list):
-        return self.extractors[self._main()].features(positions_list)
+        return self.extractors[self._main()].features(positions_list, EVAL_STRIDE)
 
     def _main(self):
         return MAIN_WINDOW if MAIN_WINDOW in self.extractors else sorted(self.extractors)[0]
@@ -143,7 +146,7 @@ class Scorer:
         onsets_list = onsets_list or [s.onsets for s in self.segments]
         out = {}
         for w, e in self.extractors.items():
-            feats = e.features(positions_list)
+            feats = e.features(positions_list, EVAL_STRIDE)
             if len(feats) < 2:
                 out[f"fgd{w}"] = float("nan")
                 continue
@@ -266,7 +269,8 @@ def run(args) -> int:
         raise GestureError(f"the dataset at {args.data} has no validation clips")
     extractors = load_extractors(args.fgd)
     train_positions = [positions_of(c.motion) for c in data.train]
-    segments = build_segments(data.val, args.seconds)
+    val_clips = [c for c in data.val if args.include_mirrors or not getattr(c, "mirrored", False)]
+    segments = build_segments(val_clips, args.seconds)
     fps = segments[0].fps
     _progress(f"{len(data.train)} training clips, {len(segments)} validation segments "
               f"({sum(s.duration for s in segments):.0f} s); FGD windows {sorted(extractors)}")
@@ -340,7 +344,7 @@ def run(args) -> int:
             r = scorer.score(label, samples, seconds_per_second=sps, group="flow", param=temperature)
             results.append(r)
             sweep["flow"].append(r)
-            if abs(temperature - 1.0) < 1e-9 or "flow" not in speed_curves:
+            if abs(temperature - getattr(flow, "default_temperature", 1.0)) < 1e-9 or "flow" not in speed_curves:
                 speed_curves["flow"] = samples[0][0]
     notes.append("MFCC against WavLM features: not evaluated: no WavLM-feature checkpoint exists in this "
                  "project (WavLM weights cannot be downloaded here), so every generator uses the MFCC-based "
@@ -572,8 +576,8 @@ def metric_definitions(windows) -> list[str]:
         "",
         f"- **FGD (AE)**: Fréchet distance between Gaussians fitted to the 32-d features of the frozen "
         f"autoencoder (eval mode) of the system's windows and of the training motion's windows; windows of "
-        f"{', '.join(map(str, windows))} frames at 20 fps (stride n/2) of the 9 joints' global positions with the "
-        "root x/z at the window start removed, z-normalised. Covariances with np.cov; scipy sqrtm; if not finite, "
+        f"{', '.join(map(str, windows))} frames at 20 fps (training stride n/2, scoring stride {EVAL_STRIDE} frames) "
+        "of the 9 joints' global positions with the root x/z and heading at the window start removed, z-normalised. Covariances with np.cov; scipy sqrtm; if not finite, "
         "1e-6·I is added to both covariances; a negligible imaginary part is dropped. Lower is better; only "
         "comparable within this report (its own extractor, skeleton and data).",
         "- **FGD (raw pos.)**: the same distance on single-frame 27-d joint-position vectors (root x/z removed), "
