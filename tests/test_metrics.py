@@ -236,3 +236,34 @@ def test_windows_ignore_heading_when_facing_joints_given():
     base = make_windows([p], 30, facing_joints=(1, 2))
     np.testing.assert_allclose(make_windows([turned], 30, facing_joints=(1, 2)), base, atol=1e-5)
     assert np.abs(make_windows([turned], 30) - make_windows([p], 30)).max() > 0.05
+
+
+# --- the report's scorer on constructed segments --------------------------------------------
+
+def test_scorer_on_constructed_segments():
+    import torch
+
+    from core.evaluation.fgd import FGDConfig, FGDExtractor, MotionAutoencoder
+    from core.evaluation.report import Scorer, Segment, shifted_onsets
+
+    torch.manual_seed(0)
+    extractor = FGDExtractor(MotionAutoencoder(6, 30), FGDConfig(window=30, channels=6, mean=[0.0] * 6,
+                                                                 std=[1.0] * 6))
+    onsets = [np.array([0.8, 1.6, 2.9, 3.5, 4.6, 6.0, 7.1, 8.4]), np.array([1.1, 2.0, 3.3, 5.2, 6.6, 8.0])]
+    segments = [Segment(f"s{k}", np.zeros(16000 * 9, np.float32), _motion_with_beats_at(o, 9.0)[:180], None, o, FPS)
+                for k, o in enumerate(onsets)]
+    train = [_motion_with_beats_at(o + 0.2, 9.0) for o in onsets]
+    scorer = Scorer({30: extractor}, train, segments)
+    real = scorer.score_one([s.positions for s in segments])
+    assert real["jerk"] == pytest.approx(1.0) and real["acc"] == pytest.approx(1.0)
+    assert real["hellinger"] == pytest.approx(0.0, abs=1e-7)
+    assert real["ba0.1"] > 0.95
+    mismatched = scorer.score_one([s.positions for s in segments], [shifted_onsets(s, 0.5) for s in segments])
+    assert mismatched["ba0.1"] < 0.5
+    assert mismatched["fgd30"] == pytest.approx(real["fgd30"])
+    still = [np.repeat(s.positions[:1], len(s.positions), axis=0) for s in segments]
+    frozen = scorer.score_one(still)
+    assert frozen["ba0.1"] == 0.0 and frozen["jerk"] == 0.0 and frozen["beats_per_s"] == 0.0
+    assert frozen["fgd30"] > real["fgd30"]
+    result = scorer.score("frozen twice", [still, still])
+    assert result.mm == pytest.approx(0.0) and result.metrics["jerk"] == (0.0, 0.0)

@@ -16,7 +16,7 @@ import warnings
 import numpy as np
 from scipy import linalg
 from scipy.ndimage import gaussian_filter1d
-from scipy.signal import argrelextrema, find_peaks
+from scipy.signal import find_peaks
 
 SAMPLE_RATE = 16000
 
@@ -138,16 +138,18 @@ ONSET_THRESHOLD = 0.5      # peak must exceed local mean + 0.5 * std of the flux
 
 
 def motion_beats(positions: np.ndarray, fps: float, smooth_s: float = MOTION_BEAT_SMOOTH_S) -> np.ndarray:
-    """Times (s) of motion beats: strict local minima of the Gaussian-smoothed mean joint
-    speed. Speed sample i lies between frames i and i+1, i.e. at time (i + 0.5) / fps.
-    A motion without strict minima (e.g. a frozen pose) has no beats."""
+    """Times (s) of motion beats: local minima of the Gaussian-smoothed mean joint speed
+    (Bailando's argrelextrema(np.less), except that a flat minimum of several equal samples
+    counts once, at its centre). Speed sample i lies between frames i and i+1, i.e. at time
+    (i + 0.5) / fps. A motion without minima (e.g. a frozen pose) has no beats."""
     speed = joint_speed(positions, fps).mean(axis=1)
     if speed.size < 3:
         return np.zeros(0)
     if smooth_s > 0:
         speed = gaussian_filter1d(speed, sigma=smooth_s * fps, mode="nearest")
-    minima = argrelextrema(speed, np.less)[0]
-    return (minima + 0.5) / fps
+    _, props = find_peaks(-speed, plateau_size=(None, None))
+    centres = (props["left_edges"] + props["right_edges"]) / 2.0
+    return (centres + 0.5) / fps
 
 
 def onset_strength(audio16k: np.ndarray, sr: int = SAMPLE_RATE, n_fft: int = ONSET_N_FFT,
