@@ -1,0 +1,138 @@
+"""The ONE module that knows Blender version differences. Branches on capability, not version.
+
+- Sound strips: `sequence_editor.strips_all` (4.4+) / `sequences_all` (4.2), `strips` / `sequences`.
+- Actions: legacy `action.fcurves` (4.2), slotted actions with layers/strips/channelbags (4.4+;
+  5.0 removed `Action.fcurves` / `groups` / `id_root`). On slotted versions the slot is created
+  and assigned explicitly (legacy `fcurves.new` on a slot-less action would land in an unassigned
+  slot that does not play).
+"""
+import bpy
+
+
+# --- sound strips ----------------------------------------------------------------------------
+
+def all_strips(scene):
+    editor = scene.sequence_editor
+    if editor is None:
+        return []
+    return list(editor.strips_all if hasattr(editor, "strips_all") else editor.sequences_all)
+
+
+def sound_strips(scene):
+    return [s for s in all_strips(scene) if s.type == "SOUND"]
+
+
+def top_strips(scene):
+    editor = scene.sequence_editor_create()
+    return editor.strips if hasattr(editor, "strips") else editor.sequences
+
+
+def can_create_sound_strips() -> bool:
+    return bool(getattr(bpy.app.build_options, "audaspace", False))
+
+
+def new_sound_strip(scene, name, filepath, channel, frame_start):
+    """Create a sound strip (raises RuntimeError on builds without Audaspace, e.g. the 4.2 wheel)."""
+    return top_strips(scene).new_sound(name, filepath, channel, frame_start)
+
+
+def sound_offset(strip) -> float:
+    """Seconds the sound is shifted inside its strip (4.5+; 0 where the property does not exist)."""
+    return float(getattr(strip, "sound_offset", 0.0) or 0.0)
+
+
+# --- actions and F-curves ----------------------------------------------------------------------
+
+def is_slotted() -> bool:
+    return "slots" in bpy.types.Action.bl_rna.properties
+
+
+class ChannelWriter:
+    """Creates F-curves on a new Action for one object, in groups, on every Action API shape."""
+
+    def __init__(self, action, obj):
+        self.action = action
+        self.obj = obj
+        self.slot = None
+        self.channelbag = None
+        if is_slotted():
+            self.slot = action.slots.new(id_type="OBJECT", name=obj.name)
+            layer = action.layers.new("Layer") if len(action.layers) == 0 else action.layers[0]
+            strip = layer.strips.new(type="KEYFRAME") if len(layer.strips) == 0 else layer.strips[0]
+            self.channelbag = strip.channelbag(self.slot, ensure=True)
+            # 5.0: fcurves.new(data_path, index, group_name); 4.4/4.5: set fc.group afterwards
+            self._group_param = "group_name" in (self.channelbag.fcurves.new.__doc__ or "")
+        self._groups = {}
+
+    def _group(self, name):
+        groups = self.channelbag.groups if self.channelbag is not None else self.action.groups
+        group = self._groups.get(name)
+        if group is None:
+            group = groups.get(name) if hasattr(groups, "get") else None
+            if group is None:
+                group = groups.new(name)
+            self._groups[name] = group
+        return group
+
+    def fcurve(self, data_path, index, group):
+        if self.channelbag is None:  # 4.2 legacy actions
+            return self.action.fcurves.new(data_path, index=index, action_group=group)
+        if self._group_param:
+            return self.channelbag.fcurves.new(data_path, index=index, group_name=group)
+        curve = self.channelbag.fcurves.new(data_path, index=index)
+        curve.group = self._group(group)
+        return curve
+
+
+def assign_action(obj, action, slot=None):
+    anim = obj.animation_data or obj.animation_data_create()
+    anim.action = action
+    if slot is not None and hasattr(anim, "action_slot"):
+        anim.action_slot = slot
+
+
+def action_fcurves(action, obj=None):
+    """All F-curves of an Action for `obj` (its assigned slot, or every slot when none)."""
+    if not is_slotted() or not hasattr(action, "layers"):
+        return list(action.fcurves)
+    slot = None
+    if obj is not None and obj.animation_data is not None and obj.animation_data.action == action:
+        slot = getattr(obj.animation_data, "action_slot", None)
+    curves = []
+    for layer in action.layers:
+        for strip in layer.strips:
+            if strip.type != "KEYFRAME":
+                continue
+            for bag in strip.channelbags:
+                if slot is None or bag.slot == slot:
+                    curves.extend(bag.fcurves)
+    if not curves and hasattr(action, "fcurves"):
+        try:
+            curves = list(action.fcurves)
+        except (AttributeError, RuntimeError):
+            pass
+    return curves
+
+
+def first_slot(action):
+    if not is_slotted() or len(action.slots) == 0:
+        return None
+    for slot in action.slots:
+        if getattr(slot, "target_id_type", "OBJECT") in ("OBJECT", "UNSPECIFIED"):
+            return slot
+    return action.slots[0]
+
+
+def nla_push(obj, action, track_name, frame_start, slot=None, mute=False):
+    """Put `action` on a new NLA track of `obj` (kept and retrievable), return the track."""
+    anim = obj.animation_data or obj.animation_data_create()
+    track = anim.nla_tracks.new()
+    track.name = track_name
+    strip = track.strips.new(action.name, int(round(frame_start)), action)
+    if slot is not None and hasattr(strip, "action_slot"):
+        try:
+            strip.action_slot = slot
+        except (AttributeError, TypeError, RuntimeError):
+            pass
+    track.mute = mute
+    return track

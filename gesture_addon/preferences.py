@@ -1,0 +1,42 @@
+"""Add-on preferences: the torch runtime (in process, or a worker process on another interpreter)."""
+import bpy
+from bpy.props import StringProperty
+
+from .. import __package__ as base_package
+from . import runner
+
+
+class GestureAddonPreferences(bpy.types.AddonPreferences):
+    bl_idname = base_package
+
+    python_path: StringProperty(
+        name="Worker Python", subtype="FILE_PATH",
+        description="A Python 3 interpreter with torch, numpy, scipy and soundfile, used when torch "
+                    "cannot be imported inside Blender")
+
+    def draw(self, _context):
+        layout = self.layout
+        status = runner.runtime_status(self.python_path)
+        box = layout.box()
+        box.label(text=status.summary, icon="CHECKMARK" if status.usable else "ERROR")
+        if status.hint:
+            for line in status.hint.split("\n"):
+                box.label(text=line)
+        layout.prop(self, "python_path")
+        layout.operator("anim.gesture_check_runtime", icon="FILE_REFRESH")
+
+
+def get(context=None):
+    """These preferences, or None when the add-on is imported without being enabled."""
+    context = context or bpy.context
+    addon = context.preferences.addons.get(base_package)
+    return addon.preferences if addon is not None else None
+
+
+def python_path(context=None) -> str:
+    prefs = get(context)
+    return prefs.python_path if prefs is not None else ""
+
+
+classes = (GestureAddonPreferences,)
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -1,0 +1,141 @@
+"""Armatures <-> core arrays: rest export (once), the saved bone mapping, Actions read back."""
+import numpy as np
+
+from . import compat
+from ..core import retarget as rt
+from ..core.bone_mapping import auto_map
+from ..core.errors import GestureError
+from ..core.motion import Motion
+
+_DEFAULT_CHANNELS = {"rotation_quaternion": (1.0, 0.0, 0.0, 0.0), "rotation_axis_angle": (0.0, 0.0, 1.0, 0.0),
+                     "rotation_euler": (0.0, 0.0, 0.0), "location": (0.0, 0.0, 0.0)}
+
+
+def export_rest(obj) -> rt.ArmatureRest:
+    """Bone names (parents first), parent indices, matrix_local and the object's matrix_world."""
+    if obj is None or obj.type != "ARMATURE":
+        raise GestureError("no armature: select the rig to animate (or set the armature in the Gesture panel).")
+    bones = list(obj.data.bones)
+    if not bones:
+        raise GestureError(f"armature {obj.name!r} has no bones.")
+    index = {b.name: k for k, b in enumerate(bones)}
+    parents = [index[b.parent.name] if b.parent else -1 for b in bones]
+    order = rt.parents_first_order(parents)
+    new_index = {old: new for new, old in enumerate(order)}
+    names = [bones[k].name for k in order]
+    new_parents = [new_index[parents[k]] if parents[k] >= 0 else -1 for k in order]
+    matrices = np.array([np.array(bones[k].matrix_local, dtype=np.float64) for k in order])
+    return rt.ArmatureRest(names, new_parents, matrices, np.array(obj.matrix_world, dtype=np.float64))
+
+
+def rotation_modes(obj, names) -> list:
+    return [obj.pose.bones[n].rotation_mode for n in names]
+
+
+def detect_mapping(model_skeleton, obj) -> dict:
+    rest = export_rest(obj)
+    return auto_map(model_skeleton.names, model_skeleton.parents, rest.names, rest.parents)
+
+
+def stored_mapping(obj) -> dict:
+    """{model joint: bone} saved on the armature object (empty bone = not driven)."""
+    settings = getattr(obj, "gesture_rig", None)
+    if settings is None:
+        return {}
+    return {item.joint: item.bone for item in settings.mapping if item.bone}
+
+
+def store_mapping(obj, model_names, mapping: dict) -> None:
+    settings = obj.gesture_rig
+    settings.mapping.clear()
+    for joint in model_names:
+        item = settings.mapping.add()
+        item.joint = joint
+        item.bone = mapping.get(joint, "")
+
+
+def mapping_for(obj, model_skeleton) -> dict:
+    """The saved mapping if there is one, else the automatic one (not saved: no side effects)."""
+    mapping = stored_mapping(obj)
+    if not mapping:
+        mapping = detect_mapping(model_skeleton, obj)
+    bones = obj.data.bones
+    return {j: b for j, b in mapping.items() if b in bones}
+
+
+def _bone_of(data_path):
+    if not data_path.startswith('pose.bones["'):
+        return None, None
+    end = data_path.find('"]', 12)
+    if end < 0:
+        return None, None
+    return data_path[12:end], data_path[end + 3:]
+
+
+def find_action_rig(action, fallback=None):
+    """The armature an Action animates: its user, else the armature whose bones it names most."""
+    import bpy
+
+    for obj in bpy.data.objects:
+        if obj.type == "ARMATURE" and obj.animation_data and obj.animation_data.action == action:
+            return obj
+    curves = compat.action_fcurves(action)
+    bones = {_bone_of(c.data_path)[0] for c in curves} - {None}
+    best, score = fallback, 0
+    for obj in bpy.data.objects:
+        if obj.type != "ARMATURE":
+            continue
+        hits = sum(1 for b in bones if b in obj.data.bones)
+        if hits > score:
+            best, score = obj, hits
+    return best if (score > 0 or best is fallback) else None
+
+
+def action_motion(action, rig_obj, fps: float) -> Motion:
+    """Evaluate an Action's pose-bone channels on `rig_obj` at `fps` (scene frames rescaled) ->
+    Motion on the rig's armature_skeleton (basis rotations and locations)."""
+    rest = export_rest(rig_obj)
+    curves = compat.action_fcurves(action, rig_obj)
+    if not curves:
+        raise GestureError(f"Action {action.name!r} has no animation curves; choose an animated Action "
+                           "as the style reference.")
+    start, end = action.frame_range
+    import bpy
+
+    scene_rate = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+    count = max(2, int(np.floor((end - start) / scene_rate * fps)) + 1)
+    frames = start + np.arange(count) * (scene_rate / fps)
+    table = {}
+    for curve in curves:
+        bone, path = _bone_of(curve.data_path)
+        if bone is not None:
+            table[(bone, path, curve.array_index)] = curve
+    basis = np.zeros((count, len(rest.names), 3))
+    locations = {}
+    found = False
+    for k, name in enumerate(rest.names):
+        mode = rig_obj.pose.bones[name].rotation_mode
+        path = "rotation_quaternion" if mode == "QUATERNION" else (
+            "rotation_axis_angle" if mode == "AXIS_ANGLE" else "rotation_euler")
+        defaults = _DEFAULT_CHANNELS[path]
+        values = np.tile(np.array(defaults, dtype=np.float64), (count, 1))
+        hit = False
+        for i in range(len(defaults)):
+            curve = table.get((name, path, i))
+            if curve is not None:
+                values[:, i] = [curve.evaluate(float(f)) for f in frames]
+                hit = True
+        if hit:
+            basis[:, k] = rt.channels_to_expmap(values, mode)
+            found = True
+        loc_curves = [table.get((name, "location", i)) for i in range(3)]
+        if any(c is not None for c in loc_curves):
+            loc = np.zeros((count, 3))
+            for i, curve in enumerate(loc_curves):
+                if curve is not None:
+                    loc[:, i] = [curve.evaluate(float(f)) for f in frames]
+            locations[k] = loc
+    if not found:
+        raise GestureError(f"Action {action.name!r} does not animate the bones of {rig_obj.name!r}; choose "
+                           "an Action made for an armature in this file.")
+    return rt.armature_motion(rest, basis, fps, locations or None)

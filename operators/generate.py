@@ -1,0 +1,131 @@
+"""ANIM_OT_gesture_generate: speech of a sound strip -> a new Action on an armature."""
+import bpy
+from bpy.props import EnumProperty, IntProperty, StringProperty
+
+from ..core.errors import Cancelled, GestureError
+from ..gesture_addon import generate, preferences, runner
+from ..gesture_addon.properties import GENERATORS
+
+
+class ANIM_OT_gesture_generate(bpy.types.Operator):
+    """Generate co-speech gestures from a sound strip onto an armature (Esc cancels)"""
+    bl_idname = "anim.gesture_generate"
+    bl_label = "Generate Gestures"
+    bl_options = {"REGISTER", "UNDO"}
+
+    strip: StringProperty(name="Strip", description="Sound strip name (empty: panel setting)")
+    armature: StringProperty(name="Armature", description="Armature object name (empty: panel setting)")
+    generator: EnumProperty(name="Generator", items=GENERATORS, default="DIFFUSION",
+                            description="Generator (unset: panel setting)")
+    seed: IntProperty(name="Seed", default=0, min=0, description="Random seed (unset: panel setting)")
+    style_action: StringProperty(name="Style Action", description="Style reference Action (empty: panel setting)")
+    # extensions beyond the public contract
+    takes: IntProperty(name="Takes", default=0, min=0, max=8, description="Number of takes (0: panel setting)")
+    checkpoint: StringProperty(name="Checkpoint", default="", subtype="FILE_PATH",
+                               description="Checkpoint file (empty: panel setting)")
+
+    _job = None
+    _prepared = None
+    _timer = None
+
+    def _request(self, context):
+        props = self.properties
+        return generate.Request(
+            strip=self.strip, armature=self.armature,
+            generator=self.generator if props.is_property_set("generator") else "",
+            seed=self.seed if props.is_property_set("seed") else None,
+            style_action=self.style_action, takes=self.takes or None,
+            checkpoint=self.checkpoint if self.checkpoint else None)
+
+    def _finish(self, results):
+        actions = generate.finish(self._prepared, results)
+        job = self._prepared.job
+        self.report({"INFO"}, f"{len(actions)} take(s) on {self._prepared.obj.name!r}: frames "
+                              f"{job.frame_start}-{job.frame_start + job.frame_count - 1} ({actions[0].name})")
+        return {"FINISHED"}
+
+    def execute(self, context):
+        """Synchronous (scripts, `blender -b`): never waits on timers."""
+        try:
+            self._prepared = generate.prepare(context, self._request(context))
+            results = runner.run(self._prepared.job, preferences.python_path(context))
+            return self._finish(results)
+        except Cancelled:
+            self.report({"WARNING"}, "generation cancelled; nothing was changed")
+            return {"CANCELLED"}
+        except GestureError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+
+    def invoke(self, context, _event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        settings = context.scene.gesture
+        if settings.running:
+            self.report({"ERROR"}, "a generation is already running; wait for it or press Esc to cancel it.")
+            return {"CANCELLED"}
+        try:
+            self._prepared = generate.prepare(context, self._request(context))
+            python = preferences.python_path(context)
+            if not runner.torch_in_process():
+                runner.require_runtime(python)
+        except GestureError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        self._job = runner.BackgroundJob(self._prepared.job, python).start()
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.2, window=context.window)
+        wm.progress_begin(0, 100)
+        settings.running, settings.progress, settings.status = True, 0.0, "starting"
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def _end(self, context):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        settings = context.scene.gesture
+        settings.running, settings.status = False, ""
+        for area in context.screen.areas if context.screen else ():
+            area.tag_redraw()
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == "ESC" and event.value == "PRESS":
+            job.cancel()
+            context.scene.gesture.status = "cancelling..."
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        settings = context.scene.gesture
+        settings.progress, settings.status = job.progress, job.message
+        context.window_manager.progress_update(int(job.progress * 100))
+        for area in context.screen.areas if context.screen else ():
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+        if not job.done:
+            return {"RUNNING_MODAL"}
+        self._end(context)
+        if isinstance(job.error, Cancelled) or (job.error is None and job.cancel_requested):
+            self.report({"WARNING"}, "generation cancelled; nothing was changed")
+            return {"CANCELLED"}
+        if isinstance(job.error, GestureError):
+            self.report({"ERROR"}, str(job.error))
+            return {"CANCELLED"}
+        if job.error is not None:
+            self.report({"ERROR"}, f"generation failed: {job.error!r}")
+            return {"CANCELLED"}
+        try:
+            return self._finish(job.results)
+        except GestureError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+
+    def cancel(self, context):
+        if self._job is not None:
+            self._job.cancel()
+        self._end(context)
+
+
+classes = (ANIM_OT_gesture_generate,)

@@ -1,0 +1,168 @@
+"""Helpers for the add-on tests: enable the working tree as a real extension
+(bl_ext.<repo>.gesture_addon), build rigs, sound strips and audio files."""
+import importlib
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _shared_path():
+    """tests/conftest.py's shared_path (imported by file: two conftest modules share the name)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("gesture_tests_conftest", REPO / "tests" / "conftest.py")
+    module = sys.modules.get(spec.name)
+    if module is None:
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        sys.modules[spec.name] = module
+    return module.shared_path
+
+
+def shared_path(*parts):
+    return _shared_path()(*parts)
+REPO_MODULE = "gesture_dev"
+PACKAGE = f"bl_ext.{REPO_MODULE}.gesture_addon"
+_COPIED = ("__init__.py", "blender_manifest.toml", "core", "gesture_addon", "operators", "ui")
+
+
+def _ignore(_dir, names):
+    return [n for n in names if n == "__pycache__" or n.endswith(".pyc")]
+
+
+def enable_addon():
+    """Copy the add-on's files into a private extension repository and enable it. Returns the module."""
+    if PACKAGE in sys.modules and PACKAGE in bpy.context.preferences.addons:
+        return sys.modules[PACKAGE]
+    root = Path(tempfile.mkdtemp(prefix="gesture-ext-"))
+    target = root / "gesture_addon"
+    target.mkdir()
+    for name in _COPIED:
+        source = REPO / name
+        if source.is_dir():
+            shutil.copytree(source, target / name, ignore=_ignore)
+        else:
+            shutil.copy2(source, target / name)
+    if (REPO / "checkpoints").is_dir():
+        os.symlink(REPO / "checkpoints", target / "checkpoints")
+    repos = bpy.context.preferences.extensions.repos
+    if REPO_MODULE not in {r.module for r in repos}:
+        repo = repos.new(name="Gesture dev", module=REPO_MODULE, custom_directory=str(root))
+        repo.use_custom_directory = True
+    bpy.ops.preferences.addon_enable(module=PACKAGE)
+    return importlib.import_module(PACKAGE)
+
+
+def disable_addon():
+    bpy.ops.preferences.addon_disable(module=PACKAGE)
+
+
+def write_wav(path, seconds=3.0, rate=16000, events=(), seed=0):
+    """Speech-like noise bursts plus optional loud clicks at `events` (seconds)."""
+    import soundfile as sf
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * rate)) / rate
+    envelope = 0.5 + 0.5 * np.sin(2 * np.pi * 3.0 * t) ** 2
+    audio = 0.05 * rng.standard_normal(len(t)) * envelope
+    for event in events:
+        k = int(event * rate)
+        audio[k:k + rate // 50] = 0.9
+    sf.write(str(path), audio.astype(np.float32), rate)
+    return Path(path)
+
+
+def add_sound_strip(scene, path, frame_start=1, name="speech", channel=1):
+    from importlib import import_module
+
+    compat = import_module(f"{PACKAGE}.gesture_addon.compat")
+    return compat.new_sound_strip(scene, name, str(path), channel, frame_start)
+
+
+def needs_audaspace():
+    import pytest
+
+    if not bpy.app.build_options.audaspace:
+        pytest.skip("this Blender build has no Audaspace: sound strips cannot be created (4.2 wheel)")
+
+
+class EnergyGenerator:
+    """Test double of core.generator.Generator (tests only): deterministic motion on the model
+    skeleton whose RightForeArm bends with the speech energy of each model frame, so that audio
+    events can be located in the keys. Honours seed, takes, style and should_cancel."""
+    kind = "diffusion"
+    fps = 20.0
+
+    def __init__(self, core_package):
+        self.core = core_package
+        self.skeleton = importlib.import_module(f"{core_package}.zeggs").zeggs_upper9_skeleton()
+        self.calls = []
+
+    def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
+                 style_strength=1.0, progress=None, should_cancel=None):
+        audio_mod = importlib.import_module(f"{self.core}.audio")
+        motion_mod = importlib.import_module(f"{self.core}.motion")
+        errors = importlib.import_module(f"{self.core}.errors")
+        self.calls.append(dict(seed=seed, takes=takes, style=style, samples=len(audio16k)))
+        n = audio_mod.n_frames(len(audio16k), self.fps)
+        hop = 16000 / self.fps
+        energy = np.array([np.sqrt(np.mean(np.square(audio16k[int(t * hop):int((t + 1) * hop)]) + 1e-12))
+                           for t in range(n)])
+        joints = self.skeleton.num_joints
+        out = []
+        for take in range(takes):
+            if should_cancel is not None and should_cancel():
+                raise errors.Cancelled("cancelled")
+            rng = np.random.default_rng(seed * 100 + take)
+            t = np.arange(n) / self.fps
+            freq = rng.uniform(0.3, 1.2, (1, joints, 3))
+            phase = rng.uniform(0, 2 * np.pi, (1, joints, 3))
+            rotations = 0.2 * np.sin(2 * np.pi * freq * t[:, None, None] + phase)
+            rotations[:, 4, 2] += 1.5 * energy / (energy.max() + 1e-9)   # RightForeArm follows the voice
+            if style is not None:
+                rotations += 0.3 * style_strength * np.tanh(style.rotations.mean(axis=0, keepdims=True))
+            root = np.stack([0.05 * np.sin(t), 0.88 + 0.01 * np.sin(3 * t), 0.02 * np.cos(t)], axis=1)
+            out.append(motion_mod.Motion(self.skeleton, rotations, root, self.fps))
+            if progress is not None:
+                progress((take + 1) / takes, f"take {take + 1}")
+        return out
+
+
+def use_double(monkeypatch, module):
+    generator = EnergyGenerator(f"{module.__name__}.core")
+    compute = importlib.import_module(f"{module.__name__}.gesture_addon.compute")
+    monkeypatch.setattr(compute, "load_generator_hook", lambda kind, checkpoint: generator)
+    return generator
+
+
+def rigify_metarig():
+    if "rigify" not in bpy.context.preferences.addons:
+        bpy.ops.preferences.addon_enable(module="rigify")
+    bpy.ops.object.armature_human_metarig_add()
+    return bpy.context.active_object
+
+
+def import_bvh(path, **kwargs):
+    bpy.ops.import_anim.bvh(filepath=str(path), **kwargs)
+    return bpy.context.active_object
+
+
+def scene_state(scene):
+    """Everything Generate could change, for 'the scene exactly as before' checks."""
+    state = {"actions": sorted(a.name for a in bpy.data.actions),
+             "settings": {k: str(getattr(scene.gesture, k)) for k in scene.gesture.bl_rna.properties.keys()
+                          if k not in ("rna_type", "running", "progress", "status")},
+             "fps": (scene.render.fps, scene.render.fps_base), "frame": scene.frame_current}
+    for obj in scene.objects:
+        anim = obj.animation_data
+        state[obj.name] = (anim.action.name if anim and anim.action else None,
+                           [t.name for t in anim.nla_tracks] if anim else None,
+                           [b.rotation_mode for b in obj.pose.bones] if obj.pose else None)
+    return state
