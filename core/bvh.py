@@ -18,8 +18,9 @@ from .skeleton import Skeleton, fk_arrays
 # Frame Times at or above this are not capture rates (hand-keyed poses, trajectories with 1.0).
 MAX_FRAME_TIME = 0.25
 _UNIT_SCALES = (("m", 1.0), ("cm", 0.01), ("mm", 0.001))
-# a character's largest extent in metres for the unit guess; outside all -> normalised height
-_PLAUSIBLE_EXTENT_M = (0.3, 3.0)
+# span (hand to foot along the bones) of a human skeleton in metres for the unit guess;
+# outside it for m, cm and mm -> unknown units, normalised to a standing height of 1.7 m
+_PLAUSIBLE_SPAN_M = (0.8, 4.0)
 NOMINAL_HEIGHT_M = 1.7
 
 
@@ -32,7 +33,7 @@ class BVHInfo:
     units: str                     # "m", "cm", "mm", "given" or "normalised"
     rotation_orders: list          # per joint, e.g. "ZYX" (empty string: no rotation channels)
     position_channels: list        # per joint, e.g. "XYZ" ("" if none)
-    raw_extent: float = 0.0        # largest extent of frame 0 in file units
+    raw_span: float = 0.0          # skeleton span in file units (see skeleton_span)
     notes: list = field(default_factory=list)
 
 
@@ -186,6 +187,10 @@ def bvh_to_motion(parsed: BVHData, scale=None, fps=None):
                 "not a capture rate (key poses or a trajectory, not a recording). Give the real frame "
                 "rate (CLI: --fps) if you know it.")
         fps = 1.0 / frame_time
+        # Frame Times are printed with few digits (0.008333 for 120 fps): snap to a whole rate
+        # when the difference is within that print precision
+        if abs(fps - round(fps)) < 1e-4 * fps:
+            fps = float(round(fps))
     elif not fps > 0:
         raise MotionFileError(f"{path}: fps must be positive, got {fps}")
     frames = data.shape[0]
@@ -195,36 +200,45 @@ def bvh_to_motion(parsed: BVHData, scale=None, fps=None):
     rotations[..., 3] = 1.0
     translations = np.repeat(offsets[None], frames, axis=0)
     has_positions = False
+    by_order = {}
     for j, (pos_axes, pos_cols, rot_axes, rot_cols) in enumerate(layout):
         for axis, col in zip(pos_axes, pos_cols):
             translations[:, j, "XYZ".index(axis)] = data[:, col]
             has_positions = has_positions or j > 0
         if rot_axes:
-            rotations[:, j] = rot.euler_to_quat(data[:, rot_cols], rot_axes, degrees=True)
+            by_order.setdefault(rot_axes, []).append((j, rot_cols))
+    for order, entries in by_order.items():  # one conversion per rotation order (speed)
+        joint_ids = [j for j, _ in entries]
+        columns = np.array([cols for _, cols in entries])  # (J', 3)
+        rotations[:, joint_ids] = rot.euler_to_quat(data[:, columns], order, degrees=True)
     skeleton = Skeleton(parsed.names, parsed.parents, offsets,
                         end_sites={k: v.copy() for k, v in parsed.end_sites.items()})
     root = translations[:, 0].copy()
 
-    # size of frame 0 in file units (all-zero rotations need not be a standing pose: Bandai)
+    # unit guess from the skeleton's size (longest path between two joints along the bones, joints
+    # with moving position channels excluded): independent of pose and of where the root is
+    moving = np.ptp(translations, axis=0).max(axis=-1) > 1e-6
+    span = skeleton_span(skeleton, exclude=moving)
     first, _ = fk_arrays(skeleton, rot.quat_to_expmap(rotations[:1]), root[:1], translations[:1])
-    extent = float(np.ptp(first[0], axis=0).max())
+    height = float(np.ptp(first[0, :, 1]))
     notes = []
     if scale is not None:
         units = "given"
     else:
         units, scale = "normalised", None
         for unit, factor in _UNIT_SCALES:
-            if _PLAUSIBLE_EXTENT_M[0] <= extent * factor <= _PLAUSIBLE_EXTENT_M[1]:
+            if _PLAUSIBLE_SPAN_M[0] <= span * factor <= _PLAUSIBLE_SPAN_M[1]:
                 units, scale = unit, factor
                 break
         if scale is None:
-            scale = NOMINAL_HEIGHT_M / extent if extent > 0 else 1.0
-            notes.append(f"units unknown (extent {extent:g}); scaled to {NOMINAL_HEIGHT_M} m")
+            scale = NOMINAL_HEIGHT_M / height if height > 0 else 1.0
+            notes.append(f"units unknown (bone span {span:g}, frame-0 height {height:g}); "
+                         f"scaled to a {NOMINAL_HEIGHT_M} m tall frame 0")
     skeleton = skeleton.scaled(scale)
     motion = Motion(skeleton, rot.quat_to_expmap_continuous(rotations, axis=0), root * scale, float(fps),
                     translations * scale if has_positions else None)
     info = BVHInfo(path, frame_time, float(fps), scale, units, [l[2] for l in layout],
-                   [l[0] for l in layout], extent, notes)
+                   [l[0] for l in layout], span, notes)
     return motion, info
 
 
@@ -233,6 +247,21 @@ def read_bvh_with_info(path, scale=None, fps=None):
     else normalise the height to 1.7 m). fps: override the file's Frame Time (needed for files
     whose Frame Time is not a capture rate). Returns (Motion in metres, BVHInfo)."""
     return bvh_to_motion(parse_bvh(path), scale=scale, fps=fps)
+
+
+def skeleton_span(skeleton: Skeleton, exclude=None) -> float:
+    """Longest path between two joints summed over bone lengths (tree diameter)."""
+    lengths = np.linalg.norm(skeleton.offsets, axis=1)
+    lengths[0] = 0.0
+    if exclude is not None:
+        lengths[np.asarray(exclude)] = 0.0
+    depth = np.zeros(skeleton.num_joints)  # longest downward path from each joint
+    best = 0.0
+    for j in range(skeleton.num_joints - 1, -1, -1):
+        downs = sorted((depth[c] + lengths[c] for c in skeleton.children(j)), reverse=True)
+        depth[j] = downs[0] if downs else 0.0
+        best = max(best, sum(downs[:2]))
+    return float(best)
 
 
 def read_bvh(path, scale=None, fps=None) -> Motion:
@@ -303,6 +332,8 @@ def write_bvh(path, motion: Motion, order="ZYX", unit_scale=100.0, decimals=6) -
             columns.append(position * unit_scale)
         columns.append(angles[:, j])
     table = np.concatenate(columns, axis=1)
-    body = "\n".join(" ".join(fmt.format(v) for v in row) for row in table)
+    table[np.abs(table) < 0.5 * 10.0 ** -decimals] = 0.0  # no "-0.000000"
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text("\n".join(lines) + "\n" + body + "\n")
+    with open(path, "w") as handle:
+        handle.write("\n".join(lines) + "\n")
+        np.savetxt(handle, table, fmt=f"%.{decimals}f", delimiter=" ")

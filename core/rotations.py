@@ -152,14 +152,44 @@ def quat_log_unsigned(q):
     return v * scale[..., None]
 
 
+def _unwrap_expmap(r, axis=0):
+    """Add multiples of 2 pi along each rotation axis so that consecutive exp-maps are nearest."""
+    r = np.moveaxis(np.array(r, dtype=np.float64, copy=True), axis, 0)
+    frames = r.shape[0]
+    if frames < 2:
+        return np.moveaxis(r, 0, axis)
+    flat = r.reshape(frames, -1, 3)
+    # fast path: sign-continuous quaternions and their unsigned log are continuous except where a
+    # joint's angle passes 2 pi; only those joints need the sequential search below
+    flat[:] = quat_log_unsigned(quat_continuity(expmap_to_quat(flat), axis=0))
+    jumps = np.linalg.norm(np.diff(flat, axis=0), axis=-1) > np.pi
+    ks = np.arange(-3, 4, dtype=np.float64)
+    for j in np.nonzero(jumps.any(axis=0))[0]:
+        series = flat[:, j]
+        angle = np.linalg.norm(series, axis=-1)
+        for t in range(int(np.argmax(jumps[:, j])) + 1, frames):
+            previous = series[t - 1]
+            if angle[t] < 1e-8:  # near the identity the axis is arbitrary: use the previous one
+                norm = np.linalg.norm(previous)
+                direction = previous / norm if norm > 1e-8 else np.zeros(3)
+            else:
+                direction = series[t] / angle[t]
+            # the same rotation: (theta + 2 pi k) along the axis
+            # (negative k covers the flipped axis: (theta - 2 pi) a = (2 pi - theta) (-a))
+            candidates = (angle[t] + 2 * np.pi * ks)[:, None] * direction
+            series[t] = candidates[np.argmin(np.linalg.norm(candidates - previous, axis=-1))]
+        flat[:, j] = series
+    return np.moveaxis(flat.reshape(r.shape), 0, axis)
+
+
 def quat_to_expmap_continuous(q, axis=0):
-    """Exp-maps without 2 pi jumps along `axis` (time)."""
-    return quat_log_unsigned(quat_continuity(quat_normalize(q), axis=axis))
+    """Exp-maps without 2 pi jumps along `axis` (time): angles may exceed pi where the motion does."""
+    return _unwrap_expmap(quat_to_expmap(q), axis=axis)
 
 
 def expmap_continuity(r, axis=0):
     """Re-express exp-maps along `axis` so they have no 2 pi jumps (same rotations)."""
-    return quat_to_expmap_continuous(expmap_to_quat(r), axis=axis)
+    return _unwrap_expmap(quat_to_expmap(expmap_to_quat(r)), axis=axis)
 
 
 def quat_slerp(q0, q1, t):

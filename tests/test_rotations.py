@@ -1,0 +1,169 @@
+"""Rotations, skeleton FK, subset, mirroring and resampling (no shared data needed)."""
+import numpy as np
+import pytest
+import torch
+
+from core import rotations as rot
+from core.motion import Motion
+from core.skeleton import Skeleton, fk, fk_torch, mirror_name
+
+
+def axis_matrix(axis, degrees):
+    a = np.radians(degrees)
+    c, s = np.cos(a), np.sin(a)
+    return {"X": np.array([[1, 0, 0], [0, c, -s], [0, s, c]]),
+            "Y": np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
+            "Z": np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])}[axis]
+
+
+@pytest.mark.parametrize("order", rot.EULER_ORDERS)
+def test_euler_is_the_bvh_channel_product_and_round_trips(order):
+    rng = np.random.default_rng(0)
+    angles = rng.uniform(-170, 170, size=(50, 3))
+    angles[:, 1] = rng.uniform(-80, 80, size=50)  # away from gimbal lock so triples are unique
+    for row in angles[:5]:
+        expected = axis_matrix(order[0], row[0]) @ axis_matrix(order[1], row[1]) @ axis_matrix(order[2], row[2])
+        np.testing.assert_allclose(rot.euler_to_matrix(row, order), expected, atol=1e-12)
+    q = rot.euler_to_quat(angles, order)
+    np.testing.assert_allclose(rot.quat_to_euler(q, order), angles, atol=1e-9)
+    assert (rot.angle_between_quats(rot.matrix_to_quat(rot.quat_to_matrix(q)), q) < 1e-7).all()
+
+
+def test_batched_shapes_and_expmap_near_zero_and_pi():
+    rng = np.random.default_rng(1)
+    r = rng.normal(size=(4, 5, 3))
+    assert rot.expmap_to_quat(r).shape == (4, 5, 4)
+    assert rot.expmap_to_matrix(r).shape == (4, 5, 3, 3)
+    tiny = np.array([[1e-12, -2e-12, 0.0], [0.0, 0.0, 0.0]])
+    np.testing.assert_allclose(rot.quat_to_expmap(rot.expmap_to_quat(tiny)), tiny, atol=1e-15)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    near_pi = axis * (np.pi - 1e-9)
+    back = rot.expmap_to_matrix(rot.quat_to_expmap(rot.expmap_to_quat(near_pi)))
+    np.testing.assert_allclose(back, rot.expmap_to_matrix(near_pi), atol=1e-8)
+    np.testing.assert_allclose(rot.quat_log_unsigned(rot.expmap_to_quat(tiny)), tiny, atol=1e-15)
+
+
+def test_quaternion_continuity_and_expmap_without_2pi_jumps():
+    angles = np.linspace(0, 3 * np.pi, 200)  # past pi: the shortest exp-map would jump
+    r = np.stack([np.zeros_like(angles), np.zeros_like(angles), angles], axis=1)
+    q = rot.expmap_to_quat(r)
+    flipped = q * np.where(np.arange(200) % 3 == 0, -1.0, 1.0)[:, None]
+    cont = rot.quat_continuity(flipped)
+    assert (np.sum(cont[1:] * cont[:-1], axis=1) > 0).all()
+    shortest = rot.quat_to_expmap(q)
+    assert np.abs(np.diff(shortest, axis=0)).max() > 1.0  # the problem being solved exists
+    smooth = rot.expmap_continuity(shortest)
+    assert np.abs(np.diff(smooth, axis=0)).max() < 0.1
+    np.testing.assert_allclose(rot.expmap_to_matrix(smooth), rot.expmap_to_matrix(r), atol=1e-9)
+
+
+def test_slerp_midpoint_and_endpoints():
+    q0 = rot.expmap_to_quat([0.0, 0.0, 0.0])
+    q1 = rot.expmap_to_quat([0.0, 1.2, 0.0])
+    np.testing.assert_allclose(rot.quat_slerp(q0, -q1, 0.5), rot.expmap_to_quat([0.0, 0.6, 0.0]) , atol=1e-12)
+    np.testing.assert_allclose(rot.quat_slerp(q0, q1, 0.0), q0, atol=1e-12)
+    np.testing.assert_allclose(rot.quat_slerp(q1, q1, 0.3), q1, atol=1e-12)
+
+
+def test_torch_versions_match_numpy_and_have_finite_gradients_at_zero():
+    rng = np.random.default_rng(2)
+    r = rng.normal(size=(20, 3))
+    r[0] = 0.0
+    tr = torch.tensor(r, requires_grad=True)
+    q_torch = rot.expmap_to_quat_torch(tr)
+    np.testing.assert_allclose(q_torch.detach().numpy(), rot.expmap_to_quat(r), atol=1e-10)
+    np.testing.assert_allclose(rot.expmap_to_matrix_torch(tr).detach().numpy(), rot.expmap_to_matrix(r), atol=1e-10)
+    q = rot.expmap_to_quat(r)
+    back = rot.quat_to_expmap_torch(torch.tensor(q)).numpy()
+    np.testing.assert_allclose(rot.expmap_to_matrix(back), rot.expmap_to_matrix(r), atol=1e-9)
+    q_torch.sum().backward()
+    assert torch.isfinite(tr.grad).all()
+
+
+def small_skeleton():
+    names = ["Hips", "Spine", "LeftArm", "LeftHand", "RightArm", "RightHand"]
+    parents = [-1, 0, 1, 2, 1, 4]
+    offsets = [[0, 1, 0], [0, 0.3, 0.02], [0.2, 0.1, 0], [0.3, 0, 0.01], [-0.21, 0.1, 0], [-0.28, 0, 0]]
+    rest = rot.expmap_to_quat([[0, 0, 0], [0.1, 0, 0], [0, 0, 0.4], [0, 0, 0], [0, 0, -0.4], [0, 0.1, 0]])
+    return Skeleton(names, parents, offsets, rest)
+
+
+def random_motion(skeleton, frames=30, seed=3):
+    rng = np.random.default_rng(seed)
+    rotations = np.cumsum(rng.normal(scale=0.05, size=(frames, skeleton.num_joints, 3)), axis=0)
+    root = np.cumsum(rng.normal(scale=0.01, size=(frames, 3)), axis=0) + [0, 1, 0]
+    return Motion(skeleton, rotations, root, 30.0)
+
+
+def test_fk_matches_explicit_matrix_chain_and_torch():
+    skeleton = small_skeleton()
+    motion = random_motion(skeleton)
+    positions, globals_ = fk(motion)
+    t = 7
+    matrices = {}
+    for j in range(skeleton.num_joints):
+        local = rot.quat_to_matrix(skeleton.rest_rotations[j]) @ rot.expmap_to_matrix(motion.rotations[t, j])
+        p = skeleton.parents[j]
+        matrices[j] = local if p < 0 else matrices[p] @ local
+        if p >= 0:
+            expected = positions[t, p] + matrices[p] @ skeleton.offsets[j]
+            np.testing.assert_allclose(positions[t, j], expected, atol=1e-12)
+        np.testing.assert_allclose(rot.quat_to_matrix(globals_[t, j]), matrices[j], atol=1e-12)
+    torch_positions = fk_torch(skeleton, torch.tensor(motion.rotations), torch.tensor(motion.root_positions))
+    np.testing.assert_allclose(torch_positions.numpy(), positions, atol=1e-10)
+
+
+def test_mirror_names():
+    assert mirror_name("LeftForeArm") == "RightForeArm"
+    assert mirror_name("mixamorig7:RightHand") == "mixamorig7:LeftHand"
+    assert mirror_name("UpperArm_L") == "UpperArm_R"
+    assert mirror_name("LHipJoint") == "RHipJoint"
+    assert mirror_name("Spine2") == "Spine2"
+    assert mirror_name("Hips") == "Hips"
+
+
+def test_mirror_reflects_positions_and_twice_is_identity():
+    skeleton = small_skeleton()
+    motion = random_motion(skeleton)
+    mirrored = motion.mirrored()
+    partner = skeleton.mirror_indices()
+    assert list(partner) == [0, 1, 4, 5, 2, 3]
+    positions = fk(motion)[0]
+    expected = positions[:, partner] * np.array([-1.0, 1.0, 1.0])
+    np.testing.assert_allclose(fk(mirrored)[0], expected, atol=1e-12)
+    twice = mirrored.mirrored()
+    np.testing.assert_allclose(rot.expmap_to_matrix(twice.rotations), rot.expmap_to_matrix(motion.rotations),
+                               atol=1e-12)
+    np.testing.assert_allclose(twice.skeleton.offsets, skeleton.offsets, atol=1e-15)
+    np.testing.assert_allclose(fk(twice)[0], positions, atol=1e-12)
+
+
+def test_subset_keeps_global_positions_and_rotations():
+    skeleton = small_skeleton()
+    motion = random_motion(skeleton)
+    names = ["Hips", "LeftHand", "RightHand"]
+    sub = motion.subset(names)
+    positions, globals_ = fk(motion)
+    sub_positions, sub_globals = fk(sub)
+    index = [skeleton.index(n) for n in names]
+    np.testing.assert_allclose(sub_positions, positions[:, index], atol=1e-12)
+    assert (rot.angle_between_quats(sub_globals, globals_[:, index]) < 1e-9).all()
+    rest = skeleton.subset(names)
+    rest_positions = rest.rest_globals()[0][0]
+    np.testing.assert_allclose(rest_positions, skeleton.rest_globals()[0][0][index], atol=1e-12)
+
+
+def test_resample_exact_frames_and_slerp_between():
+    skeleton = small_skeleton()
+    motion = random_motion(skeleton, frames=61)
+    motion.fps = 60.0
+    down = motion.resample(20.0)
+    assert down.num_frames == round(61 * 20 / 60)
+    np.testing.assert_allclose(rot.expmap_to_matrix(down.rotations), rot.expmap_to_matrix(motion.rotations[:60:3]),
+                               atol=1e-9)
+    np.testing.assert_allclose(down.root_positions, motion.root_positions[:60:3], atol=1e-12)
+    motion.fps = 30.0
+    mid = motion.resample(20.0)
+    q = motion.local_quaternions()
+    expected = rot.quat_slerp(q[1], q[2], np.full(skeleton.num_joints, 0.5))  # frame 1 at source time 1.5
+    assert (rot.angle_between_quats(rot.expmap_to_quat(mid.rotations[1]), expected) < 1e-9).all()
