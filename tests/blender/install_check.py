@@ -20,8 +20,10 @@ def snapshot():
 
 
 def gesture_panels():
+    # __subclasses__ also lists classes that were unregistered but are still alive in memory
     return sorted(cls.__name__ for cls in bpy.types.Panel.__subclasses__()
-                  if getattr(cls, "bl_category", "") == "Gesture" and getattr(cls, "bl_space_type", "") == "VIEW_3D")
+                  if cls.is_registered and getattr(cls, "bl_category", "") == "Gesture"
+                  and getattr(cls, "bl_space_type", "") == "VIEW_3D")
 
 
 def is_enabled():
