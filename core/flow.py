@@ -433,7 +433,7 @@ def flow_training_data(root, window: int = 80, stride: int = 10, lookahead: int 
     from .dataset import load_dataset, windows as make_windows
 
     data = dataset if dataset is not None else load_dataset(root, fps=fps)
-    encoding = data.encoding
+    encoding = data.fit_encoding()
     subframes = data.features.subframes
     parts = {}
     for split, clips in (("train", data.train), ("val", data.val)):
@@ -583,7 +583,7 @@ class FlowGenerator:
     def decode(self, active_poses: torch.Tensor):
         full = self.neutral.repeat(active_poses.shape[0], 1)
         full[:, self.active] = active_poses
-        return self.encoding.decode(full.numpy(), fps=self.fps)
+        return self.encoding.decode(full.numpy())
 
     def style_codes(self, style) -> torch.Tensor:
         """Latent codes (N_ref, C) of a reference motion through the forward flow, its missing
@@ -623,10 +623,17 @@ class FlowGenerator:
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None):
         """steps is accepted for the protocol; a flow has no sampling steps to choose."""
-        with torch.inference_mode():
-            poses = self.generate_normalised(audio16k, seed=seed, takes=takes, temperature=temperature,
-                                             style=style, style_strength=style_strength,
-                                             progress=progress, should_cancel=should_cancel)
+        # frame-by-frame sampling is thousands of tiny ops: extra threads only add
+        # synchronisation (measured >10x slower with 2 contended threads than with one)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with torch.inference_mode():
+                poses = self.generate_normalised(audio16k, seed=seed, takes=takes, temperature=temperature,
+                                                 style=style, style_strength=style_strength,
+                                                 progress=progress, should_cancel=should_cancel)
+        finally:
+            torch.set_num_threads(threads)
         if progress is not None:
             progress(1.0, "done")
         return [self.decode(p) for p in poses]

@@ -1,0 +1,166 @@
+"""Does style transfer work? Measure it and write docs/STYLE_TRANSFER.md.
+
+    python -m core.flow_style_eval --data ../shared/data --out docs/STYLE_TRANSFER.md
+
+For each Bandai style, every gesture-like clip of that style (bow, bye, byebye, guide, respond)
+is retargeted onto the model skeleton and used as the style reference for the same speech and
+the same seeds. Style statistics of the hands (relative to the hips, so root travel does not
+count) are computed for the reference, for random codes and for the reference's codes:
+
+    arm height  mean hand height above the hips (m)
+    speed       mean hand speed (m/s)
+    range       mean spatial spread of each hand, sqrt of the summed per-axis variance (m)
+
+Style transfer "moves toward the reference" for a statistic when |styled - ref| < |random - ref|.
+"""
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+STYLES = ("happy", "tired", "proud", "old", "sad", "angry", "childish", "active", "feminine", "giant")
+CONTENTS = ("bow", "bye", "byebye", "guide", "respond")
+STATS = ("arm_height", "speed", "range")
+HANDS = ("RightHand", "LeftHand")
+
+
+def style_statistics(motion) -> dict:
+    """Hand statistics of a Motion on any skeleton that has Hips, RightHand and LeftHand joints."""
+    from .skeleton import fk
+
+    positions, _ = fk(motion)
+    names = list(motion.skeleton.names)
+    hips = positions[:, names.index("Hips")]
+    hands = np.stack([positions[:, names.index(h)] - hips for h in HANDS], 1)  # (T, 2, 3)
+    speed = np.linalg.norm(np.diff(hands, axis=0), axis=-1).mean() * motion.fps if len(hands) > 1 else 0.0
+    spread = np.sqrt(hands.var(axis=0).sum(-1)).mean()
+    return {"arm_height": float(hands[..., 1].mean()), "speed": float(speed), "range": float(spread)}
+
+
+def bandai_references(folder, styles=STYLES, contents=CONTENTS) -> dict:
+    """{style: [paths]} of the gesture-like Bandai clips."""
+    folder = Path(folder)
+    out = {}
+    for style in styles:
+        paths = sorted(p for c in contents for p in folder.glob(f"dataset-1_{c}_{style}_*.bvh"))
+        if paths:
+            out[style] = paths
+    return out
+
+
+def evaluate(generator, audio16k, references: dict, seeds=(0, 1, 2, 3), strength=1.0, log=print):
+    """Rows of the table: {style, clips, ref: stats, random: stats, styled: stats}."""
+    from .bvh import read_bvh
+    from .retarget import retarget_motion
+
+    takes = len(seeds)
+
+    def mean_stats(motions):
+        values = [style_statistics(m) for m in motions]
+        return {k: float(np.mean([v[k] for v in values])) for k in STATS}
+
+    random_motions = []
+    for seed in seeds:
+        random_motions += generator.generate(audio16k, seed=seed, takes=1)
+    random_stats = mean_stats(random_motions)
+    rows = []
+    for style, paths in references.items():
+        ref_motions, styled = [], []
+        for path in paths:
+            reference = read_bvh(path)
+            on_model = retarget_motion(reference, generator.skeleton).resample(generator.fps)
+            ref_motions.append(on_model)
+            for seed in seeds:
+                styled += generator.generate(audio16k, seed=seed, takes=1, style=reference,
+                                             style_strength=strength)
+        row = {"style": style, "clips": len(paths), "ref": mean_stats(ref_motions),
+               "random": random_stats, "styled": mean_stats(styled)}
+        rows.append(row)
+        log(f"{style}: " + " ".join(f"{k} ref {row['ref'][k]:.3f} random {row['random'][k]:.3f} "
+                                     f"styled {row['styled'][k]:.3f}" for k in STATS))
+    return rows
+
+
+def moved_toward(row, stat) -> bool:
+    ref = row["ref"][stat]
+    return abs(row["styled"][stat] - ref) < abs(row["random"][stat] - ref)
+
+
+def markdown(rows, meta: dict) -> str:
+    lines = ["# Style transfer with the flow generator (measured)", "",
+             "Written by `" + meta["command"] + "`.", "",
+             f"Checkpoint `{meta['checkpoint']}`; speech: {meta['speech']}; seeds {meta['seeds']}; "
+             f"style strength {meta['strength']}; temperature: the checkpoint default.", "",
+             "Method: each reference clip (Bandai, no audio, 22-joint skeleton) is retargeted onto the "
+             "model skeleton with `core.retarget.retarget_motion`, resampled to 20 fps and passed "
+             "through the forward flow with its missing audio conditioned as *silence* (the features "
+             "of a zero signal); the resulting per-frame latent codes replace the random codes "
+             "(tiled back and forth to the length of the speech). Random codes use the same speech "
+             "and seeds. Statistics are over both hands, relative to the hips: arm height (mean "
+             "height above the hips, m), speed (mean hand speed, m/s), range (spatial spread, m).", "",
+             "A cell is marked **yes** when the styled output is closer to the reference than the "
+             "random-code output is (|styled - ref| < |random - ref|).", "",
+             "| style | clips | stat | reference | random codes | style codes | toward ref? |",
+             "|---|---|---|---|---|---|---|"]
+    total = hits = 0
+    for row in rows:
+        for stat in STATS:
+            ok = moved_toward(row, stat)
+            total += 1
+            hits += ok
+            lines.append(f"| {row['style']} | {row['clips']} | {stat} | {row['ref'][stat]:.3f} | "
+                         f"{row['random'][stat]:.3f} | {row['styled'][stat]:.3f} | {'**yes**' if ok else 'no'} |")
+    lines += ["", f"Moved toward the reference in **{hits} of {total}** (style, statistic) cells.", ""]
+    per_stat = {s: sum(moved_toward(r, s) for r in rows) for s in STATS}
+    lines.append("Per statistic: " + ", ".join(f"{s} {per_stat[s]}/{len(rows)}" for s in STATS) + ".")
+    lines += ["", f"Run time {meta['seconds']:.0f} s on this machine's CPU.", ""]
+    if meta.get("notes"):
+        lines += ["## Notes", ""] + meta["notes"] + [""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    import torch
+
+    from .audio import load_audio
+    from .generator import DEFAULT_CHECKPOINTS
+    from .flow import FlowGenerator
+
+    parser = argparse.ArgumentParser(prog="python -m core.flow_style_eval", description=__doc__.split("\n")[0])
+    parser.add_argument("--data", default=str(Path(__file__).resolve().parent.parent.parent / "shared" / "data"))
+    parser.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINTS["flow"]))
+    parser.add_argument("--speech", default=None, help="speech file (default: the ZEGGS 067 WAV in --data)")
+    parser.add_argument("--seconds", type=float, default=20.0, help="length of speech used")
+    parser.add_argument("--seeds", type=int, default=4)
+    parser.add_argument("--strength", type=float, default=1.0)
+    parser.add_argument("--styles", default=",".join(STYLES))
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent.parent / "docs" / "STYLE_TRANSFER.md"))
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    started = time.time()
+    data = Path(args.data)
+    speech = Path(args.speech) if args.speech else data / "zeggs" / "067_Speech_2_x_1_0.wav"
+    audio = load_audio(speech)[: int(args.seconds * 16000)]
+    generator = FlowGenerator.from_checkpoint(args.checkpoint)
+    references = bandai_references(data / "bandai", args.styles.split(","))
+    rows = evaluate(generator, audio, references, seeds=tuple(range(args.seeds)), strength=args.strength)
+    repo = Path(__file__).resolve().parent.parent
+
+    def rel(p):
+        try:
+            return str(Path(p).resolve().relative_to(repo))
+        except ValueError:
+            return str(p)
+
+    meta = {"command": "python -m core.flow_style_eval " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "checkpoint": rel(args.checkpoint), "speech": f"first {args.seconds:g} s of `{speech.name}`",
+            "seeds": f"0..{args.seeds - 1}", "strength": args.strength, "seconds": time.time() - started}
+    Path(args.out).write_text(markdown(rows, meta))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
