@@ -38,8 +38,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--flow", default=None, help="flow checkpoint (default: the shipped one)")
     parser.add_argument("--diffusion-steps", type=int, nargs="*", default=[5, 10, 20, 50],
                         help="step counts of the fast sampler (DPM-Solver++) (default 5 10 20 50)")
-    parser.add_argument("--ddpm-seconds", type=float, default=20.0,
-                        help="DDPM-500 is scored on the first SECONDS of each segment (default 20; 0 = skip)")
+    parser.add_argument("--ddpm-seconds", type=float, default=6.0,
+                        help="DDPM-500 is scored on the first SECONDS of each segment (default 6; 0 = skip)")
+    parser.add_argument("--ddpm-segments", type=int, default=None,
+                        help="... of the first N validation segments only (default: all)")
     parser.add_argument("--flow-temperatures", type=float, nargs="*", default=[0.6, 0.8, 1.0],
                         help="flow sampling temperatures (default 0.6 0.8 1.0)")
     parser.add_argument("--include-mirrors", action="store_true",
@@ -316,13 +318,15 @@ def run(args) -> int:
             if steps == getattr(diffusion, "default_steps", 20) or "diffusion" not in speed_curves:
                 speed_curves["diffusion"] = samples[0][0]
         if args.ddpm_seconds and args.ddpm_seconds > 0:
-            sub = crop(segments, args.ddpm_seconds)
+            sub = crop(segments[: args.ddpm_segments or len(segments)], args.ddpm_seconds)
             scorer.set_segments(sub)
             label = "Diffusion, DDPM 500 steps"
             _progress(f"{label} (first {args.ddpm_seconds:g} s of each segment)")
             samples, sps = _generate(diffusion, sub, S, label, sampler="ddpm")
             ddpm = scorer.score(label, samples, seconds_per_second=sps, group="ddpm", param=500,
-                                note=f"first {args.ddpm_seconds:g} s of each segment only")
+                                note=f"first {args.ddpm_seconds:g} s of "
+                                     + (f"the first {args.ddpm_segments} segment(s)" if args.ddpm_segments
+                                        else "each segment") + " only (see the subset table)")
             ref_steps = getattr(diffusion, "default_steps", 20)
             samples_fast, sps_fast = _generate(diffusion, sub, S, f"DPM-Solver++ {ref_steps} (subset)",
                                                steps=ref_steps, sampler="dpmpp")
@@ -490,8 +494,9 @@ def write_report(path: Path, args, data, segments, extractors, results, notes, p
         "",
     ]
     if subset_rows:
-        lines += [f"DDPM-500 is slow on this CPU, so it is scored on the first {args.ddpm_seconds:g} s of each "
-                  "validation segment only, beside the real motion and the default fast sampler on exactly the "
+        which = (f"of the first {args.ddpm_segments} validation segment(s)" if args.ddpm_segments
+                 else "of each validation segment")
+        lines += [f"DDPM-500 is slow on this CPU, so it is scored on the first {args.ddpm_seconds:g} s {which} only, beside the real motion and the default fast sampler on exactly the "
                   "same subset (FGD grows when fewer windows are scored, so compare only inside this table):", "",
                   *table(subset_rows), ""]
     fgd_rows = [r for r in main_rows]
@@ -525,8 +530,9 @@ def conclusions(results) -> list[str]:
     mism = by.get("Real motion, mismatched speech")
     get = lambda r, k: r.metrics.get(k, (float("nan"), 0))[0]  # noqa: E731
     if real:
-        out.append(f"- The floor: real validation motion scores FGD {get(real, main):.2f} against the training "
-                   f"motion (a different take), so FGD differences well below that are not meaningful here.")
+        out.append(f"- The floor: real validation motion scores FGD {get(real, main):.3g} against the training "
+                   f"motion (other minutes of the same speakers), so FGD differences well below that are not "
+                   f"meaningful here.")
     if real and mism:
         d = get(real, "ba0.1") - get(mism, "ba0.1")
         out.append(f"- Beat alignment of real motion with its own speech is {get(real, 'ba0.1'):.3f} against "
@@ -538,26 +544,30 @@ def conclusions(results) -> list[str]:
                       "alignment differences between systems say little about synchrony here."))
     noise = by.get("Noise (i.i.d. per frame)")
     if noise and real:
-        out.append(f"- Noise reaches beat alignment {get(noise, 'ba0.1'):.3f} (it has {get(noise, 'beats_per_s'):.1f} "
-                   f"speed minima per second against {get(real, 'beats_per_s'):.1f} for real motion) but FGD "
-                   f"{get(noise, main):.1f} and jerk {get(noise, 'jerk'):.1f}× real: beat alignment alone rewards "
+        out.append(f"- Noise reaches beat alignment {get(noise, 'ba0.1'):.3f} (it has {get(noise, 'beats_per_s'):.3g} "
+                   f"speed minima per second against {get(real, 'beats_per_s'):.3g} for real motion) but FGD "
+                   f"{get(noise, main):.3g} and jerk {get(noise, 'jerk'):.3g}× real: beat alignment alone rewards "
                    "jitter, which is why it is read together with FGD and jerk.")
+    if noise and real and get(noise, "fgd_raw") < 3 * get(real, "fgd_raw"):
+        out.append(f"- Per-frame raw-position FGD does not see time: i.i.d. noise poses score {get(noise, 'fgd_raw'):.3f} "
+                   f"against {get(real, 'fgd_raw'):.3f} for real motion, while the autoencoder FGD (windows) separates "
+                   f"them ({get(noise, main):.3g} vs {get(real, main):.3g}). Use the AE FGD for ranking.")
     gens = [r for r in results if r.group in ("diffusion", "flow")]
     if gens:
         best = min(gens, key=lambda r: get(r, main))
-        out.append(f"- Lowest FGD among the generators: {best.system} ({get(best, main):.2f} ± {best.metrics[main][1]:.2f}).")
+        out.append(f"- Lowest FGD among the generators: {best.system} ({get(best, main):.3g} ± {best.metrics[main][1]:.3g}).")
         for kind in ("diffusion", "flow"):
             rows = [r for r in gens if r.group == kind]
             if rows:
                 b = min(rows, key=lambda r: get(r, main))
                 closest_jerk = min(rows, key=lambda r: abs(np.log(max(get(r, 'jerk'), 1e-9))))
-                out.append(f"- {kind.capitalize()}: best FGD {get(b, main):.2f} ({b.system}); FGD range over the "
-                           f"sweep {min(get(r, main) for r in rows):.2f}–{max(get(r, main) for r in rows):.2f}; beat "
+                out.append(f"- {kind.capitalize()}: best FGD {get(b, main):.3g} ({b.system}); FGD range over the "
+                           f"sweep {min(get(r, main) for r in rows):.3g}–{max(get(r, main) for r in rows):.3g}; beat "
                            f"alignment {min(get(r, 'ba0.1') for r in rows):.3f}–{max(get(r, 'ba0.1') for r in rows):.3f}; "
-                           f"jerk ratio closest to 1 at {closest_jerk.system} ({get(closest_jerk, 'jerk'):.2f}); "
+                           f"jerk ratio closest to 1 at {closest_jerk.system} ({get(closest_jerk, 'jerk'):.3g}); "
                            f"multimodality {min(r.mm for r in rows):.3f}–{max(r.mm for r in rows):.3f}.")
         if real:
-            out.append(f"- Distance to real motion: the best generator's FGD is {get(best, main) / max(get(real, main), 1e-9):.1f}× "
+            out.append(f"- Distance to real motion: the best generator's FGD is {get(best, main) / max(get(real, main), 1e-9):.3g}× "
                        "the real-vs-real floor.")
         mean_pose = by.get("Mean pose (static)")
         if mean_pose:
