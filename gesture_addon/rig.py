@@ -15,6 +15,9 @@ def export_rest(obj) -> rt.ArmatureRest:
     """Bone names (parents first), parent indices, matrix_local and the object's matrix_world."""
     if obj is None or obj.type != "ARMATURE":
         raise GestureError("no armature: select the rig to animate (or set the armature in the Gesture panel).")
+    import bpy
+
+    bpy.context.view_layer.update()  # matrix_world must reflect unevaluated edits (no data change)
     bones = list(obj.data.bones)
     if not bones:
         raise GestureError(f"armature {obj.name!r} has no bones.")
