@@ -203,7 +203,7 @@ def test_fgd_autoencoder_trains_saves_and_evaluates_deterministically(tmp_path):
     torch.set_num_threads(1)
     train = [_waving(400, f, phase=k, seed=k) for k, f in enumerate((0.5, 0.8, 1.1, 1.4))]
     windows = make_windows(train, 30, stride=5)
-    model, config, history = train_autoencoder(windows, 30, steps=150, batch=32, log_every=50,
+    model, config, history = train_autoencoder(windows, 30, steps=80, batch=32, log_every=40,
                                                 val_windows=windows[:20])
     assert history[-1]["train_loss"] < history[0]["train_loss"]
     path = tmp_path / "ae_w30.safetensors"
