@@ -170,3 +170,74 @@ def test_sampling_is_seeded_and_reproducible():
     assert a.shape == (2, 20, 6)
     assert torch.equal(a, b)
     assert not torch.allclose(a, c)
+
+
+def test_reference_codes_are_tiled_back_and_forth_and_blended_variance_preserving():
+    codes = torch.arange(4, dtype=torch.float32)[:, None].repeat(1, 2)
+    tiled = flow.fit_codes(codes, 9)
+    assert tiled[:, 0].tolist() == [0, 1, 2, 3, 2, 1, 0, 1, 2]
+    assert torch.equal(flow.fit_codes(codes, 3), codes[:3])
+    ref, rnd = torch.randn(5000, 3), torch.randn(5000, 3)
+    assert torch.equal(flow.blend_codes(ref, rnd, 1.0), ref)
+    assert torch.equal(flow.blend_codes(ref, rnd, 0.0), rnd)
+    assert abs(float(flow.blend_codes(ref, rnd, 0.5).std()) - 1.0) < 0.05
+
+
+# ---- on the real data and the shipped checkpoint ------------------------------------------------
+from conftest import REPO, shared_path  # noqa: E402
+
+SHIPPED = REPO / "checkpoints" / "flow" / "model.safetensors"
+
+
+def shipped_checkpoint():
+    if not SHIPPED.is_file():
+        pytest.skip(f"no shipped flow checkpoint at {SHIPPED}")
+    return SHIPPED
+
+
+@pytest.fixture(scope="module")
+def speech():
+    from core.audio import load_audio
+
+    return load_audio(shared_path("zeggs", "067_Speech_2_x_1_0.wav"))
+
+
+def test_training_hook_checkpoint_and_generator_on_real_data(tmp_path, speech):
+    from core.audio import n_frames
+    from core.bvh import read_bvh
+    from core.dataset import load_dataset
+    from core.errors import Cancelled, GestureError
+    from core.flow import FlowGenerator, prepare_flow_training
+    from core.training import TrainConfig, fit
+
+    dataset = load_dataset(shared_path())
+    model, train, val, config = prepare_flow_training(
+        dataset, window=24, stride=60,
+        model_overrides=dict(history=3, lookahead=4, steps=2, hidden=16, tcn_channels=8, global_dim=8,
+                             audio_tcn_dilations=(1, 2), lambda_perceptual=0.0))
+    assert train["pose"].shape[1:] == (24, len(config["active"]))
+    assert train["audio"].shape[1] == 24 + 4
+    fit(model, train, val, TrainConfig(steps=3, batch_size=4, warmup_steps=1, log_every=1, val_every=3,
+                                       val_batch_size=64, ema_decay=None, checkpoint_every_minutes=None),
+        tmp_path, config, log=lambda line: None)
+    generator = FlowGenerator.from_checkpoint(tmp_path / "model.safetensors")
+    audio = speech[:int(3.33 * 16000)]
+    a, b = generator.generate(audio, seed=3, takes=2)
+    assert a.num_frames == b.num_frames == n_frames(len(audio), 20.0)
+    assert a.skeleton.names == generator.skeleton.names
+    assert not np.allclose(a.rotations, b.rotations)
+    again = generator.generate(audio, seed=3, takes=2)[0]
+    assert np.array_equal(a.rotations, again.rotations)
+    # strength 0 ignores the reference entirely; strength 1 uses it
+    style = read_bvh(shared_path("bandai", "dataset-1_bye_happy_001.bvh"))
+    plain = generator.generate(audio, seed=3)[0]
+    zero = generator.generate(audio, seed=3, style=style, style_strength=0.0)[0]
+    full = generator.generate(audio, seed=3, style=style, style_strength=1.0)[0]
+    assert np.array_equal(plain.rotations, zero.rotations)
+    assert not np.allclose(plain.rotations, full.rotations)
+    with pytest.raises(Cancelled):
+        generator.generate(audio, should_cancel=lambda: True)
+    with pytest.raises(GestureError):
+        generator.generate(audio, style=style, style_strength=1.5)
+    with pytest.raises(GestureError):
+        generator.generate(audio[:100])
