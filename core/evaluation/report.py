@@ -365,8 +365,11 @@ def run(args) -> int:
 
 
 def write_plots(folder: Path, results, sweep, speed_curves, segment) -> list[Path]:
-    import matplotlib
-
+    try:
+        import matplotlib
+    except ImportError:
+        _progress("matplotlib is not installed: no plots (pip install matplotlib==3.9.4)")
+        return []
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -513,6 +516,8 @@ def write_report(path: Path, args, data, segments, extractors, results, notes, p
     for n in notes:
         lines.append(f"- {n}")
     lines += ["", "## Plots", ""]
+    if not plots:
+        lines += ["No plots: matplotlib is not installed (`pip install matplotlib==3.9.4`).", ""]
     for p in plots:
         lines.append(f"![{p.stem}]({relative(p)})")
         lines.append("")
