@@ -65,12 +65,27 @@ def load_audio(source, max_seconds: float = MAX_SECONDS) -> np.ndarray:
                              f"{max_seconds / 60:.0f} minutes. Cut it into shorter pieces.")
         up, down, context, resample_poly = _resampler(rate)
         block = max(down, (_BLOCK_SECONDS * rate // down) * down)  # a multiple of `down`
+        # write into one preallocated result (no list + concatenate copy at the end)
+        expected_total = -(-total * up // down) if total > 0 else None
+        result = np.empty(expected_total, dtype=np.float32) if expected_total else None
+        written = 0
         pieces = []
+
+        def emit(values):
+            nonlocal written, result
+            if result is not None and written + len(values) <= len(result):
+                result[written:written + len(values)] = values
+            else:  # length unknown up front (or the header lied): fall back to a list
+                if result is not None:
+                    pieces.append(result[:written])
+                    result = None
+                pieces.append(values)
+            written += len(values)
+
         # streaming overlap-save: each block is resampled with `context` real samples on both
         # sides (zeros at the file ends, like a whole-signal call) and the margins are cut off
         previous_tail = np.zeros(0, dtype=np.float32)
         pending = np.zeros(0, dtype=np.float32)
-        consumed = 0  # input samples whose output is already emitted
         finished = False
         try:
             while not finished:
@@ -81,7 +96,7 @@ def load_audio(source, max_seconds: float = MAX_SECONDS) -> np.ndarray:
                     raise AudioError(f"{name} contains NaN or infinite samples; the file is damaged.")
                 pending = np.concatenate([pending, mono])
                 if up == down:
-                    pieces.append(pending)
+                    emit(pending)
                     pending = np.zeros(0, dtype=np.float32)
                     continue
                 # emit all whole multiples of `down` that have full right context (or all at the end)
@@ -94,18 +109,17 @@ def load_audio(source, max_seconds: float = MAX_SECONDS) -> np.ndarray:
                 out = resample_poly(window.astype(np.float64), up, down)
                 start = len(previous_tail) * up // down
                 length = -(-ready * up // down) if finished else ready * up // down
-                pieces.append(out[start:start + length].astype(np.float32))
+                emit(out[start:start + length].astype(np.float32))
                 previous_tail = np.concatenate([previous_tail, pending[:ready]])[-context:]
                 pending = pending[ready:]
-                consumed += ready
         except AudioError:
             raise
         except Exception as error:
             raise AudioError(f"cannot decode {name} ({error}); the file is damaged or truncated.") from error
-    audio = np.concatenate(pieces) if pieces else np.zeros(0, dtype=np.float32)
-    if up != down:
-        expected = -(-consumed * up // down)
-        audio = audio[:expected]
+    if result is not None:
+        audio = result[:written]
+    else:
+        audio = np.concatenate(pieces) if pieces else np.zeros(0, dtype=np.float32)
     if audio.size == 0:
         raise AudioError(f"{name} contains no audio samples. Choose a file with speech in it.")
     return np.ascontiguousarray(audio, dtype=np.float32)

@@ -19,7 +19,7 @@ from .audio import SAMPLE_RATE, load_audio, n_frames
 from .errors import AudioError
 
 FEATURE_VERSION = 1  # bump when the computation changes: invalidates caches
-_BLOCK_ROWS = 4096   # analysis windows per block (bounded memory for long input)
+_BLOCK_ROWS = 1024   # analysis windows per block (bounded memory for long input)
 
 
 class FeatureError(AudioError):
@@ -69,7 +69,7 @@ def frame_centres(num_rows: int, fps: float, subframes: int) -> np.ndarray:
     return (np.arange(num_rows) + 0.5) / (fps * subframes)
 
 
-def _mel_filterbank(config: FeatureConfig) -> np.ndarray:
+def _mel_filterbank(config: FeatureConfig, n_fft: int) -> np.ndarray:
     """(n_fft//2+1, n_mels) triangular filters on the HTK mel scale."""
     def hz_to_mel(f):
         return 2595.0 * np.log10(1.0 + f / 700.0)
@@ -79,7 +79,7 @@ def _mel_filterbank(config: FeatureConfig) -> np.ndarray:
 
     fmax = min(config.fmax, SAMPLE_RATE / 2)
     edges = mel_to_hz(np.linspace(hz_to_mel(config.fmin), hz_to_mel(fmax), config.n_mels + 2))
-    bins = np.fft.rfftfreq(config.n_fft, 1.0 / SAMPLE_RATE)
+    bins = np.fft.rfftfreq(n_fft, 1.0 / SAMPLE_RATE)
     lower, centre, upper = edges[:-2, None], edges[1:-1, None], edges[2:, None]
     rising = (bins[None] - lower) / (centre - lower)
     falling = (upper - bins[None]) / (upper - centre)
@@ -94,7 +94,9 @@ def _loudness_gain(audio: np.ndarray) -> float:
     usable = len(audio) // frame * frame
     if usable == 0:
         return 1.0
-    rms = np.sqrt(np.mean(audio[:usable].reshape(-1, frame).astype(np.float64) ** 2, axis=1))
+    framed = audio[:usable].reshape(-1, frame)
+    rms = np.concatenate([np.sqrt(np.mean(framed[i:i + 4096].astype(np.float64) ** 2, axis=1))
+                          for i in range(0, len(framed), 4096)])  # blocks: bounded memory
     active = rms[rms > 10 ** (-50 / 20)]
     if active.size == 0:
         return 1.0
@@ -108,17 +110,23 @@ def _logmel_features(audio: np.ndarray, fps: float, config: FeatureConfig) -> np
     if rows == 0:
         return np.zeros((0, dim), dtype=np.float32)
     gain = _loudness_gain(audio) if config.loudness_normalise else 1.0
-    win = config.win_length
-    padded = np.concatenate([np.zeros(win, np.float32), audio.astype(np.float32) * gain, np.zeros(win, np.float32)])
-    starts = np.round(frame_centres(rows, fps, config.subframes) * SAMPLE_RATE - win / 2).astype(np.int64) + win
+    # the window always covers its whole row interval, so no audio falls between rows
+    win = max(int(config.win_length), int(np.ceil(SAMPLE_RATE / (fps * config.subframes))))
+    n_fft = max(int(config.n_fft), 1 << int(np.ceil(np.log2(win))))
+    starts = np.round(frame_centres(rows, fps, config.subframes) * SAMPLE_RATE - win / 2).astype(np.int64)
     window = np.hanning(win + 2)[1:-1].astype(np.float32)
-    bank = _mel_filterbank(config)
+    bank = _mel_filterbank(config, n_fft)
     out = np.zeros((rows, dim), dtype=np.float32)
     offsets = np.arange(win)
     for begin in range(0, rows, _BLOCK_ROWS):
         block_starts = starts[begin:begin + _BLOCK_ROWS]
-        frames = padded[block_starts[:, None] + offsets[None]]
-        spectrum = np.abs(np.fft.rfft(frames * window, n=config.n_fft, axis=1)) ** 2
+        # this block's stretch of audio, zero-padded only where it runs past either end
+        low, high = int(block_starts[0]), int(block_starts[-1]) + win
+        piece = np.zeros(high - low, dtype=np.float32)
+        inside = audio[max(low, 0):min(high, len(audio))]
+        piece[max(low, 0) - low:max(low, 0) - low + len(inside)] = inside * np.float32(gain)
+        frames = piece[(block_starts - low)[:, None] + offsets[None]]
+        spectrum = np.abs(np.fft.rfft(frames * window, n=n_fft, axis=1)) ** 2
         mel = np.log(spectrum.astype(np.float32) @ bank + 1e-6)
         out[begin:begin + len(block_starts), :config.n_mels] = mel
         column = config.n_mels
@@ -161,9 +169,9 @@ def _wavlm_model(path):
 
 
 def _wavlm_features(audio: np.ndarray, fps: float, config: FeatureConfig) -> np.ndarray:
+    model = _wavlm_model(config.wavlm_path)  # first: a missing folder is reported before importing torch
     import torch
 
-    model = _wavlm_model(config.wavlm_path)
     rows = n_frames(len(audio), fps) * config.subframes
     dim = model.config.hidden_size
     out = np.zeros((rows, dim), dtype=np.float32)
@@ -208,7 +216,7 @@ def compute_features(audio16k: np.ndarray, fps: float, config: FeatureConfig | N
     audio16k = np.asarray(audio16k, dtype=np.float32)
     if audio16k.ndim != 1:
         raise AudioError(f"audio must be mono 1-D at 16 kHz, got shape {audio16k.shape}; use load_audio()")
-    if not np.isfinite(audio16k).all():
+    if not all(np.isfinite(audio16k[i:i + (1 << 20)]).all() for i in range(0, len(audio16k), 1 << 20)):
         raise AudioError("audio contains NaN or infinite samples")
     if config.kind == "wavlm":
         return _wavlm_features(audio16k, fps, config)
