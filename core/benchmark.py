@@ -32,7 +32,14 @@ def add_arguments(parser):
     parser.add_argument("--generators", nargs="+", default=["diffusion", "flow"])
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     parser.add_argument("--repeats", type=int, default=1, help="best of N for the fast runs")
-    parser.add_argument("--out", default=str(REPO / "docs" / "BENCHMARK.md"))
+    parser.add_argument("--out", default=None,
+                        help="report path (default docs/BENCHMARK.md, or docs/DIFFUSION_STEPS.md with --quality)")
+    parser.add_argument("--quality", action="store_true",
+                        help="instead of timing: diffusion quality against sampler steps on the validation "
+                             "clips of --data (raw-pose FGD, jerk and speed ratios, beat alignment)")
+    parser.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
+    parser.add_argument("--checkpoint", default=None, help="diffusion checkpoint for --quality")
+    parser.add_argument("--seeds", type=int, default=3, help="takes per clip for --quality")
 
 
 class PeakMemory:
@@ -139,6 +146,89 @@ def _sample(generator, features, sampler, steps, stats):
     return sample(generator.model, features, sampler=sampler, steps=steps, stats=stats)
 
 
+def quality_rows(generator, segments, settings, seeds):
+    """Per sampler setting: metrics of generated motion against the real validation motion."""
+    from .evaluation.common import positions_of
+    from .evaluation.fgd import raw_pose_fgd
+    from .evaluation.metrics import beat_alignment, jerk, joint_speed, motion_beats, speech_onsets
+
+    fps = generator.fps
+    real = [positions_of(motion) for _, motion in segments]
+    onsets = [speech_onsets(audio) for audio, _ in segments]
+
+    def summary(positions_list):
+        frames = np.array([len(p) for p in positions_list], dtype=np.float64)
+        jerks = np.array([jerk(p, fps) for p in positions_list])
+        speeds = np.array([joint_speed(p, fps).mean() for p in positions_list])
+        beats = [beat_alignment(o, motion_beats(p, fps)) for o, p in
+                 zip(onsets * (len(positions_list) // len(onsets)), positions_list)]
+        return (float((jerks * frames).sum() / frames.sum()), float((speeds * frames).sum() / frames.sum()),
+                float(np.nanmean(beats)))
+
+    real_jerk, real_speed, real_beat = summary(real)
+    rows = [("real validation motion", "", 0.0, 1.0, 1.0, real_beat, "")]
+    for sampler, steps in settings:
+        generated, evaluations, seconds = [], 0, 0.0
+        for seed in range(seeds):
+            for audio, _ in segments:
+                stats = {}
+                start = time.perf_counter()
+                poses = generator.generate_normalised(audio, seed=seed, sampler=sampler, steps=steps, stats=stats)
+                seconds += time.perf_counter() - start
+                evaluations = stats["evaluations"]
+                generated.append(positions_of(generator.encoding.decode(poses[0].numpy())))
+        g_jerk, g_speed, g_beat = summary(generated)
+        fgd = raw_pose_fgd(generated, real)
+        label = "DDPM (Algorithm 2)" if sampler == "ddpm" else {"dpmpp": "DPM-Solver++(2M)", "ddim": "DDIM"}[sampler]
+        rows.append((label, evaluations, fgd, g_jerk / real_jerk, g_speed / real_speed, g_beat, seconds))
+        print(rows[-1], flush=True)
+    return rows
+
+
+def run_quality(args) -> int:
+    from .dataset import load_dataset
+    from .diffusion import DiffusionGenerator
+    from .evaluation.report import _audio_for
+    from .generator import DEFAULT_CHECKPOINTS
+
+    checkpoint = Path(args.checkpoint) if args.checkpoint else DEFAULT_CHECKPOINTS["diffusion"]
+    generator = DiffusionGenerator.from_checkpoint(checkpoint)
+    dataset = load_dataset(args.data, fps=generator.fps, features=generator.feature_config)
+    clips = [c for c in dataset.val if not c.mirrored]
+    if not clips:
+        raise GestureError(f"no validation clips in {args.data}")
+    segments = [(_audio_for(c, generator.fps), c.motion) for c in clips]
+    step_list = args.steps or [5, 10, 20, 50]
+    settings = [("dpmpp", k) for k in step_list] + [("ddim", k) for k in step_list if k in (10, 20)]
+    if not args.no_ddpm:
+        settings.append(("ddpm", None))
+    rows = quality_rows(generator, segments, settings, args.seeds)
+    seconds_total = sum(c.motion.duration for c in clips)
+    lines = ["# Diffusion generator: quality against sampler steps", "",
+             f"Command: `python -m core benchmark --quality {' '.join(_argv_for_doc(args))}`  ",
+             f"Run: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC  ",
+             f"Machine: {machine_description()}  ",
+             f"Checkpoint: {checkpoint.relative_to(REPO) if checkpoint.is_relative_to(REPO) else checkpoint}  ",
+             f"Data: the {len(clips)} unmirrored validation clips of {args.data} ({seconds_total:.0f} s: "
+             + ", ".join(c.name for c in clips) + f"), {args.seeds} seeds each.", "",
+             "Raw-pose FGD: Fréchet distance between per-frame joint-position distributions (root x/z "
+             "removed; core.evaluation.fgd.raw_pose_fgd) of generated and real validation motion; lower "
+             "is better, the real row is 0 by definition. Jerk and speed: generated / real (target 1). "
+             "Beat alignment: speech onsets against motion beats, sigma 0.1 s (core.evaluation.metrics). "
+             "Seconds: total sampling time for all clips and seeds on this machine (shared CPU: "
+             "indicative only; see BENCHMARK.md for stage timings).", "",
+             "| sampler | network evaluations | raw-pose FGD | jerk ratio | speed ratio | beat alignment | sampling seconds |",
+             "|---|---|---|---|---|---|---|"]
+    for label, evals, fgd, jr, sr, beat, seconds in rows:
+        lines.append(f"| {label} | {evals} | {fgd:.4f} | {jr:.2f} | {sr:.2f} | {beat:.3f} | "
+                     f"{'' if seconds == '' else f'{seconds:.1f}'} |")
+    out = Path(args.out or REPO / "docs" / "DIFFUSION_STEPS.md")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines) + "\n")
+    print(f"wrote {out}")
+    return 0
+
+
 def run(args) -> int:
     import torch
 
@@ -146,6 +236,9 @@ def run(args) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.quality:
+        return run_quality(args)
+    args.out = args.out or str(REPO / "docs" / "BENCHMARK.md")
     audio_path = Path(args.audio) if args.audio else default_audio()
     clips = {s: speech_clip(audio_path, s) for s in args.seconds}
     rows = []
@@ -210,4 +303,6 @@ def _argv_for_doc(args):
         parts += ["--threads", str(args.threads)]
     if args.repeats != 1:
         parts += ["--repeats", str(args.repeats)]
+    if getattr(args, "quality", False) and args.seeds != 3:
+        parts += ["--seeds", str(args.seeds)]
     return parts

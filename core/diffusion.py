@@ -488,6 +488,7 @@ def add_training_arguments(parser) -> None:
     parser.add_argument("--diffusion-stride", type=int, default=10, help="frames between training windows")
     parser.add_argument("--diffusion-context", type=int, default=defaults.context_frames,
                         help="speech frames seen by the downsampling Conv1D (odd)")
+    parser.add_argument("--diffusion-mlp-ratio", type=float, default=defaults.mlp_ratio)
     parser.add_argument("--diffusion-dropout", type=float, default=defaults.dropout)
     parser.add_argument("--diffusion-default-steps", type=int, default=20,
                         help="fast-sampler steps stored as the checkpoint default")
@@ -503,7 +504,7 @@ def build_diffusion_for_training(args, dataset):
     from .dataset import windows as make_windows
 
     window = args.diffusion_window
-    encoding, features = dataset.encoding, dataset.features
+    encoding, features = dataset.fit_encoding(), dataset.features
     parts = {}
     for split, clips, stride in (("train", dataset.train, args.diffusion_stride),
                                  ("val", dataset.val, max(1, window // 2))):
@@ -520,7 +521,8 @@ def build_diffusion_for_training(args, dataset):
     cfg = DiffusionConfig(pose_dim=int(parts["train"]["pose"].shape[-1]), speech_dim=int(speech.shape[-1]),
                           subframes=features.subframes, hidden=args.diffusion_hidden,
                           blocks=args.diffusion_blocks, heads=args.diffusion_heads, window=window,
-                          context_frames=args.diffusion_context, dropout=args.diffusion_dropout)
+                          context_frames=args.diffusion_context, dropout=args.diffusion_dropout,
+                          mlp_ratio=getattr(args, "diffusion_mlp_ratio", DiffusionConfig.mlp_ratio))
     model = DiffMotionV2(cfg)
     with torch.no_grad():
         model.condition_encoder.speech_mean.copy_(speech.mean(0))

@@ -189,3 +189,47 @@ def test_fast_samplers_recover_a_point_mass_from_its_exact_noise():
     for sampler in ("ddim", "dpmpp", "ddpm"):
         out = sample(PointMass(), torch.zeros(20, 5), sampler=sampler, steps=8)
         assert torch.allclose(out, torch.full_like(out, m), atol=1e-3), sampler
+
+
+def test_training_hook_checkpoint_and_generator_on_the_shared_data(tmp_path):
+    """build_diffusion_for_training -> fit -> DiffusionGenerator.from_checkpoint -> exact-length takes."""
+    from argparse import Namespace
+
+    import numpy as np
+
+    from conftest import shared_path
+    from core.audio import load_audio, n_frames
+    from core.dataset import load_dataset
+    from core.diffusion import DiffusionGenerator, build_diffusion_for_training
+    from core.training import TrainConfig, fit
+
+    root = shared_path()
+    dataset = load_dataset(root)
+    args = Namespace(data=root, fps=20.0, diffusion_window=40, diffusion_stride=400, diffusion_hidden=16,
+                     diffusion_blocks=1, diffusion_heads=2, diffusion_context=5, diffusion_dropout=0.0,
+                     diffusion_default_steps=3)
+    model, train, val, config = build_diffusion_for_training(args, dataset)
+    assert train["pose"].shape[1:] == (40, model.cfg.pose_dim)
+    assert train["speech"].shape[1:] == (40 * dataset.features.subframes, dataset.features.dim)
+    assert set(train) == {"pose", "speech"} and val["pose"].shape[0] > 0
+    assert "CC BY-NC-ND" in config["licence"] and config["data"]["train_windows"] == train["pose"].shape[0]
+    fit(model, train, val, TrainConfig(steps=2, batch_size=4, warmup_steps=1, log_every=1, val_every=2,
+                                      checkpoint_every_minutes=None), tmp_path, config, log=lambda _: None)
+    generator = DiffusionGenerator.from_checkpoint(tmp_path / "model.safetensors")
+    audio = load_audio(shared_path("zeggs", "067_Speech_2_x_1_0.wav"))[:3 * 16000 + 1234]
+    motions = generator.generate(audio, seed=4, takes=2)
+    assert len(motions) == 2
+    for motion in motions:
+        assert motion.num_frames == n_frames(len(audio), 20.0)
+        assert motion.skeleton.names == dataset.skeleton.names
+        assert np.isfinite(motion.rotations).all() and np.isfinite(motion.root_positions).all()
+
+
+def test_wrong_checkpoint_kind_is_a_clear_error(tmp_path):
+    from core.checkpoint import save_checkpoint
+    from core.diffusion import DiffusionGenerator
+    from core.errors import CheckpointError
+
+    save_checkpoint(tmp_path / "flow.safetensors", {"x": torch.zeros(1)}, {"kind": "flow"})
+    with pytest.raises(CheckpointError, match="not a diffusion"):
+        DiffusionGenerator.from_checkpoint(tmp_path / "flow.safetensors")

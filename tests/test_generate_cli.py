@@ -1,0 +1,106 @@
+"""`python -m core generate` end to end with the shipped diffusion checkpoint, and its errors."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from core.audio import n_frames
+from core.bvh import read_bvh
+from core.cli import main
+from core.generator import DEFAULT_CHECKPOINTS
+
+REPO = Path(__file__).resolve().parent.parent
+ZEGGS_UPPER9 = ["Hips", "Spine2", "Spine3", "RightArm", "RightForeArm", "RightHand",
+                "LeftArm", "LeftForeArm", "LeftHand"]
+
+
+@pytest.fixture(scope="module")
+def speech_wav(tmp_path_factory):
+    """3.3 s of a speech-like signal: voiced bursts (harmonics with syllable-rate envelope)."""
+    rate, seconds = 16000, 3.3
+    t = np.arange(int(rate * seconds)) / rate
+    pitch = 120 + 20 * np.sin(2 * np.pi * 0.7 * t)
+    voiced = sum(np.sin(2 * np.pi * h * np.cumsum(pitch) / rate) / h for h in range(1, 8))
+    envelope = np.clip(np.sin(2 * np.pi * 4 * t), 0, None) ** 2
+    path = tmp_path_factory.mktemp("audio") / "speech.wav"
+    sf.write(path, (0.3 * voiced * envelope).astype(np.float32), rate)
+    return path
+
+
+def test_the_diffusion_checkpoint_is_shipped():
+    assert DEFAULT_CHECKPOINTS["diffusion"].is_file()
+    assert DEFAULT_CHECKPOINTS["diffusion"].stat().st_size < 50 * 2 ** 20
+
+
+def test_generate_end_to_end_in_a_subprocess(speech_wav, tmp_path):
+    out = tmp_path / "gestures.bvh"
+    completed = subprocess.run(
+        [sys.executable, "-m", "core", "generate", "--audio", str(speech_wav), "--out", str(out),
+         "--steps", "4", "--takes", "2", "--seed", "5", "--quiet"],
+        cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert completed.returncode == 0, completed.stderr
+    samples = sf.info(str(speech_wav)).frames
+    first, second = read_bvh(out), read_bvh(tmp_path / "gestures_take2.bvh")
+    for motion in (first, second):
+        assert motion.num_frames == n_frames(samples, 20.0)
+        assert motion.skeleton.names == ZEGGS_UPPER9
+        assert np.isfinite(motion.rotations).all() and np.isfinite(motion.root_positions).all()
+    assert np.abs(first.rotations - second.rotations).mean() > 1e-3   # two different takes
+
+
+def test_same_seed_same_file_and_other_fps(speech_wav, tmp_path):
+    a, b, c = tmp_path / "a.bvh", tmp_path / "b.bvh", tmp_path / "c.bvh"
+    for path, extra in ((a, []), (b, []), (c, ["--fps", "30"])):
+        assert main(["generate", "--audio", str(speech_wav), "--out", str(path), "--steps", "3",
+                     "--seed", "11", "--quiet"] + extra) == 0
+    assert a.read_bytes() == b.read_bytes()
+    samples = sf.info(str(speech_wav)).frames
+    motion = read_bvh(c)
+    assert motion.num_frames == n_frames(samples, 30.0) and abs(motion.fps - 30.0) < 1e-6
+
+
+def test_bad_audio_is_a_clear_error(tmp_path, capsys):
+    bad = tmp_path / "not_audio.wav"
+    bad.write_text("this is not a wave file")
+    assert main(["generate", "--audio", str(bad), "--out", str(tmp_path / "x.bvh")]) == 2
+    message = capsys.readouterr().err
+    assert "error:" in message and "not_audio.wav" in message and "WAV" in message
+    assert not (tmp_path / "x.bvh").exists()
+
+
+def test_missing_audio_and_missing_checkpoint(speech_wav, tmp_path, capsys):
+    assert main(["generate", "--audio", str(tmp_path / "nope.wav"), "--out", str(tmp_path / "x.bvh")]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert main(["generate", "--audio", str(speech_wav), "--out", str(tmp_path / "x.bvh"),
+                 "--checkpoint", str(tmp_path / "missing.safetensors")]) == 2
+    assert "checkpoint not found" in capsys.readouterr().err
+
+
+def test_unknown_option_and_bad_values(speech_wav, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["generate", "--audio", str(speech_wav), "--out", str(tmp_path / "x.bvh"), "--colour", "red"])
+    assert exit_info.value.code == 2
+    assert "unrecognized arguments: --colour" in capsys.readouterr().err
+    assert main(["generate", "--audio", str(speech_wav), "--out", str(tmp_path / "x.bvh"), "--takes", "0"]) == 2
+    assert "--takes" in capsys.readouterr().err
+    assert main(["generate", "--audio", str(speech_wav), "--out", str(tmp_path / "none" / "x.bvh")]) == 2
+    assert "output folder does not exist" in capsys.readouterr().err
+
+
+def test_style_reference_is_refused_by_the_diffusion_generator(speech_wav, tmp_path, capsys):
+    reference = tmp_path / "ref.bvh"
+    assert main(["generate", "--audio", str(speech_wav), "--out", str(reference), "--steps", "2", "--quiet"]) == 0
+    assert main(["generate", "--audio", str(speech_wav), "--out", str(tmp_path / "y.bvh"),
+                 "--style", str(reference)]) == 2
+    assert "flow generator" in capsys.readouterr().err
+
+
+def test_benchmark_command_writes_its_table(speech_wav, tmp_path):
+    out = tmp_path / "BENCHMARK.md"
+    assert main(["benchmark", "--audio", str(speech_wav), "--seconds", "2", "--steps", "2", "--no-ddpm",
+                 "--generators", "diffusion", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "| 2.0 | dpmpp 2 steps | sampling |" in text and "Machine:" in text
