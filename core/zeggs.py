@@ -134,9 +134,11 @@ def undo_067_arm_substitution(parsed: BVHData) -> BVHData:
 
 
 def read_zeggs_bvh(path, correct_arms: bool | None = None) -> Motion:
-    """Full 75-joint ZEGGS Motion in metres. correct_arms=None applies the 067 inverse when the
-    arms are in the re-expressed T-pose frames (RightArm OFFSET along -x), else leaves them."""
+    """Full 75-joint ZEGGS Motion in metres (joint names without any "namespace:" prefix).
+    correct_arms=None applies the 067 inverse when the arms are in the re-expressed T-pose
+    frames (RightArm OFFSET along -x), else leaves them."""
     parsed = parse_bvh(path)
+    parsed.names = [n.rsplit(":", 1)[-1] for n in parsed.names]  # drop "namespace:" prefixes
     if correct_arms is None:
         try:
             arm = parsed.offsets[parsed.names.index("RightArm")]
