@@ -26,6 +26,24 @@ STATS = ("arm_height", "speed", "range")
 HANDS = ("RightHand", "LeftHand")
 
 
+def hand_tracks(motion) -> np.ndarray:
+    """(T, 2, 3) hand positions relative to the hips."""
+    from .skeleton import fk
+
+    positions, _ = fk(motion)
+    names = list(motion.skeleton.names)
+    hips = positions[:, names.index("Hips")]
+    return np.stack([positions[:, names.index(h)] - hips for h in HANDS], 1)
+
+
+def replay_distance(motion, reference) -> float:
+    """Mean hand distance (m) between a generated motion and the reference over the frames they
+    share: near zero means the output replays the reference instead of gesturing to the speech."""
+    a, b = hand_tracks(motion), hand_tracks(reference)
+    n = min(len(a), len(b))
+    return float(np.linalg.norm(a[:n] - b[:n], axis=-1).mean())
+
+
 def style_statistics(motion) -> dict:
     """Hand statistics of a Motion on any skeleton that has Hips, RightHand and LeftHand joints."""
     from .skeleton import fk
@@ -67,16 +85,20 @@ def evaluate(generator, audio16k, references: dict, seeds=(0, 1, 2, 3), strength
     random_stats = mean_stats(random_motions)
     rows = []
     for style, paths in references.items():
-        ref_motions, styled = [], []
+        ref_motions, styled, replay_styled, replay_random = [], [], [], []
         for path in paths:
             reference = read_bvh(path)
             on_model = retarget_motion(reference, generator.skeleton).resample(generator.fps)
             ref_motions.append(on_model)
-            for seed in seeds:
-                styled += generator.generate(audio16k, seed=seed, takes=1, style=reference,
-                                             style_strength=strength)
+            for seed, random_motion in zip(seeds, random_motions):
+                motion = generator.generate(audio16k, seed=seed, takes=1, style=reference,
+                                            style_strength=strength)[0]
+                styled.append(motion)
+                replay_styled.append(replay_distance(motion, on_model))
+                replay_random.append(replay_distance(random_motion, on_model))
         row = {"style": style, "clips": len(paths), "ref": mean_stats(ref_motions),
-               "random": random_stats, "styled": mean_stats(styled)}
+               "random": random_stats, "styled": mean_stats(styled),
+               "replay_styled": float(np.mean(replay_styled)), "replay_random": float(np.mean(replay_random))}
         rows.append(row)
         log(f"{style}: " + " ".join(f"{k} ref {row['ref'][k]:.3f} random {row['random'][k]:.3f} "
                                      f"styled {row['styled'][k]:.3f}" for k in STATS))
@@ -115,6 +137,13 @@ def markdown(rows, meta: dict) -> str:
     lines += ["", f"Moved toward the reference in **{hits} of {total}** (style, statistic) cells.", ""]
     per_stat = {s: sum(moved_toward(r, s) for r in rows) for s in STATS}
     lines.append("Per statistic: " + ", ".join(f"{s} {per_stat[s]}/{len(rows)}" for s in STATS) + ".")
+    lines += ["", "## Transfer or replay?", "",
+              "Mean hand distance (m) to the reference clip over the frames they share (the start of "
+              "the output). Small values mean the output largely replays the reference motion "
+              "rather than only taking on its style.", "",
+              "| style | style codes | random codes |", "|---|---|---|"]
+    for row in rows:
+        lines.append(f"| {row['style']} | {row['replay_styled']:.3f} | {row['replay_random']:.3f} |")
     lines += ["", f"Run time {meta['seconds']:.0f} s on this machine's CPU.", ""]
     if meta.get("notes"):
         lines += ["## Notes", ""] + meta["notes"] + [""]

@@ -241,3 +241,37 @@ def test_training_hook_checkpoint_and_generator_on_real_data(tmp_path, speech):
         generator.generate(audio, style=style, style_strength=1.5)
     with pytest.raises(GestureError):
         generator.generate(audio[:100])
+
+
+def test_cli_generate_end_to_end_with_the_shipped_checkpoint(tmp_path, speech):
+    import subprocess
+    import sys
+
+    import soundfile
+
+    from core.audio import n_frames
+    from core.bvh import read_bvh
+
+    shipped_checkpoint()
+    wav = tmp_path / "speech.wav"
+    soundfile.write(wav, speech[:int(4.3 * 16000)], 16000)
+    style = shared_path("bandai", "dataset-1_guide_proud_001.bvh")
+    outputs = []
+    for name, extra in (("a.bvh", []), ("b.bvh", []),
+                        ("styled.bvh", ["--style", str(style), "--style-strength", "0.8"])):
+        out = tmp_path / name
+        result = subprocess.run([sys.executable, "-m", "core", "generate", "--generator", "flow",
+                                 "--audio", str(wav), "--out", str(out), "--seed", "2",
+                                 "--temperature", "0.7", "--quiet", *extra],
+                                cwd=REPO, capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, result.stderr
+        outputs.append(out)
+    motion = read_bvh(outputs[0])
+    assert motion.num_frames == n_frames(int(4.3 * 16000), 20.0)
+    assert {"Hips", "Spine3", "RightHand", "LeftHand"} <= set(motion.skeleton.names)
+    assert outputs[0].read_bytes() == outputs[1].read_bytes()  # same seed, same bits
+    assert outputs[0].read_bytes() != outputs[2].read_bytes()
+    bad = subprocess.run([sys.executable, "-m", "core", "generate", "--generator", "flow", "--audio",
+                          str(wav), "--out", str(tmp_path / "x.bvh"), "--style", str(tmp_path / "none.bvh")],
+                         cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "error:" in bad.stderr
