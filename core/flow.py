@@ -585,7 +585,11 @@ class FlowGenerator:
         full[:, self.active] = active_poses
         return self.encoding.decode(full.numpy())
 
-    def style_codes(self, style) -> torch.Tensor:
+    # how the reference's missing audio is conditioned: "silence" (shipped, see the class
+    # docstring) or "speech" (the new speech, tiled; kept to measure the choice)
+    reference_audio = "silence"
+
+    def style_codes(self, style, speech_audio: torch.Tensor | None = None) -> torch.Tensor:
         """Latent codes (N_ref, C) of a reference motion through the forward flow, its missing
         audio conditioned as silence (see the class docstring)."""
         c = self.model.config
@@ -595,7 +599,11 @@ class FlowGenerator:
         # the reference's first pose stands still for `history` frames before it starts, exactly
         # like the neutral pose does before generated speech
         poses = torch.cat([poses[:1].repeat(c.history, 1), poses], 0)
-        audio = self.silence(poses.shape[0] - c.history)
+        needed = poses.shape[0] + c.lookahead
+        if self.reference_audio == "speech" and speech_audio is not None:
+            audio = speech_audio.repeat(-(-needed // speech_audio.shape[0]), 1)[:needed]
+        else:
+            audio = self.silence(poses.shape[0] - c.history)
         return self.model.infer_codes(poses[None], audio[None])[0]
 
     # ---- the protocol ------------------------------------------------------------------------
@@ -614,7 +622,7 @@ class FlowGenerator:
         generator = torch.Generator().manual_seed(int(seed))
         codes = self.model.latent.sample((takes, frames, c.pose_dim), temperature, generator)
         if style is not None:
-            reference = fit_codes(self.style_codes(style), frames)
+            reference = fit_codes(self.style_codes(style, audio), frames)
             codes = blend_codes(reference[None].expand_as(codes), codes, style_strength)
         start = self.neutral[self.active].repeat(takes, c.history, 1)
         return self.model.sample(audio[None].expand(takes, -1, -1), start, codes,

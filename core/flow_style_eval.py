@@ -150,6 +150,33 @@ def markdown(rows, meta: dict) -> str:
     return "\n".join(lines)
 
 
+def comparison_notes(silence_rows, speech_rows) -> list:
+    """The reference's missing audio: silence (shipped) against the new speech, same table cells."""
+    lines = ["### Conditioning the reference's missing audio: silence vs. the new speech", "",
+             "The table above conditions the reference on silence (what the shipped generator does). "
+             "The same evaluation with the reference conditioned on the new speech (tiled to its "
+             "length) instead:", "",
+             "| style | stat | reference | silence-conditioned codes | speech-conditioned codes |",
+             "|---|---|---|---|---|"]
+    hits = {"silence": 0, "speech": 0}
+    errors = {"silence": [], "speech": []}
+    for a, b in zip(silence_rows, speech_rows):
+        for stat in STATS:
+            lines.append(f"| {a['style']} | {stat} | {a['ref'][stat]:.3f} | {a['styled'][stat]:.3f} | "
+                         f"{b['styled'][stat]:.3f} |")
+            hits["silence"] += moved_toward(a, stat)
+            hits["speech"] += moved_toward(b, stat)
+            scale = abs(a["random"][stat] - a["ref"][stat]) + 1e-9
+            errors["silence"].append(abs(a["styled"][stat] - a["ref"][stat]) / scale)
+            errors["speech"].append(abs(b["styled"][stat] - b["ref"][stat]) / scale)
+    total = len(silence_rows) * len(STATS)
+    lines += ["", f"Cells moved toward the reference: silence {hits['silence']}/{total}, "
+                  f"speech {hits['speech']}/{total}. Median remaining gap to the reference, relative to "
+                  f"the random-code gap: silence {np.median(errors['silence']):.2f}, "
+                  f"speech {np.median(errors['speech']):.2f} (lower is closer)."]
+    return lines
+
+
 def main(argv=None) -> int:
     import torch
 
@@ -165,6 +192,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=4)
     parser.add_argument("--strength", type=float, default=1.0)
     parser.add_argument("--styles", default=",".join(STYLES))
+    parser.add_argument("--reference-audio", choices=("silence", "speech", "both"), default="both",
+                        help="how the reference's missing audio is conditioned (both: measure each)")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent.parent / "docs" / "STYLE_TRANSFER.md"))
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -174,7 +203,15 @@ def main(argv=None) -> int:
     audio = load_audio(speech)[: int(args.seconds * 16000)]
     generator = FlowGenerator.from_checkpoint(args.checkpoint)
     references = bandai_references(data / "bandai", args.styles.split(","))
-    rows = evaluate(generator, audio, references, seeds=tuple(range(args.seeds)), strength=args.strength)
+    variants = ("silence", "speech") if args.reference_audio == "both" else (args.reference_audio,)
+    results = {}
+    for variant in variants:
+        generator.reference_audio = variant
+        print(f"reference audio conditioned as {variant}")
+        results[variant] = evaluate(generator, audio, references, seeds=tuple(range(args.seeds)),
+                                    strength=args.strength)
+    generator.reference_audio = "silence"
+    rows = results[variants[0]]
     repo = Path(__file__).resolve().parent.parent
 
     def rel(p):
@@ -186,6 +223,8 @@ def main(argv=None) -> int:
     meta = {"command": "python -m core.flow_style_eval " + " ".join(argv if argv is not None else sys.argv[1:]),
             "checkpoint": rel(args.checkpoint), "speech": f"first {args.seconds:g} s of `{speech.name}`",
             "seeds": f"0..{args.seeds - 1}", "strength": args.strength, "seconds": time.time() - started}
+    if "speech" in results and len(variants) == 2:
+        meta["notes"] = comparison_notes(results["silence"], results["speech"])
     Path(args.out).write_text(markdown(rows, meta))
     print(f"wrote {args.out}")
     return 0

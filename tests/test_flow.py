@@ -275,3 +275,23 @@ def test_cli_generate_end_to_end_with_the_shipped_checkpoint(tmp_path, speech):
                           str(wav), "--out", str(tmp_path / "x.bvh"), "--style", str(tmp_path / "none.bvh")],
                          cwd=REPO, capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "error:" in bad.stderr
+
+
+@pytest.mark.parametrize("clip, stat", [("dataset-1_bye_old_001.bvh", "arm_height"),
+                                        ("dataset-1_guide_angry_001.bvh", "range")])
+def test_style_codes_move_the_output_toward_the_reference(speech, clip, stat):
+    """The measured direction of docs/STYLE_TRANSFER.md on one clip: a waving "old" reference lifts
+    the hands, an "angry" guiding one widens their range, compared with random codes."""
+    from core.bvh import read_bvh
+    from core.flow import FlowGenerator
+    from core.flow_style_eval import style_statistics
+    from core.retarget import retarget_motion
+
+    generator = FlowGenerator.from_checkpoint(shipped_checkpoint())
+    reference = read_bvh(shared_path("bandai", clip))
+    target = style_statistics(retarget_motion(reference, generator.skeleton).resample(20.0))[stat]
+    audio = speech[16000 * 10:16000 * 18]
+    random = np.mean([style_statistics(m)[stat] for m in generator.generate(audio, seed=5, takes=2)])
+    styled = np.mean([style_statistics(m)[stat] for m in generator.generate(audio, seed=5, takes=2,
+                                                                            style=reference)])
+    assert abs(styled - target) < abs(random - target)
