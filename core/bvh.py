@@ -282,7 +282,7 @@ def write_bvh(path, motion: Motion, order="ZYX", unit_scale=100.0, decimals=6) -
     with_position = np.zeros(joints, dtype=bool)
     with_position[0] = True
     if motion.translations is not None:
-        moving = np.abs(motion.translations - skeleton.offsets[None]).max(axis=0).max(axis=-1) > 1e-9
+        moving = np.abs(motion.translations - skeleton.offsets[None]).max(axis=0).max(axis=-1) > 1e-6  # 1 um
         with_position |= moving
     rotation_channels = " ".join(f"{axis}rotation" for axis in order)
     fmt = f"{{:.{decimals}f}}"

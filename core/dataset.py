@@ -43,6 +43,18 @@ class Clip:
     def num_frames(self) -> int:
         return self.motion.num_frames
 
+    def load_audio(self) -> np.ndarray:
+        """This clip's speech: 16 kHz float32 from start_frame on, exactly num_frames long
+        (n_frames(len(result), fps) == num_frames; zero-padded if the file ends early)."""
+        from .audio import SAMPLE_RATE, load_audio
+
+        fps = self.motion.fps
+        audio = load_audio(self.audio_path)
+        start = int(round(self.start_frame / fps * SAMPLE_RATE))
+        length = int(round(self.num_frames / fps * SAMPLE_RATE))
+        piece = audio[start:start + length]
+        return np.pad(piece, (0, length - len(piece))) if len(piece) < length else piece
+
 
 @dataclass
 class Dataset:

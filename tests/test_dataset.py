@@ -39,6 +39,11 @@ def test_every_shared_pair_has_equal_feature_and_motion_frames(shared_dataset):
         parts = [c for c in clips if c.name.split("[")[0] == name]
         audio = load_audio(parts[0].audio_path)
         assert sum(c.num_frames for c in parts) == n_frames(len(audio), 20), name
+    val = shared_dataset.val[0]
+    piece = val.load_audio()
+    assert n_frames(len(piece), 20) == val.num_frames
+    start = val.start_frame * 800
+    np.testing.assert_array_equal(piece[:1000], load_audio(val.audio_path)[start:start + 1000])
 
 
 def test_split_has_no_leakage(shared_dataset):
