@@ -127,7 +127,7 @@ def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
         if best is None or t_sampling < best[1]:
             best = (poses, t_sampling, m_sampling, dict(stats))
     poses, t_sampling, m_sampling, stats = best
-    motion, t_convert, m_convert = timed(lambda: generator.encoding.decode(poses[0].numpy(), fps=generator.fps))
+    motion, t_convert, m_convert = timed(lambda: generator.encoding.decode(poses[0].numpy()))
     with tempfile.TemporaryDirectory() as folder:
         _, t_write, m_write = timed(lambda: write_bvh(Path(folder) / "take.bvh", motion))
     label = f"{sampler} {stats['evaluations']} steps"

@@ -233,3 +233,27 @@ def test_wrong_checkpoint_kind_is_a_clear_error(tmp_path):
     save_checkpoint(tmp_path / "flow.safetensors", {"x": torch.zeros(1)}, {"kind": "flow"})
     with pytest.raises(CheckpointError, match="not a diffusion"):
         DiffusionGenerator.from_checkpoint(tmp_path / "flow.safetensors")
+
+
+def test_shipped_model_has_no_seam_at_window_joins():
+    """20 s from the shipped checkpoint: acceleration where windows meet is like anywhere else."""
+    import numpy as np
+
+    from core.diffusion import DiffusionGenerator
+    from core.generator import DEFAULT_CHECKPOINTS
+    from core.skeleton import fk
+
+    generator = DiffusionGenerator.from_checkpoint(DEFAULT_CHECKPOINTS["diffusion"])
+    t = np.arange(20 * 16000) / 16000
+    audio = (0.2 * np.sin(2 * np.pi * 150 * t) * np.clip(np.sin(2 * np.pi * 3 * t), 0, None)).astype(np.float32)
+    motion = generator.generate(audio, seed=0, steps=10)[0]
+    assert motion.num_frames == 400
+    positions = fk(motion)[0]
+    accel = np.linalg.norm(np.diff(positions, n=2, axis=0), axis=-1).mean(axis=1)   # (T-2,)
+    window = generator.model.cfg.window
+    starts = window_starts(400, window, window // 3)
+    assert len(starts) >= 4
+    joins = [(b + a + window) // 2 for a, b in zip(starts, starts[1:])]   # middle of each overlap
+    near = np.concatenate([accel[max(0, j - 4):j + 4] for j in joins])
+    assert near.max() <= 2.0 * np.percentile(accel, 99)
+    assert near.mean() <= 2.0 * accel.mean()
