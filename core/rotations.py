@@ -25,10 +25,18 @@ def _check_order(order):
 # --- numpy: conversions ---------------------------------------------------------------------
 
 def euler_to_quat(angles, order="ZYX", degrees=True):
-    """angles (..., 3) in channel order -> (..., 4) xyzw."""
-    flat, batch = _flat(angles, (3,))
-    q = Rotation.from_euler(_check_order(order), flat, degrees=degrees).as_quat()
-    return q.reshape(*batch, 4)
+    """angles (..., 3) in channel order -> (..., 4) xyzw: the product of the three axis rotations
+    (same result as scipy's intrinsic from_euler, which is several times slower on BVH-sized data)."""
+    order = _check_order(order)
+    angles = np.asarray(angles, dtype=np.float64)
+    half = 0.5 * (np.radians(angles) if degrees else angles)
+    result = None
+    for i, axis in enumerate(order):
+        q = np.zeros(angles.shape[:-1] + (4,))
+        q[..., "XYZ".index(axis)] = np.sin(half[..., i])
+        q[..., 3] = np.cos(half[..., i])
+        result = q if result is None else quat_mul(result, q)
+    return result
 
 
 def quat_to_euler(q, order="ZYX", degrees=True):
