@@ -39,7 +39,7 @@ class FeatureConfig:
     flux: bool = True
     loudness_normalise: bool = True  # gain so that speech RMS is -20 dBFS: recordings differ by >12 dB
     wavlm_path: str | None = None   # local folder with config.json + weights (save_pretrained layout)
-    wavlm_layer: int | str = -1     # hidden-state index, or "mean" of all layers
+    wavlm_layer: int | str | list = -1  # hidden-state index, "mean", or weights for a layer-weighted sum
     wavlm_chunk_seconds: float = 20.0
 
     def __post_init__(self):
@@ -201,6 +201,12 @@ def _wavlm_features(audio: np.ndarray, fps: float, config: FeatureConfig) -> np.
             states = result.hidden_states
             if config.wavlm_layer == "mean":
                 hidden = torch.stack(states).mean(0)[0]
+            elif isinstance(config.wavlm_layer, (list, tuple)):
+                weights = torch.tensor([float(w) for w in config.wavlm_layer])
+                if len(weights) != len(states) or weights.sum() == 0:
+                    raise FeatureError(f"wavlm_layer weights need {len(states)} values (embedding + each "
+                                       f"layer) with a non-zero sum, got {list(config.wavlm_layer)}")
+                hidden = torch.einsum("l,lbtd->btd", weights / weights.sum(), torch.stack(states))[0]
             else:
                 hidden = states[int(config.wavlm_layer)][0]
             hidden = hidden.numpy()

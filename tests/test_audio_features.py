@@ -29,7 +29,7 @@ def test_n_frames_definition():
 
 
 @pytest.mark.parametrize("rate,channels,fmt", [(44100, 2, "WAV"), (48000, 1, "FLAC"), (22050, 1, "OGG"),
-                                               (16000, 1, "WAV"), (8000, 2, "WAV")])
+                                               (16000, 1, "WAV"), (8000, 2, "WAV"), (44100, 1, "MP3")])
 def test_load_audio_any_rate_and_channels_equals_one_shot_resampling(tmp_path, rate, channels, fmt):
     mono = speechlike(3.3, rate)
     data = np.stack([mono, 0.5 * mono], axis=1) if channels == 2 else mono
@@ -37,6 +37,9 @@ def test_load_audio_any_rate_and_channels_equals_one_shot_resampling(tmp_path, r
     sf.write(path, data, rate, format=fmt)
     audio = load_audio(path)
     assert audio.dtype == np.float32 and audio.ndim == 1
+    if fmt == "MP3":  # lossy: the decoder's output is the reference
+        assert len(audio) == int(np.ceil(len(sf.read(path)[0]) * SAMPLE_RATE / rate))
+        return
     decoded, _ = sf.read(path, dtype="float32", always_2d=True)
     reference = decoded.mean(axis=1)
     if rate != SAMPLE_RATE:
@@ -201,8 +204,15 @@ def test_wavlm_tiny_random_model_is_aligned(tmp_path):
         features = compute_features(audio, 20, features_config)
         assert features.shape == (n_frames(samples, 20) * 2, 16)
         assert np.isfinite(features).all()
-    mean_config = FeatureConfig(kind="wavlm", wavlm_path=str(tmp_path / "tiny-wavlm"), wavlm_layer="mean")
-    assert compute_features(audio, 20, mean_config).shape == (n_frames(len(audio), 20) * 2, 16)
+    path = str(tmp_path / "tiny-wavlm")
+    mean = compute_features(audio, 20, FeatureConfig(kind="wavlm", wavlm_path=path, wavlm_layer="mean"))
+    assert mean.shape == (n_frames(len(audio), 20) * 2, 16)
+    # a layer-weighted sum: equal weights over the 3 hidden states are the mean
+    weighted = compute_features(audio, 20, FeatureConfig(kind="wavlm", wavlm_path=path, wavlm_layer=[1, 1, 1]))
+    np.testing.assert_allclose(weighted, mean, atol=1e-5)
+    last = compute_features(audio, 20, FeatureConfig(kind="wavlm", wavlm_path=path, wavlm_layer=[0, 0, 2]))
+    np.testing.assert_allclose(last, compute_features(audio, 20, FeatureConfig(kind="wavlm", wavlm_path=path)),
+                               atol=1e-5)
 
 
 def test_shared_wavs_have_motion_length():
