@@ -89,8 +89,19 @@ def group_name(take: str) -> str:
     return name
 
 
+def _as_dataset_error(error: GestureError, what) -> DatasetError:
+    """Any user-causable error while loading becomes a DatasetError that names the file."""
+    if isinstance(error, DatasetError):
+        return error
+    message = str(error)
+    return DatasetError(message if str(what) in message else f"{what}: {message}")
+
+
 def _pair(name, motion: Motion, audio_path, fps, config, group, mirrored=False, cache=None):
-    features = features_for_file(audio_path, fps, config, cache=cache)
+    try:
+        features = features_for_file(audio_path, fps, config, cache=cache)
+    except GestureError as error:
+        raise _as_dataset_error(error, audio_path) from error
     frames = len(features) // config.subframes
     motion = motion.resample(fps)
     # The audio defines the length (n_frames); motion and audio of a pair agree to within a
@@ -121,7 +132,11 @@ def _shared_clips(root: Path, fps, config, cache):
             audio = _find_audio(upper, path.stem)
             if audio is None:
                 raise DatasetError(f"{path}: no audio file {path.stem}.wav beside it; every take needs its speech")
-            clips.append(_pair(path.stem, load_upper9(path), audio, fps, config, group_name(path.stem),
+            try:
+                motion = load_upper9(path)
+            except GestureError as error:
+                raise _as_dataset_error(error, path) from error
+            clips.append(_pair(path.stem, motion, audio, fps, config, group_name(path.stem),
                                mirrored="_mirror" in path.stem, cache=cache))
     zeggs = root / "zeggs"
     if zeggs.is_dir():
@@ -129,7 +144,10 @@ def _shared_clips(root: Path, fps, config, cache):
             audio = _find_audio(zeggs, path.stem)
             if audio is None:
                 raise DatasetError(f"{path}: no audio file {path.stem}.wav beside it; every take needs its speech")
-            motion = zeggs_bvh_to_upper9(read_zeggs_bvh(path))
+            try:
+                motion = zeggs_bvh_to_upper9(read_zeggs_bvh(path))
+            except GestureError as error:
+                raise _as_dataset_error(error, path) from error
             clip = _pair(path.stem, motion, audio, fps, config, group_name(path.stem), cache=cache)
             clips.append(clip)
             # mirror augmentation (the dataset ships no mirror of this take): reflect and swap
@@ -176,9 +194,7 @@ def _user_clips(root: Path, fps, config, cache):
                                    "needs (ZEGGS names: " + ", ".join(UPPER9_NAMES) + ")")
             motion = motion.subset(UPPER9_NAMES)
         except GestureError as error:
-            if isinstance(error, DatasetError):
-                raise
-            raise DatasetError(f"bad motion file in the dataset: {error}") from error
+            raise _as_dataset_error(error, path) from error
         clips.append(_pair(path.stem, motion, audio_by_stem[path.stem], fps, config, group_name(path.stem),
                            mirrored="_mirror" in path.stem, cache=cache))
     return clips

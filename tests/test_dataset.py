@@ -167,6 +167,17 @@ def test_bad_user_data_gives_named_errors(tmp_path):
     sf.write(broken / "x.wav", np.zeros(16000, np.float32), 16000)
     with pytest.raises(DatasetError, match="x.bvh"):
         load_dataset(broken)
+    bad_audio = tmp_path / "bad_audio"
+    write_pair(bad_audio, bad_audio, "take")
+    (bad_audio / "take.wav").write_bytes(b"not audio at all")
+    with pytest.raises(DatasetError, match="take.wav"):
+        load_dataset(bad_audio, cache=tmp_path / "cache")
+    bad_array = tmp_path / "shared_like" / "zeggs_upper9"
+    bad_array.mkdir(parents=True)
+    np.save(bad_array / "001.npy", np.zeros((5, 3)))
+    sf.write(bad_array / "001.wav", np.zeros(16000, np.float32), 16000)
+    with pytest.raises(DatasetError, match="001.npy"):
+        load_dataset(bad_array.parent)
 
 
 def test_info_command(tmp_path, capsys, monkeypatch):
