@@ -188,7 +188,9 @@ def main(argv=None) -> int:
     parser.add_argument("--data", default=str(Path(__file__).resolve().parent.parent.parent / "shared" / "data"))
     parser.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINTS["flow"]))
     parser.add_argument("--speech", default=None, help="speech file (default: the ZEGGS 067 WAV in --data)")
-    parser.add_argument("--seconds", type=float, default=20.0, help="length of speech used")
+    parser.add_argument("--start", type=float, default=55.2,
+                        help="where the speech starts, s (default: the validation tail of 067)")
+    parser.add_argument("--seconds", type=float, default=13.5, help="length of speech used")
     parser.add_argument("--seeds", type=int, default=4)
     parser.add_argument("--strength", type=float, default=1.0)
     parser.add_argument("--styles", default=",".join(STYLES))
@@ -200,7 +202,9 @@ def main(argv=None) -> int:
     started = time.time()
     data = Path(args.data)
     speech = Path(args.speech) if args.speech else data / "zeggs" / "067_Speech_2_x_1_0.wav"
-    audio = load_audio(speech)[: int(args.seconds * 16000)]
+    audio = load_audio(speech)[int(args.start * 16000): int((args.start + args.seconds) * 16000)]
+    if len(audio) < 16000:
+        raise SystemExit(f"less than 1 s of speech in {speech} from {args.start} s")
     generator = FlowGenerator.from_checkpoint(args.checkpoint)
     references = bandai_references(data / "bandai", args.styles.split(","))
     variants = ("silence", "speech") if args.reference_audio == "both" else (args.reference_audio,)
@@ -221,7 +225,8 @@ def main(argv=None) -> int:
             return str(p)
 
     meta = {"command": "python -m core.flow_style_eval " + " ".join(argv if argv is not None else sys.argv[1:]),
-            "checkpoint": rel(args.checkpoint), "speech": f"first {args.seconds:g} s of `{speech.name}`",
+            "checkpoint": rel(args.checkpoint), "speech": f"{len(audio) / 16000:g} s of `{speech.name}` from {args.start:g} s"
+                      + (" (the validation split)" if args.speech is None and args.start >= 55.2 else ""),
             "seeds": f"0..{args.seeds - 1}", "strength": args.strength, "seconds": time.time() - started}
     if "speech" in results and len(variants) == 2:
         meta["notes"] = comparison_notes(results["silence"], results["speech"])

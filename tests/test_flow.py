@@ -79,7 +79,7 @@ def test_logdet_equals_autograd_jacobian(name):
         jac = torch.autograd.functional.jacobian(lambda v: layer(v.view(1, 3, 4), cond)[0].reshape(-1),
                                                  x.reshape(-1))
         sign, expected = torch.linalg.slogdet(jac)
-        assert abs(float(logdet[0]) - float(expected)) < 1e-8
+        assert abs(float(logdet[0].detach()) - float(expected)) < 1e-8
     finally:
         torch.set_default_dtype(torch.float32)
 
