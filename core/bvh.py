@@ -317,7 +317,8 @@ def write_bvh(path, motion: Motion, order="ZYX", unit_scale=100.0, decimals=6) -
     lines.append(f"Frames: {motion.num_frames}")
     lines.append(f"Frame Time: {1.0 / motion.fps:.10f}")
     columns = []
-    # joint order in the file is depth-first, which equals index order only for DFS-sorted skeletons
+    # channel columns follow the hierarchy's depth-first order (= index order for skeletons read
+    # from BVH files; a reader lists joints in this order)
     order_in_file = []
 
     def dfs(j):
@@ -333,7 +334,11 @@ def write_bvh(path, motion: Motion, order="ZYX", unit_scale=100.0, decimals=6) -
         columns.append(angles[:, j])
     table = np.concatenate(columns, axis=1)
     table[np.abs(table) < 0.5 * 10.0 ** -decimals] = 0.0  # no "-0.000000"
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as handle:
-        handle.write("\n".join(lines) + "\n")
-        np.savetxt(handle, table, fmt=f"%.{decimals}f", delimiter=" ")
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "w") as handle:
+            handle.write("\n".join(lines) + "\n")
+            np.savetxt(handle, table, fmt=f"%.{decimals}f", delimiter=" ")
+    except OSError as error:
+        raise MotionFileError(f"cannot write BVH file {path}: {error.strerror or error}. "
+                              "Choose a folder you can write to.") from error

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .audio import n_frames
 from .errors import DatasetError, GestureError
 from .features import FeatureConfig, features_for_file
 from .motion import Motion

@@ -69,10 +69,8 @@ def load_upper9(path) -> Motion:
 
 
 def upper9_from_arrays(positions, global_quats, fps) -> Motion:
-    motion = motion_from_globals(UPPER9_NAMES, UPPER9_PARENTS, np.asarray(positions, dtype=np.float64),
-                                 rot.quat_continuity(global_quats, axis=0), fps,
-                                 rest_offsets=UPPER9_OFFSETS.copy())
-    return motion
+    return motion_from_globals(UPPER9_NAMES, UPPER9_PARENTS, np.asarray(positions, dtype=np.float64),
+                               rot.quat_continuity(global_quats, axis=0), fps, rest_offsets=UPPER9_OFFSETS.copy())
 
 
 def upper9_arrays(motion: Motion) -> np.ndarray:

@@ -88,6 +88,16 @@ def test_bad_files_raise_named_errors(tmp_path):
     bad_channel.write_text(TINY.replace("Yrotation Xrotation Zrotation", "Yrotation Xrotation Wrotation"))
     with pytest.raises(MotionFileError, match="unknown channel"):
         read_bvh(bad_channel)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    with pytest.raises(MotionFileError, match="cannot write"):
+        write_bvh(blocker / "out.bvh", _tiny_motion(tmp_path))
+
+
+def _tiny_motion(tmp_path):
+    path = tmp_path / "tiny_ok.bvh"
+    path.write_text(TINY)
+    return read_bvh(path, scale=0.01)
 
 
 def all_shared_bvhs():
