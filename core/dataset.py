@@ -177,26 +177,41 @@ def _user_clips(root: Path, fps, config, cache):
         raise DatasetError(f"{len(missing)} BVH file(s) have no audio file of the same name, e.g. {missing[0]}. "
                            "Add the speech (WAV/FLAC/OGG/MP3) or move the BVH out of the dataset folder.")
     clips = []
-    from .bvh import read_bvh
-
     for path in bvhs:
         try:
-            names = [_strip_namespace(n) for n in read_bvh_names(path)]
-            if "RightShoulder" in names and "RightArmEnd" in names:
-                motion = read_zeggs_bvh(path)  # ZEGGS layout: corrects re-expressed arm frames if present
-            else:
-                motion = read_bvh(path)
-            motion.skeleton.names = [_strip_namespace(n) for n in motion.skeleton.names]
-            absent = [n for n in UPPER9_NAMES if n not in motion.skeleton.names]
-            if absent:
-                raise DatasetError(f"{path}: the skeleton lacks the joints {', '.join(absent)} that the model "
-                                   "needs (ZEGGS names: " + ", ".join(UPPER9_NAMES) + ")")
-            motion = motion.subset(UPPER9_NAMES)
+            motion = nine_joint_motion(path)
         except GestureError as error:
             raise _as_dataset_error(error, path) from error
         clips.append(_pair(path.stem, motion, audio_by_stem[path.stem], fps, config, group_name(path.stem),
                            mirrored="_mirror" in path.stem, cache=cache))
     return clips
+
+
+def nine_joint_motion(path, fps: float | None = None) -> Motion:
+    """A motion file -> Motion on the nine ZEGGS joints (at `fps` if given), as the datasets use it:
+    a ZEGGS upper9 .npy array, or a BVH containing the nine ZEGGS-named joints (namespaces ignored;
+    ZEGGS BVHs with re-expressed arm frames are corrected). For style references and user data;
+    other skeletons need core.retarget. Raises MotionFileError naming the file."""
+    from .bvh import read_bvh
+    from .errors import MotionFileError
+
+    path = Path(path)
+    if path.suffix.lower() == ".npy":
+        motion = load_upper9(path)
+    else:
+        names = [_strip_namespace(n) for n in read_bvh_names(path)]
+        if "RightShoulder" in names and "RightArmEnd" in names:
+            motion = zeggs_bvh_to_upper9(read_zeggs_bvh(path))  # ZEGGS layout
+        else:
+            motion = read_bvh(path)
+            motion.skeleton.names = [_strip_namespace(n) for n in motion.skeleton.names]
+            absent = [n for n in UPPER9_NAMES if n not in motion.skeleton.names]
+            if absent:
+                raise MotionFileError(f"{path}: the skeleton lacks the joints {', '.join(absent)} that the model "
+                                      "needs (ZEGGS names: " + ", ".join(UPPER9_NAMES) + "); use a retargeted "
+                                      "reference for other skeletons")
+            motion = motion.subset(UPPER9_NAMES)
+    return motion if fps is None else motion.resample(fps)
 
 
 def read_bvh_names(path) -> list:

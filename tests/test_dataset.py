@@ -9,7 +9,7 @@ from conftest import shared_path
 from core.audio import load_audio, n_frames
 from core.bvh import write_bvh
 from core.cli import main as cli_main
-from core.dataset import group_name, load_dataset, windows
+from core.dataset import group_name, load_dataset, nine_joint_motion, windows
 from core.errors import DatasetError
 from core.representation import PoseEncoding
 from core.zeggs import UPPER9_NAMES, read_zeggs_bvh
@@ -199,3 +199,20 @@ def test_info_command(tmp_path, capsys, monkeypatch):
     write_pair(folder, folder, "take")
     assert cli_main(["info", str(folder)]) == 0
     assert "train" in capsys.readouterr().out
+
+
+def test_nine_joint_motion_from_each_format():
+    from core.skeleton import fk
+
+    bvh = nine_joint_motion(shared_path("zeggs", "067_Speech_2_x_1_0.bvh"), fps=20)
+    assert bvh.skeleton.names == UPPER9_NAMES and bvh.fps == 20 and bvh.num_frames == 1377
+    # the 067 correction is applied: the elbow-wrist link is the upper9 table's (0, 22.86 cm, 0)
+    positions, globals_ = fk(bvh)
+    from core import rotations as rot
+    local = rot.quat_apply(rot.quat_inv(globals_[:, 4]), positions[:, 5] - positions[:, 4])
+    np.testing.assert_allclose(local, np.tile([0, 0.228576, 0], (len(local), 1)), atol=1e-5)
+    npy = nine_joint_motion(shared_path("zeggs_upper9", "003_Neutral_2_x_1_0.npy"))
+    assert npy.fps == 60 and npy.num_frames == 7799
+    from core.errors import MotionFileError
+    with pytest.raises(MotionFileError, match="Spine3"):
+        nine_joint_motion(shared_path("retarget", "Xia", "normal.bvh"))
