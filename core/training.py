@@ -291,10 +291,13 @@ def fit(model: nn.Module, train_windows: dict, val_windows: dict | None, train_c
             nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         optimizer.step()
         if ema is not None:
+            # warm-up of the decay: with a fixed 0.999 a short run's EMA would still be mostly the
+            # initial weights (0.999^800 = 0.45)
+            decay = min(cfg.ema_decay, (1 + step) / (10 + step))
             with torch.no_grad():
                 for k, v in model.state_dict().items():
                     if v.dtype.is_floating_point:
-                        ema[k].mul_(cfg.ema_decay).add_(v.detach(), alpha=1 - cfg.ema_decay)
+                        ema[k].mul_(decay).add_(v.detach(), alpha=1 - decay)
                     else:
                         ema[k].copy_(v)
         step += 1
