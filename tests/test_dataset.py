@@ -187,6 +187,9 @@ def test_info_command(tmp_path, capsys, monkeypatch):
     assert "75" in out and "2065" in out and "30 fps" in out and "68.833 s" in out and "cm" in out
     assert cli_main(["info", str(shared_path("zeggs_upper9", "003_Neutral_2_x_1_0.npy"))]) == 0
     assert "7799" in capsys.readouterr().out
+    assert cli_main(["info", "--joints", str(shared_path("retarget", "Xia", "normal.bvh"))]) == 0
+    out = capsys.readouterr().out
+    assert "31" in out and "120 fps" in out and "normalised" in out and "LHipJoint" in out and "parent" in out
     assert cli_main(["info", str(shared_path("retarget", "Joe", "traj-example.bvh"))]) == 2
     assert "not a capture rate" in capsys.readouterr().err
     assert cli_main(["info", "--fps", "30", str(shared_path("retarget", "Joe", "traj-example.bvh"))]) == 0
