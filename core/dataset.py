@@ -22,7 +22,8 @@ from .errors import DatasetError, GestureError
 from .features import FeatureConfig, features_for_file
 from .motion import Motion
 from .representation import PoseEncoding
-from .zeggs import UPPER9_NAMES, load_upper9, read_zeggs_bvh, zeggs_bvh_to_upper9, zeggs_upper9_skeleton
+from .zeggs import (UPPER9_NAMES, is_zeggs_skeleton, load_upper9, read_zeggs_bvh, zeggs_bvh_to_upper9,
+                    zeggs_upper9_skeleton)
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3")
 DEFAULT_VAL_GROUPS = ("067_Speech_2",)
@@ -199,8 +200,7 @@ def nine_joint_motion(path, fps: float | None = None) -> Motion:
     if path.suffix.lower() == ".npy":
         motion = load_upper9(path)
     else:
-        names = [_strip_namespace(n) for n in read_bvh_names(path)]
-        if "RightShoulder" in names and "RightArmEnd" in names:
+        if is_zeggs_skeleton(read_bvh_names(path)):
             motion = zeggs_bvh_to_upper9(read_zeggs_bvh(path))  # ZEGGS layout
         else:
             motion = read_bvh(path)

@@ -131,17 +131,27 @@ def undo_067_arm_substitution(parsed: BVHData) -> BVHData:
                    parsed.frame_time)
 
 
+# zero-length leaves only the ZEGGS export has; with them a -x RightArm OFFSET means re-expressed
+# arms (other T-pose skeletons such as Trinity's also have arm OFFSETs along -x)
+ZEGGS_LEAVES = ("RightForeArmEnd", "RightArmEnd", "LeftForeArmEnd", "LeftArmEnd", "RightUpLegEnd")
+
+
+def is_zeggs_skeleton(names) -> bool:
+    names = {n.rsplit(":", 1)[-1] for n in names}
+    return all(n in names for n in ZEGGS_LEAVES + ("RightShoulder", "LeftShoulder"))
+
+
 def read_zeggs_bvh(path, correct_arms: bool | None = None) -> Motion:
     """Full 75-joint ZEGGS Motion in metres (joint names without any "namespace:" prefix).
-    correct_arms=None applies the 067 inverse when the arms are in the re-expressed T-pose
-    frames (RightArm OFFSET along -x), else leaves them."""
+    correct_arms=None applies the 067 inverse when the file has the ZEGGS joint set and its arms
+    are in the re-expressed T-pose frames (RightArm OFFSET along -x), else leaves them."""
     parsed = parse_bvh(path)
     parsed.names = [n.rsplit(":", 1)[-1] for n in parsed.names]  # drop "namespace:" prefixes
     if correct_arms is None:
-        try:
-            arm = parsed.offsets[parsed.names.index("RightArm")]
-        except ValueError:
-            raise MotionFileError(f"{path}: not a ZEGGS BVH (no RightArm joint)") from None
+        if not is_zeggs_skeleton(parsed.names) or "RightArm" not in parsed.names:
+            raise MotionFileError(f"{path}: not a ZEGGS BVH (it lacks the ZEGGS joints "
+                                  f"{', '.join(ZEGGS_LEAVES)}, RightArm); read it with core.bvh.read_bvh")
+        arm = parsed.offsets[parsed.names.index("RightArm")]
         correct_arms = arm[0] < -0.5 * np.linalg.norm(arm)
     if correct_arms:
         parsed = undo_067_arm_substitution(parsed)

@@ -106,3 +106,18 @@ def test_bad_upper9_arrays_raise(tmp_path):
     text.write_text("hello")
     with pytest.raises(MotionFileError, match="cannot read"):
         load_upper9(text)
+
+
+def test_arm_correction_only_for_the_zeggs_joint_set(tmp_path):
+    """A T-pose skeleton with ZEGGS-like names but without ZEGGS's end joints is not 'corrected'."""
+    from core.bvh import read_bvh
+    from core.dataset import nine_joint_motion
+
+    text = shared_path(*BVH_067).read_text()
+    renamed = tmp_path / "trinity_like.bvh"
+    renamed.write_text(text.replace("ForeArmEnd", "ForeArmTip").replace("UpLegEnd", "UpLegTip"))
+    with pytest.raises(MotionFileError, match="not a ZEGGS BVH"):
+        read_zeggs_bvh(renamed)
+    generic = nine_joint_motion(renamed)
+    expected = zeggs_bvh_to_upper9(read_bvh(shared_path(*BVH_067)))  # as written, uncorrected
+    np.testing.assert_allclose(fk(generic)[0], fk(expected)[0], atol=1e-9)
