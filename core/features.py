@@ -4,7 +4,7 @@ Motion frame t covers audio time [t/fps, (t+1)/fps); with k = config.subframes, 
 t*k + s covers [(t + s/k)/fps, (t + (s+1)/k)/fps) and its analysis window is centred on the middle
 of that interval. The number of rows is always n_frames(len(audio), fps) * k, for any length.
 
-Default ("logmel", shipped): log-mel spectrum + log energy + spectral flux (onset strength),
+Default ("logmel", shipped): log-mel spectrum + log energy (+ optional pitch) + spectral flux (onset strength),
 numpy/scipy only. Optional ("wavlm", seed 1): a Hugging Face WavLMModel from a local folder.
 """
 import hashlib
@@ -37,6 +37,7 @@ class FeatureConfig:
     fmax: float = 7600.0
     energy: bool = True
     flux: bool = True
+    pitch: bool = False             # + voicing strength and voiced log F0 (60-400 Hz, autocorrelation)
     loudness_normalise: bool = True  # gain so that speech RMS is -20 dBFS: recordings differ by >12 dB
     wavlm_path: str | None = None   # local folder with config.json + weights (save_pretrained layout)
     wavlm_layer: int | str | list = -1  # hidden-state index, "mean", or weights for a layer-weighted sum
@@ -53,7 +54,7 @@ class FeatureConfig:
     def dim(self) -> int:
         if self.kind == "wavlm":
             return _wavlm_model(self.wavlm_path).config.hidden_size
-        return self.n_mels + int(self.energy) + int(self.flux)
+        return self.n_mels + int(self.energy) + 2 * int(self.pitch) + int(self.flux)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -132,12 +133,56 @@ def _logmel_features(audio: np.ndarray, fps: float, config: FeatureConfig) -> np
         column = config.n_mels
         if config.energy:
             out[begin:begin + len(block_starts), column] = np.log(np.mean(frames ** 2, axis=1) + 1e-8)
+            column += 1
+        if config.pitch:
+            voicing, log_f0 = _pitch(frames * window, window)
+            out[begin:begin + len(block_starts), column] = voicing
+            out[begin:begin + len(block_starts), column + 1] = log_f0
     if config.flux:
         mel = out[:, :config.n_mels]
         flux = np.zeros(rows, dtype=np.float32)
         flux[1:] = np.maximum(mel[1:] - mel[:-1], 0.0).mean(axis=1)
         out[:, dim - 1] = flux
     return out
+
+
+PITCH_RANGE_HZ = (60.0, 400.0)
+VOICING_THRESHOLD = 0.45
+
+
+def _pitch(windowed: np.ndarray, window: np.ndarray):
+    """Normalised autocorrelation pitch per row: (voicing strength in [0, 1], log F0 in Hz where
+    voicing > VOICING_THRESHOLD else 0). The window's own autocorrelation is divided out so the
+    taper does not favour short lags."""
+    win = windowed.shape[1]
+    n = 1 << int(np.ceil(np.log2(2 * win)))  # no circular wrap-around
+    power = np.abs(np.fft.rfft(windowed, n=n, axis=1)) ** 2
+    autocorr = np.fft.irfft(power, n=n, axis=1)[:, :win]
+    window_autocorr = np.fft.irfft(np.abs(np.fft.rfft(window, n=n)) ** 2, n=n)[:win]
+    low = int(SAMPLE_RATE / PITCH_RANGE_HZ[1])
+    high = min(int(SAMPLE_RATE / PITCH_RANGE_HZ[0]), win // 2)
+    energy = autocorr[:, :1]
+    normalised = autocorr[:, low:high + 1] / np.maximum(energy, 1e-10) * (window_autocorr[0] /
+                                                                          window_autocorr[low:high + 1])
+    # the shortest lag whose local peak is within 10 % of the best: multiples of the period
+    # correlate as well and would give octave errors
+    peak = np.zeros_like(normalised, dtype=bool)
+    peak[:, 1:-1] = (normalised[:, 1:-1] >= normalised[:, :-2]) & (normalised[:, 1:-1] >= normalised[:, 2:])
+    good = peak & (normalised >= 0.9 * normalised.max(axis=1, keepdims=True))
+    best = np.where(good.any(axis=1), np.argmax(good, axis=1), np.argmax(normalised, axis=1))
+    strength = np.clip(normalised[np.arange(len(best)), best], 0.0, 1.0)
+    # parabolic interpolation of the peak for sub-sample lags
+    left = normalised[np.arange(len(best)), np.maximum(best - 1, 0)]
+    right = normalised[np.arange(len(best)), np.minimum(best + 1, normalised.shape[1] - 1)]
+    centre = normalised[np.arange(len(best)), best]
+    denominator = left - 2 * centre + right
+    shift = np.where(np.abs(denominator) > 1e-12, 0.5 * (left - right) / np.where(
+        np.abs(denominator) > 1e-12, denominator, 1.0), 0.0)
+    lag = low + best + np.clip(shift, -0.5, 0.5)
+    silent = energy[:, 0] < 1e-8
+    strength = np.where(silent, 0.0, strength)
+    log_f0 = np.where(strength > VOICING_THRESHOLD, np.log(SAMPLE_RATE / lag), 0.0)
+    return strength.astype(np.float32), log_f0.astype(np.float32)
 
 
 _WAVLM_CACHE = {}

@@ -219,3 +219,23 @@ def test_shared_wavs_have_motion_length():
     for name, frames60 in [("001_Neutral_0_x_1_0", 7286), ("003_Neutral_2_x_1_0", 7799)]:
         audio = load_audio(shared_path("zeggs_upper9", name + ".wav"))
         assert n_frames(len(audio), 20) == round(frames60 / 3)
+
+
+def test_optional_pitch_channels_find_f0_and_voicing():
+    config = FeatureConfig(pitch=True)
+    assert config.dim == FeatureConfig().dim + 2
+    t = np.arange(32000) / 16000
+    for f0 in (110.0, 180.0, 260.0):
+        voiced = sum(np.sin(2 * np.pi * f0 * h * t) / h for h in range(1, 6)).astype(np.float32) * 0.2
+        features = compute_features(voiced, 20, config)
+        voicing, log_f0 = features[:, config.n_mels + 1], features[:, config.n_mels + 2]
+        inner = slice(4, -4)  # away from the zero padding at the ends
+        assert (voicing[inner] > 0.9).all()
+        np.testing.assert_allclose(np.exp(log_f0[inner]), f0, rtol=0.02)
+    noise = (0.2 * np.random.default_rng(0).normal(size=32000)).astype(np.float32)
+    features = compute_features(noise, 20, config)
+    assert np.median(features[:, config.n_mels + 1]) < 0.3
+    silent = compute_features(np.zeros(16000, np.float32), 20, config)
+    assert np.isfinite(silent).all() and (silent[:, config.n_mels + 1:config.n_mels + 3] == 0).all()
+    # the default (shipped) features are unchanged by the option's existence
+    assert FeatureConfig.from_dict({k: v for k, v in FeatureConfig().to_dict().items() if k != "pitch"}).pitch is False
