@@ -50,4 +50,8 @@ def relative(path) -> str:
     try:
         return str(path.relative_to(REPO))
     except ValueError:
+        pass
+    try:
+        return "../" + str(path.relative_to(REPO.parent))
+    except ValueError:
         return str(path)

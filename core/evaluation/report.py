@@ -34,6 +34,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seeds", type=int, default=3, help="samples (seeds) per stochastic system (default 3)")
     parser.add_argument("--seconds", type=float, default=None,
                         help="score only the first SECONDS of each validation clip (default: all of it)")
+    parser.add_argument("--generators", nargs="*", default=["diffusion", "flow"], choices=["diffusion", "flow"],
+                        help="generators to score (default: both; none = real motion and baselines only)")
     parser.add_argument("--diffusion", default=None, help="diffusion checkpoint (default: the shipped one)")
     parser.add_argument("--flow", default=None, help="flow checkpoint (default: the shipped one)")
     parser.add_argument("--diffusion-steps", type=int, nargs="*", default=[5, 10, 20, 50],
@@ -255,6 +257,30 @@ def _load(kind, path):
         return None, f"{kind} checkpoint {relative(target)} could not be loaded: {error}"
 
 
+def _describe_checkpoint(kind, path) -> str:
+    from ..checkpoint import load_checkpoint
+    from ..generator import DEFAULT_CHECKPOINTS
+
+    target = Path(path) if path else DEFAULT_CHECKPOINTS[kind]
+    try:
+        _, config = load_checkpoint(target)
+    except GestureError:
+        return f"{kind.capitalize()} checkpoint `{relative(target)}`."
+    training = config.get("training", {}) or {}
+    planned = (training.get("train_config") or {}).get("steps")
+    step = training.get("step")
+    when = datetime.datetime.fromtimestamp(target.stat().st_mtime, datetime.timezone.utc)
+    text = f"{kind.capitalize()} checkpoint `{relative(target)}` (written {when:%H:%M} UTC"
+    if step is not None:
+        text += f", after {step}" + (f" of {planned}" if planned else "") + " training steps"
+    if training.get("val_loss") is not None:
+        text += f", validation loss {training['val_loss']:.4g}"
+    text += ")"
+    if config.get("command"):
+        text += f", trained by `{config['command']}`"
+    return text + "."
+
+
 # ------------------------------------------------------------------------------------ report
 
 
@@ -303,7 +329,11 @@ def run(args) -> int:
     speed_curves = {"real": segments[0].positions}
     sweep = {"diffusion": [], "flow": []}
 
-    diffusion, why = _load("diffusion", args.diffusion)
+    checkpoints = []
+    diffusion, why = _load("diffusion", args.diffusion) if "diffusion" in args.generators else (
+        None, "not requested (--generators)")
+    if diffusion is not None:
+        checkpoints.append(_describe_checkpoint("diffusion", args.diffusion))
     if diffusion is None:
         notes.append(f"Diffusion not evaluated: {why}.")
     else:
@@ -337,7 +367,9 @@ def run(args) -> int:
                                         seconds_per_second=sps_fast, group="subset")]
             scorer.set_segments(segments)
             results.extend(subset_rows)
-    flow, why = _load("flow", args.flow)
+    flow, why = _load("flow", args.flow) if "flow" in args.generators else (None, "not requested (--generators)")
+    if flow is not None:
+        checkpoints.append(_describe_checkpoint("flow", args.flow))
     if flow is None:
         notes.append(f"Flow not evaluated: {why}.")
     else:
@@ -356,7 +388,7 @@ def run(args) -> int:
 
     plots = write_plots(Path(args.plots), results, sweep, speed_curves, segments[0])
     write_report(Path(args.out), args, data, segments, extractors, results, notes, plots, scorer,
-                 time.time() - started)
+                 time.time() - started, checkpoints)
     _progress(f"wrote {relative(args.out)} and {len(plots)} plot(s) in {time.time() - started:.0f} s")
     return 0
 
@@ -374,6 +406,8 @@ def write_plots(folder: Path, results, sweep, speed_curves, segment) -> list[Pat
     import matplotlib.pyplot as plt
 
     folder.mkdir(parents=True, exist_ok=True)
+    for stale in ("diffusion_vs_steps.png", "flow_vs_temperature.png", "joint_speed.png"):
+        (folder / stale).unlink(missing_ok=True)  # a plot of a system not in this run must not linger
     written = []
     refs = {r.system: r for r in results if r.group == "real"}
     main = f"fgd{MAIN_WINDOW}"
@@ -445,7 +479,8 @@ def _fmt(value, std=None, digits=3):
     return text
 
 
-def write_report(path: Path, args, data, segments, extractors, results, notes, plots, scorer, seconds):
+def write_report(path: Path, args, data, segments, extractors, results, notes, plots, scorer, seconds,
+                 checkpoints=()):
     windows = sorted(extractors)
     main = f"fgd{MAIN_WINDOW}" if MAIN_WINDOW in extractors else f"fgd{windows[0]}"
     cols = [(main, f"FGD ↓ (AE, {main[3:]} f)"), ("fgd_raw", "FGD ↓ (raw pos.)"),
@@ -482,6 +517,7 @@ def write_report(path: Path, args, data, segments, extractors, results, notes, p
         f"{val_desc}" + (f", each cut to its first {args.seconds:g} s" if args.seconds else "") + ".",
         f"- FGD autoencoders: `{relative(args.fgd)}` (windows {', '.join(map(str, windows))} frames); trained by "
         f"`{train_cfg.get('command', 'python -m core train-fgd')}`; see `{relative(args.fgd)}/TRAINING.md`.",
+        *[f"- {c}" for c in checkpoints],
         f"- Stochastic systems: {args.seeds} samples each (seeds 0..{args.seeds - 1}; segment k uses seed + 1000 k); "
         "mean ± std over the samples.",
         "",
