@@ -88,7 +88,7 @@ class Skeleton:
         for k, j in enumerate(indices):
             p = new_parents[k]
             if p < 0:
-                offsets[k] = positions[j] - positions[0] + self.offsets[0]
+                offsets[k] = positions[j]  # rest position of the new root
                 rest[k] = rotations[j]
             else:
                 pj = indices[p]
