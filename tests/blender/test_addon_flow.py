@@ -1,0 +1,106 @@
+"""The real generators through the add-on: a style reference Action changes the flow output, and
+the worker process gives the same keys as running in process. Uses a tiny flow model trained for
+three steps on the shared data (an untrained-quality model: these tests check plumbing, not quality)."""
+import importlib
+import sys
+from pathlib import Path
+
+import bpy
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import addon_helpers as h  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def addon():
+    return h.enable_addon()
+
+
+@pytest.fixture(scope="module")
+def tiny_flow(tmp_path_factory):
+    pytest.importorskip("torch")
+    root = h.shared_path()
+    from core.dataset import load_dataset
+    from core.flow import prepare_flow_training
+    from core.training import TrainConfig, fit
+
+    out = tmp_path_factory.mktemp("flow")
+    dataset = load_dataset(root)
+    model, train, val, config = prepare_flow_training(
+        dataset, window=24, stride=60,
+        model_overrides=dict(history=3, lookahead=4, steps=2, hidden=16, tcn_channels=8, global_dim=8,
+                             audio_tcn_dilations=(1, 2), lambda_perceptual=0.0))
+    fit(model, train, val, TrainConfig(steps=3, batch_size=4, warmup_steps=1, log_every=1, val_every=3,
+                                       val_batch_size=64, ema_decay=None, checkpoint_every_minutes=None),
+        out, config, log=lambda line: None)
+    return out / "model.safetensors"
+
+
+@pytest.fixture
+def scene(addon):
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return bpy.context.scene
+
+
+def _keys(addon, obj):
+    compat = importlib.import_module(f"{addon.__name__}.gesture_addon.compat")
+    return {(c.data_path, c.array_index): np.array([k.co[1] for k in c.keyframe_points])
+            for c in compat.action_fcurves(obj.animation_data.action, obj)}
+
+
+def test_style_action_changes_flow_output(scene, addon, tiny_flow, tmp_path):
+    h.needs_audaspace()
+    style_rig = h.import_bvh(h.shared_path("bandai", "dataset-1_bye_happy_001.bvh"), frame_start=1,
+                             update_scene_fps=False, update_scene_duration=False)
+    style_action = style_rig.animation_data.action
+    rig = h.rigify_metarig()
+    h.add_sound_strip(scene, h.write_wav(tmp_path / "s.wav", 2.0))
+    scene.gesture.checkpoint = str(tiny_flow)
+    assert bpy.ops.anim.gesture_generate(armature=rig.name, generator="FLOW", seed=2) == {"FINISHED"}
+    plain = _keys(addon, rig)
+    assert bpy.ops.anim.gesture_generate(armature=rig.name, generator="FLOW", seed=2) == {"FINISHED"}
+    again = _keys(addon, rig)
+    assert bpy.ops.anim.gesture_generate(armature=rig.name, generator="FLOW", seed=2,
+                                         style_action=style_action.name) == {"FINISHED"}
+    styled = _keys(addon, rig)
+    assert plain.keys() == styled.keys()
+    assert all(np.array_equal(plain[k], again[k]) for k in plain)  # same seed, same keys
+    assert max(np.abs(plain[k] - styled[k]).max() for k in plain) > 1e-4
+
+
+def test_worker_process_matches_in_process(scene, addon, tiny_flow, tmp_path):
+    compute = importlib.import_module(f"{addon.__name__}.gesture_addon.compute")
+    runner = importlib.import_module(f"{addon.__name__}.gesture_addon.runner")
+    rig_mod = importlib.import_module(f"{addon.__name__}.gesture_addon.rig")
+    gen = importlib.import_module(f"{addon.__name__}.gesture_addon.generate")
+    rig = h.rigify_metarig()
+    rest = rig_mod.export_rest(rig)
+    audio = (0.1 * np.random.default_rng(0).standard_normal(32000)).astype(np.float32)
+    job = compute.Job(audio=audio, frame_start=1, frame_count=48, scene_fps=24.0, rig=rest,
+                      rotation_modes=rig_mod.rotation_modes(rig, rest.names),
+                      mapping=rig_mod.mapping_for(rig, gen.model_skeleton()), generator="flow",
+                      checkpoint=str(tiny_flow), seed=5, takes=2)
+    here = compute.run_job(job)
+    seen = []
+    there = runner.run_in_worker_process(job, sys.executable, progress=lambda f, m: seen.append(f))
+    assert seen and seen[-1] == pytest.approx(1.0)
+    assert len(here) == len(there) == 2
+    for a, b in zip(here, there):
+        for bone in a.channels:
+            for path in a.channels[bone]:
+                assert np.allclose(a.channels[bone][path], b.channels[bone][path], atol=1e-6)
+
+
+def test_worker_process_reports_user_errors(addon, tmp_path):
+    compute = importlib.import_module(f"{addon.__name__}.gesture_addon.compute")
+    runner = importlib.import_module(f"{addon.__name__}.gesture_addon.runner")
+    rt = importlib.import_module(f"{addon.__name__}.core.retarget")
+    errors = importlib.import_module(f"{addon.__name__}.core.errors")
+    rest = rt.ArmatureRest(["Hips"], [-1], np.eye(4)[None], np.eye(4))
+    job = compute.Job(audio=np.zeros(16000, np.float32), frame_start=1, frame_count=24, scene_fps=24.0,
+                      rig=rest, rotation_modes=["QUATERNION"], mapping={"Hips": "Hips"}, generator="flow",
+                      checkpoint=str(tmp_path / "missing.safetensors"))
+    with pytest.raises(errors.GestureError, match="checkpoint not found"):
+        runner.run_in_worker_process(job, sys.executable)
