@@ -515,6 +515,10 @@ def write_report(path: Path, args, data, segments, extractors, results, notes, p
         f"- Data: `{relative(args.data)}` through `core.dataset.load_dataset(fps=20)`. Training clips (FGD reference "
         f"and FGD autoencoder training): {', '.join(c.name for c in data.train)}. Validation segments scored: "
         f"{val_desc}" + (f", each cut to its first {args.seconds:g} s" if args.seconds else "") + ".",
+        f"- FGD sample sizes: {len(scorer.main_features([seg.positions for seg in segments]))} windows of "
+        f"{main[3:]} frames per system (scoring stride {EVAL_STRIDE}) against "
+        f"{len(scorer.ref_features[int(main[3:])])} training windows; with this few windows the Fréchet "
+        "distance carries a sample-size bias, so compare rows, not values from other reports.",
         f"- FGD autoencoders: `{relative(args.fgd)}` (windows {', '.join(map(str, windows))} frames); trained by "
         f"`{train_cfg.get('command', 'python -m core train-fgd')}`; see `{relative(args.fgd)}/TRAINING.md`.",
         *[f"- {c}" for c in checkpoints],
@@ -615,10 +619,54 @@ def conclusions(results) -> list[str]:
             worse = [r.system for r in gens if get(r, main) >= get(mean_pose, main)]
             if worse:
                 out.append(f"- Not better than the static mean pose on FGD: {', '.join(worse)}.")
+        if noise:
+            worse = [r.system for r in gens if get(r, main) >= get(noise, main)]
+            if worse:
+                out.append(f"- Not better than i.i.d. noise on FGD: {', '.join(worse)}.")
+        out += head_to_head(results, get, main)
+        by_sub = {r.system: r for r in results if r.group in ("subset", "ddpm")}
+        ddpm = next((r for r in results if r.group == "ddpm"), None)
+        fast = next((r for r in results if r.group == "subset" and r.system.startswith("Diffusion")), None)
+        if ddpm and fast:
+            real_sub = by_sub.get("Real validation motion (subset)")
+            out.append(f"- DDPM-500 against the fast sampler on the same subset: FGD {get(ddpm, main):.3g} vs "
+                       f"{get(fast, main):.3g}" + (f" (real {get(real_sub, main):.3g})" if real_sub else "")
+                       + f", jerk ratio {get(ddpm, 'jerk'):.3g} vs {get(fast, 'jerk'):.3g}, at "
+                       f"{ddpm.seconds_per_second / max(fast.seconds_per_second, 1e-9):.0f}× the generation time.")
     else:
         out.append("- No generator checkpoint was available for this run: the table holds the real motion and the "
                    "baselines only, which fix the scale of each metric for the generators.")
     return out
+
+
+def head_to_head(results, get, main) -> list[str]:
+    """Which generator (at its best setting for each metric) is better at what."""
+    best = {}
+    for kind in ("diffusion", "flow"):
+        rows = [r for r in results if r.group == kind]
+        if rows:
+            best[kind] = rows
+    if len(best) < 2:
+        return []
+    real = next((r for r in results if r.system == "Real validation motion"), None)
+    criteria = [
+        ("FGD", lambda r: get(r, main), "lower"),
+        ("raw-position FGD", lambda r: get(r, "fgd_raw"), "lower"),
+        ("jerk ratio (closeness to 1)", lambda r: abs(np.log(max(get(r, "jerk"), 1e-9))), "lower"),
+        ("speed-histogram Hellinger distance", lambda r: get(r, "hellinger"), "lower"),
+    ]
+    if real:
+        criteria.append(("diversity (closeness to real)", lambda r: abs(get(r, "div") - get(real, "div")), "lower"))
+        criteria.append(("beat alignment σ=0.1 s (closeness to real)",
+                         lambda r: abs(get(r, "ba0.1") - get(real, "ba0.1")), "lower"))
+    lines = []
+    for name, key, _ in criteria:
+        picks = {kind: min(rows, key=key) for kind, rows in best.items()}
+        values = {kind: key(r) for kind, r in picks.items()}
+        winner = min(values, key=values.get)
+        loser = max(values, key=values.get)
+        lines.append(f"{name}: {winner} ({picks[winner].system}) over {loser} ({picks[loser].system})")
+    return ["- Head to head, each generator at its best setting for the metric: " + "; ".join(lines) + "."]
 
 
 def metric_definitions(windows) -> list[str]:
