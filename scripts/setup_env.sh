@@ -22,7 +22,7 @@ fi
 ensure_env() {  # ensure_env DIR REQUIREMENTS
   local dir="$1" req="$2" stamp="$1/.requirements-stamp"
   local want
-  want="$(cat requirements/common.txt "$req" | sha256sum | cut -d' ' -f1)"
+  want="$(cat requirements/*.txt | sha256sum | cut -d" " -f1)"
   if [[ -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
     echo "== $dir is up to date ($req)"
     return
