@@ -27,7 +27,7 @@ ensure_env() {  # ensure_env DIR REQUIREMENTS
     echo "== $dir is up to date ($req)"
     return
   fi
-  echo "== creating $dir from $req (first run downloads Blender as a Python module, ~400 MB)"
+  echo "== installing $req into $dir (the first run downloads Blender as a Python module, ~400 MB)"
   [[ -x "$dir/bin/python" ]] || "$PYTHON" -m venv "$dir"
   "$dir/bin/python" -m pip install --quiet -r "$req"
   echo "$want" > "$stamp"
