@@ -1,0 +1,137 @@
+"""Add-on benchmark: keyframe writing throughput and end-to-end Generate time for 20 s of speech.
+
+    .venv/bin/python scripts/benchmark_addon.py [--generator diffusion flow] [--checkpoint-dir DIR]
+
+Appends a dated section to docs/BENCHMARK_ADDON.md (a command, not a test: timings depend on the
+machine). 20 s of speech = the bundled sample followed by its first seconds again.
+"""
+import argparse
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "scripts"))
+
+
+def _best(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def keyframe_throughput(package, rig, frames, repeats=3):
+    import importlib
+
+    import bpy
+    import numpy as np
+
+    keyframes = importlib.import_module(f"{package}.gesture_addon.keyframes")
+    bones = [b.name for b in rig.pose.bones]
+    rng = np.random.default_rng(0)
+    channels = {b: {"rotation_quaternion": rng.normal(size=(frames, 4)), "location": rng.normal(size=(frames, 3))}
+                for b in bones}
+    keys = len(bones) * 7 * frames
+    made = []
+
+    def once():
+        action, _slot = keyframes.write_action(rig, "bench", np.arange(frames, dtype=float), channels)
+        made.append(action)
+
+    seconds = _best(once, repeats)
+    for action in made:
+        bpy.data.actions.remove(action)
+    return keys, seconds
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--generator", nargs="*", default=["diffusion", "flow"], choices=("diffusion", "flow"))
+    parser.add_argument("--checkpoint-dir", default=None,
+                        help="folder with <generator>/model.safetensors (default: the bundled checkpoints)")
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--report", default=str(REPO / "docs" / "BENCHMARK_ADDON.md"))
+    args = parser.parse_args(argv)
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-bench-user-"))
+    import importlib
+
+    import bpy
+    import numpy as np
+    import soundfile as sf
+
+    import demo
+
+    module = demo.enable_extension()
+    package = module.__name__
+    compat = importlib.import_module(f"{package}.gesture_addon.compat")
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 30, 1.0
+    if "rigify" not in bpy.context.preferences.addons:
+        bpy.ops.preferences.addon_enable(module="rigify")
+    bpy.ops.object.armature_human_metarig_add()
+    rig = bpy.context.active_object
+    lines = []
+    small = keyframe_throughput(package, rig, int(args.seconds * 30))
+    large = keyframe_throughput(package, rig, 3000)
+    for label, (keys, seconds) in (("20 s at 30 fps, every bone", small), ("3000 frames, every bone", large)):
+        lines.append(f"| keyframe writing ({label}) | {keys:,} keys | {seconds:.3f} s | {keys / seconds:,.0f} keys/s |")
+        print(lines[-1])
+
+    speech, rate = sf.read(str(demo.SAMPLE), dtype="float32")
+    need = int(args.seconds * rate)
+    audio = np.concatenate([speech] * (need // len(speech) + 1))[:need]
+    wav = Path(tempfile.mkdtemp()) / "speech20.wav"
+    sf.write(str(wav), audio, rate)
+    if not compat.can_create_sound_strips():
+        print("no Audaspace in this build: skipping Generate timings", file=sys.stderr)
+    else:
+        strip = compat.new_sound_strip(scene, "speech20", str(wav), 1, 1)
+        frames = strip.frame_final_end - strip.frame_final_start
+        for kind in args.generator:
+            checkpoint = ""
+            if args.checkpoint_dir:
+                checkpoint = str(Path(args.checkpoint_dir) / kind / "model.safetensors")
+            elif not (REPO / "checkpoints" / kind / "model.safetensors").is_file():
+                print(f"{kind}: no bundled checkpoint yet, skipped", file=sys.stderr)
+                continue
+            scene.gesture.checkpoint = checkpoint
+            t0 = time.perf_counter()
+            try:
+                bpy.ops.anim.gesture_generate(armature=rig.name, generator=kind.upper(), seed=0)
+            except RuntimeError as error:
+                print(f"{kind}: {error}", file=sys.stderr)
+                continue
+            seconds = time.perf_counter() - t0
+            curves = compat.action_fcurves(rig.animation_data.action, rig)
+            keys = sum(len(c.keyframe_points) for c in curves)
+            source = "bundled checkpoint" if not checkpoint else checkpoint
+            lines.append(f"| Generate, {kind} ({source}), {args.seconds:.0f} s of speech -> {frames} frames "
+                         f"| {keys:,} keys | {seconds:.2f} s | {args.seconds / seconds:.2f}x real time |")
+            print(lines[-1])
+    import torch
+
+    header = (f"\n## {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: Blender {bpy.app.version_string}, "
+              f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU threads, torch "
+              f"{torch.__version__} ({torch.get_num_threads()} threads), CPU only\n\n"
+              "`.venv/bin/python scripts/benchmark_addon.py` (best of 3 for keyframe writing; one run for Generate, "
+              "including model loading, speech features, sampling, retargeting and writing the keys)\n\n"
+              "| what | size | time | rate |\n|---|---|---|---|\n")
+    report = Path(args.report)
+    if not report.exists():
+        report.write_text("# Add-on benchmark\n\nKeyframe writing throughput and end-to-end Generate time, "
+                          "appended by `scripts/benchmark_addon.py`.\n")
+    with report.open("a") as handle:
+        handle.write(header + "\n".join(lines) + "\n")
+    print(f"appended to {report}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
