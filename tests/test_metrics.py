@@ -267,3 +267,41 @@ def test_scorer_on_constructed_segments():
     assert frozen["fgd30"] > real["fgd30"]
     result = scorer.score("frozen twice", [still, still])
     assert result.mm == pytest.approx(0.0) and result.metrics["jerk"] == (0.0, 0.0)
+
+
+# --- the two commands on the shared data -------------------------------------------------------
+
+def test_train_fgd_command_writes_a_loadable_extractor(tmp_path):
+    from conftest import shared_path
+
+    from core.cli import main
+    from core.evaluation.fgd import FGDExtractor
+
+    data = shared_path()
+    out = tmp_path / "fgd"
+    assert main(["train-fgd", "--data", str(data), "--out", str(out), "--windows", "30", "--steps", "20"]) == 0
+    extractor = FGDExtractor.load(out / "ae_w30.safetensors")
+    assert extractor.config.window == 30 and extractor.config.facing_joints == [3, 6]
+    assert (out / "train_log.csv").read_text().startswith("window,step")
+    assert "python -m core train-fgd" in (out / "TRAINING.md").read_text()
+
+
+def test_evaluate_command_writes_the_report_with_baselines(tmp_path):
+    from conftest import shared_path
+
+    from core.cli import main
+    from core.evaluation.fgd import checkpoint_path
+
+    data = shared_path()
+    if not checkpoint_path(60).is_file():
+        pytest.skip("no shipped FGD autoencoder")
+    report = tmp_path / "EVALUATION.md"
+    assert main(["evaluate", "--data", str(data), "--out", str(report), "--plots", str(tmp_path / "plots"),
+                 "--generators", "--seconds", "10"]) == 0
+    text = report.read_text()
+    for row in ("Real validation motion", "Real motion, mismatched speech", "Mean pose (static)", "Noise"):
+        assert f"| {row}" in text
+    real = next(line for line in text.splitlines() if line.startswith("| Real validation motion |"))
+    cells = [c.strip() for c in real.split("|")]
+    assert cells[8] == "1.000"  # jerk of real motion relative to itself
+    assert "WavLM" in text

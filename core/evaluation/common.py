@@ -38,11 +38,24 @@ def machine_description() -> str:
             f"({torch.get_num_threads()} thread(s)), Python {platform.python_version()}, {platform.system()}")
 
 
-def command_line() -> str:
+def command_line(name: str | None = None, args=None) -> str:
+    """The command as typed (`python -m core ...`); when called in-process (sys.argv belongs to
+    another program), rebuilt from the parsed arguments."""
     argv = list(sys.argv)
-    if argv and argv[0].endswith("__main__.py"):
-        argv = ["python", "-m", "core"] + argv[1:]
-    return " ".join(shlex.quote(a) for a in argv)
+    if name is None or argv[1:2] == [name]:
+        if argv and Path(argv[0]).name == "__main__.py" and Path(argv[0]).parent.name == "core":
+            argv = ["python", "-m", "core"] + argv[1:]
+        return " ".join(shlex.quote(a) for a in argv)
+    parts = ["python", "-m", "core", name]
+    for key, value in sorted(vars(args or {}).items()):
+        flag = "--" + key.replace("_", "-")
+        if isinstance(value, bool):
+            parts += [flag] if value else []
+        elif isinstance(value, (list, tuple)):
+            parts += [flag] + [str(v) for v in value]
+        elif value is not None:
+            parts += [flag, str(value)]
+    return " ".join(shlex.quote(a) for a in parts)
 
 
 def relative(path) -> str:

@@ -528,7 +528,7 @@ def write_report(path: Path, args, data, segments, extractors, results, notes, p
         "Commands:",
         "```",
         train_cfg.get("command", "python -m core train-fgd"),
-        command_line(),
+        command_line("evaluate", args),
         "```",
         "",
         "## Results",

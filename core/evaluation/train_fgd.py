@@ -76,7 +76,7 @@ def run(args) -> int:
             "train_windows": int(len(tw)), "stride": window // 2, "steps": args.steps, "batch": args.batch,
             "lr": args.lr, "betas": [0.5, 0.999], "seed": args.seed, "loss": "L1 + L1 on frame differences",
             "final_train_loss": history[-1]["train_loss"], "final_val_loss": history[-1].get("val_loss"),
-            "seconds": round(seconds, 1), "command": command_line(),
+            "seconds": round(seconds, 1), "command": command_line("train-fgd", args),
         })
         save_checkpoint(checkpoint_path(window, out), model.state_dict(), cfg)
         rows.extend(history)
@@ -96,7 +96,7 @@ def run(args) -> int:
         "trained by:",
         "",
         "```",
-        command_line(),
+        command_line("train-fgd", args),
         "```",
         "",
         f"- Trained {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC on: {machine_description()}; "
