@@ -327,6 +327,7 @@ def run(args) -> int:
                                 note="joint rotations drawn per frame from the training mean/std"))
 
     speed_curves = {"real": segments[0].positions}
+    hist_sources = {"real": real, "noise": noise[0]}
     sweep = {"diffusion": [], "flow": []}
 
     checkpoints = []
@@ -347,6 +348,7 @@ def run(args) -> int:
             sweep["diffusion"].append(r)
             if steps == getattr(diffusion, "default_steps", 20) or "diffusion" not in speed_curves:
                 speed_curves["diffusion"] = samples[0][0]
+                hist_sources[f"diffusion ({steps} steps)"] = samples[0]
         if args.ddpm_seconds and args.ddpm_seconds > 0:
             sub = crop(segments[: args.ddpm_segments or len(segments)], args.ddpm_seconds)
             scorer.set_segments(sub)
@@ -382,11 +384,17 @@ def run(args) -> int:
             sweep["flow"].append(r)
             if abs(temperature - getattr(flow, "default_temperature", 1.0)) < 1e-9 or "flow" not in speed_curves:
                 speed_curves["flow"] = samples[0][0]
+                hist_sources[f"flow (T={temperature:g})"] = samples[0]
     notes.append("MFCC against WavLM features: not evaluated: no WavLM-feature checkpoint exists in this "
                  "project (WavLM weights cannot be downloaded here), so every generator uses the MFCC-based "
                  "features of core/features.py.")
 
-    plots = write_plots(Path(args.plots), results, sweep, speed_curves, segments[0])
+    # keep one entry per generator (the default setting, which overwrote earlier ones above)
+    for kind in ("diffusion", "flow"):
+        keys = [k for k in hist_sources if k.startswith(kind)]
+        for k in keys[:-1]:
+            hist_sources.pop(k)
+    plots = write_plots(Path(args.plots), results, sweep, speed_curves, segments[0], hist_sources)
     write_report(Path(args.out), args, data, segments, extractors, results, notes, plots, scorer,
                  time.time() - started, checkpoints)
     _progress(f"wrote {relative(args.out)} and {len(plots)} plot(s) in {time.time() - started:.0f} s")
@@ -396,7 +404,7 @@ def run(args) -> int:
 # ------------------------------------------------------------------------------------ output
 
 
-def write_plots(folder: Path, results, sweep, speed_curves, segment) -> list[Path]:
+def write_plots(folder: Path, results, sweep, speed_curves, segment, hist_sources=None) -> list[Path]:
     try:
         import matplotlib
     except ImportError:
@@ -406,7 +414,7 @@ def write_plots(folder: Path, results, sweep, speed_curves, segment) -> list[Pat
     import matplotlib.pyplot as plt
 
     folder.mkdir(parents=True, exist_ok=True)
-    for stale in ("diffusion_vs_steps.png", "flow_vs_temperature.png", "joint_speed.png"):
+    for stale in ("diffusion_vs_steps.png", "flow_vs_temperature.png", "joint_speed.png", "speed_histogram.png"):
         (folder / stale).unlink(missing_ok=True)  # a plot of a system not in this run must not linger
     written = []
     refs = {r.system: r for r in results if r.group == "real"}
@@ -467,6 +475,23 @@ def write_plots(folder: Path, results, sweep, speed_curves, segment) -> list[Pat
     fig.savefig(path, dpi=110)
     plt.close(fig)
     written.append(path)
+
+    if hist_sources:
+        fig, ax = plt.subplots(figsize=(7, 3.6))
+        centres = np.arange(0.0, 3.0, 0.05) + 0.025
+        for name, plist in hist_sources.items():
+            ax.plot(centres, M.speed_histogram(plist, segment.fps), label=name, linewidth=1.2)
+        ax.set_yscale("log")
+        ax.set_xlabel("per-joint speed (m/s), 0.05 m/s bins; last bin = 2.95 m/s and above")
+        ax.set_ylabel("fraction of joint-frames")
+        ax.set_title("Speed distributions over the validation segments (sample 1)", fontsize=10)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        path = folder / "speed_histogram.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
     return written
 
 
