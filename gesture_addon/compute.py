@@ -4,6 +4,8 @@ process) or in a worker process on another interpreter (see runner.py / worker.p
 
 No bpy here: only numpy and the add-on's core.
 """
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -11,8 +13,6 @@ import numpy as np
 from ..core import retarget as rt
 from ..core.audio import n_frames
 from ..core.errors import GestureError, RetargetError
-from ..core.motion import Motion
-from ..core.skeleton import Skeleton
 
 BODY_PARTS = ("UPPER", "ALL")
 ROOT_MOTION = ("IN_PLACE", "KEEP")
@@ -30,8 +30,46 @@ load_generator_hook = _load_generator
 
 
 @dataclass
+class StyleSource:
+    """Pose-bone channels of an Action as plain arrays: {bone index: (T, k)} rotation values in each
+    bone's rotation mode, optional locations, sampled at `fps`."""
+    rig: rt.ArmatureRest
+    modes: list
+    values: dict
+    locations: dict
+    fps: float
+
+    def motion(self):
+        basis = np.zeros((next(iter(self.values.values())).shape[0], len(self.rig.names), 3))
+        for k, values in self.values.items():
+            basis[:, int(k)] = rt.channels_to_expmap(values, self.modes[int(k)])
+        return rt.armature_motion(self.rig, basis, self.fps, {int(k): v for k, v in self.locations.items()} or None)
+
+
+def visible_audio(full: np.ndarray, first: int, count: int) -> np.ndarray:
+    """Samples [first, first + count) of `full`, zero outside it (a strip may reach past its sound)."""
+    audio = np.zeros(count, dtype=np.float32)
+    lo, hi = max(first, 0), min(first + count, len(full))
+    if hi > lo:
+        audio[lo - first:hi - first] = full[lo:hi]
+    return audio
+
+
+def job_audio(job) -> np.ndarray:
+    if job.audio is not None:
+        return job.audio
+    from ..core.audio import load_audio
+    from ..core.errors import AudioError
+
+    try:
+        return visible_audio(load_audio(job.encoded), job.encoded_first, job.encoded_count)
+    except AudioError as error:
+        raise GestureError(f"cannot read the speech: {error}") from error
+
+
+@dataclass
 class Job:
-    audio: np.ndarray                 # float32 mono 16 kHz: exactly the strip's visible audio
+    audio: np.ndarray | None          # float32 mono 16 kHz: exactly the strip's visible audio
     frame_start: int                  # first visible scene frame (keys start here)
     frame_count: int                  # visible scene frames (keys on frame_start .. +count-1)
     scene_fps: float
@@ -44,8 +82,11 @@ class Job:
     takes: int = 1
     steps: int | None = None
     temperature: float | None = None
-    style: Motion | None = None       # on an armature_skeleton of the style rig
+    style: StyleSource | None = None  # the style reference Action as read from the scene
     style_mapping: dict = field(default_factory=dict)  # {style bone: model joint}
+    encoded: bytes | None = None      # the sound file's bytes when Blender cannot decode (no soundfile)
+    encoded_first: int = 0            # first 16 kHz sample of the visible audio in the decoded file
+    encoded_count: int = 0
     style_strength: float = 1.0
     body_parts: str = "ALL"
     root_motion: str = "IN_PLACE"
@@ -59,15 +100,25 @@ class Job:
                                               "temperature", "style_mapping", "style_strength",
                                               "body_parts", "root_motion")}
         meta["rig_names"] = self.rig.names
-        arrays = {"audio": self.audio, "rig_parents": self.rig.parents,
+        meta.update(encoded_first=self.encoded_first, encoded_count=self.encoded_count)
+        arrays = {"rig_parents": self.rig.parents,
                   "rig_matrix_local": self.rig.matrix_local, "rig_matrix_world": self.rig.matrix_world}
+        if self.audio is not None:
+            arrays["audio"] = self.audio
+        if self.encoded is not None:
+            arrays["encoded"] = np.frombuffer(self.encoded, dtype=np.uint8)
         if self.style is not None:
-            s = self.style
-            meta["style"] = {"skeleton": s.skeleton.to_dict(), "fps": s.fps}
-            arrays["style_rotations"] = s.rotations
-            arrays["style_root"] = s.root_positions
-            if s.translations is not None:
-                arrays["style_translations"] = s.translations
+            st = self.style
+            meta["style"] = {"names": st.rig.names, "modes": st.modes, "fps": st.fps,
+                             "values": sorted(int(k) for k in st.values),
+                             "locations": sorted(int(k) for k in st.locations)}
+            arrays["style_parents"] = st.rig.parents
+            arrays["style_matrix_local"] = st.rig.matrix_local
+            arrays["style_matrix_world"] = st.rig.matrix_world
+            for k, v in st.values.items():
+                arrays[f"style_v{int(k)}"] = v
+            for k, v in st.locations.items():
+                arrays[f"style_l{int(k)}"] = v
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
         return arrays
 
@@ -79,36 +130,42 @@ class Job:
         rig = rt.ArmatureRest(meta.pop("rig_names"), arrays["rig_parents"], arrays["rig_matrix_local"],
                               arrays["rig_matrix_world"])
         style = None
-        style_meta = meta.pop("style", None)
-        if style_meta:
-            style = Motion(Skeleton.from_dict(style_meta["skeleton"]), arrays["style_rotations"],
-                           arrays["style_root"], style_meta["fps"],
-                           arrays["style_translations"] if "style_translations" in arrays else None)
-        return cls(audio=np.asarray(arrays["audio"], dtype=np.float32), rig=rig, style=style, **meta)
+        sm = meta.pop("style", None)
+        if sm:
+            style_rig = rt.ArmatureRest(sm["names"], arrays["style_parents"], arrays["style_matrix_local"],
+                                        arrays["style_matrix_world"])
+            style = StyleSource(style_rig, sm["modes"], {k: arrays[f"style_v{k}"] for k in sm["values"]},
+                                {k: arrays[f"style_l{k}"] for k in sm["locations"]}, sm["fps"])
+        audio = np.asarray(arrays["audio"], dtype=np.float32) if "audio" in arrays else None
+        encoded = bytes(arrays["encoded"]) if "encoded" in arrays else None
+        return cls(audio=audio, encoded=encoded, rig=rig, style=style, **meta)
 
 
 @dataclass
 class TakeResult:
     channels: dict      # {bone name: {data path: (frame_count, k) float array}}
-    model_motion: Motion  # the generator's output (model skeleton, model fps)
+    model_motion: object  # core Motion: the generator's output (None when made in a worker process)
 
 
 def rotation_path(mode: str) -> str:
     return ROTATION_PATH.get(mode, "rotation_euler")
 
 
-def model_style(job: Job, skeleton: Skeleton):
-    """The style Action's motion retargeted onto the model skeleton (None without a style)."""
+def model_style(job: Job, skeleton, fps: float):
+    """The style Action's motion retargeted onto the model skeleton at the model fps."""
     if job.style is None:
         return None
     mapping = job.style_mapping or None
     try:
-        return rt.retarget_motion(job.style, skeleton, mapping)
+        source = job.style.motion()
+        if abs(source.fps - fps) > 1e-9:
+            source = source.resample(fps)
+        return rt.retarget_motion(source, skeleton, mapping)
     except RetargetError as error:
         raise GestureError(f"the style reference cannot be read onto the model skeleton: {error}") from error
 
 
-def take_channels(job: Job, motion: Motion, target: Skeleton | None = None) -> dict:
+def take_channels(job: Job, motion, target=None) -> dict:
     """One generated take (model skeleton) -> channel arrays for the rig's mapped bones."""
     target = target or rt.armature_skeleton(job.rig)
     mapping = dict(job.mapping)
@@ -162,8 +219,9 @@ def run_job(job: Job, progress=None, should_cancel=None) -> list:
     if job.frame_count < 1:
         raise GestureError("the sound strip shows no frames: extend it on the timeline.")
     report(0.02, "loading the generator")
+    audio = job_audio(job)
     generator = load_generator_hook(job.generator, job.checkpoint)
-    style = model_style(job, generator.skeleton) if job.generator == "flow" else None
+    style = model_style(job, generator.skeleton, generator.fps) if job.generator == "flow" else None
 
     def inner(fraction, message):
         report(0.05 + 0.85 * float(fraction), message)
@@ -176,8 +234,8 @@ def run_job(job: Job, progress=None, should_cancel=None) -> list:
         kwargs["temperature"] = float(job.temperature)
     if style is not None:
         kwargs["style_strength"] = float(job.style_strength)
-    motions = generator.generate(job.audio, **kwargs)
-    expected = n_frames(len(job.audio), generator.fps)
+    motions = generator.generate(audio, **kwargs)
+    expected = n_frames(len(audio), generator.fps)
     target = rt.armature_skeleton(job.rig)
     results = []
     for number, motion in enumerate(motions):
@@ -194,7 +252,7 @@ def run_job(job: Job, progress=None, should_cancel=None) -> list:
 
 
 def results_to_arrays(results) -> dict:
-    """Results -> flat arrays for the worker-process exchange."""
+    """Results -> flat arrays for the worker-process exchange (the channels only)."""
     import json
 
     arrays, index = {}, []
@@ -204,25 +262,16 @@ def results_to_arrays(results) -> dict:
                 key = f"c{len(index)}"
                 arrays[key] = values
                 index.append([t, bone, path, key])
-        m = result.model_motion
-        arrays[f"m{t}_rot"] = m.rotations
-        arrays[f"m{t}_root"] = m.root_positions
-        index.append([t, "__model__", json.dumps({"skeleton": m.skeleton.to_dict(), "fps": m.fps}), ""])
-    arrays["index"] = np.frombuffer(json.dumps(index).encode(), dtype=np.uint8)
+    arrays["index"] = np.frombuffer(json.dumps([len(results), index]).encode(), dtype=np.uint8)
     return arrays
 
 
 def results_from_arrays(arrays) -> list:
+    """Inverse of results_to_arrays; numpy only (model_motion is None: it stays in the worker)."""
     import json
 
-    index = json.loads(bytes(arrays["index"]).decode())
-    takes = {}
+    count, index = json.loads(bytes(arrays["index"]).decode())
+    takes = [{} for _ in range(count)]
     for t, bone, path, key in index:
-        entry = takes.setdefault(t, [{}, None])
-        if bone == "__model__":
-            meta = json.loads(path)
-            entry[1] = Motion(Skeleton.from_dict(meta["skeleton"]), arrays[f"m{t}_rot"], arrays[f"m{t}_root"],
-                              meta["fps"])
-        else:
-            entry[0].setdefault(bone, {})[path] = np.asarray(arrays[key])
-    return [TakeResult(channels, motion) for _t, (channels, motion) in sorted(takes.items())]
+        takes[t].setdefault(bone, {})[path] = np.asarray(arrays[key])
+    return [TakeResult(channels, None) for channels in takes]

@@ -4,9 +4,16 @@ from dataclasses import dataclass
 
 import bpy
 
+from types import SimpleNamespace
+
 from . import compute, keyframes, rig, sound
 from ..core.errors import GestureError
-from ..core.zeggs import zeggs_upper9_skeleton
+
+# The model skeleton's joints (core.zeggs.UPPER9_NAMES / UPPER9_PARENTS; a test checks they agree).
+# Kept here as plain data so that the main-thread side needs numpy only (no scipy in Blender).
+MODEL_JOINTS = ("Hips", "Spine2", "Spine3", "RightArm", "RightForeArm", "RightHand",
+                "LeftArm", "LeftForeArm", "LeftHand")
+MODEL_PARENTS = (-1, 0, 1, 2, 3, 4, 2, 6, 7)
 
 
 @dataclass
@@ -28,7 +35,8 @@ class Prepared:
 
 
 def model_skeleton():
-    return zeggs_upper9_skeleton()
+    """Names and parents of the generators' skeleton (what the bone mapping needs)."""
+    return SimpleNamespace(names=list(MODEL_JOINTS), parents=list(MODEL_PARENTS))
 
 
 def _resolve_armature(context, name):
@@ -95,13 +103,14 @@ def prepare(context, request: Request) -> Prepared:
         if style_rig is None:
             raise GestureError(f"no armature in this file uses the bones of Action {style_action.name!r}; "
                                "import or keep the rig it was made for.")
-        style = rig.action_motion(style_action, style_rig, fps=sound.scene_fps(scene))
+        style = rig.read_action(style_action, style_rig, fps=sound.scene_fps(scene))
         style_mapping = {b: j for j, b in rig.mapping_for(style_rig, skeleton).items()}
         if not style_mapping:
             raise GestureError(f"the bones of {style_rig.name!r} (style reference) match no model joint; "
                                "fill in its bone mapping in the Gesture panel.")
     job = compute.Job(
-        audio=speech.audio, frame_start=speech.frame_start, frame_count=speech.frame_count,
+        audio=speech.audio, encoded=speech.encoded, encoded_first=speech.first,
+        encoded_count=speech.sample_count, frame_start=speech.frame_start, frame_count=speech.frame_count,
         scene_fps=speech.fps, rig=rest, rotation_modes=rig.rotation_modes(obj, rest.names), mapping=mapping,
         generator=kind, checkpoint=checkpoint, seed=int(settings.seed if request.seed is None else request.seed),
         takes=int(settings.takes if request.takes is None else request.takes),

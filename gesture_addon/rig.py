@@ -2,10 +2,10 @@
 import numpy as np
 
 from . import compat
+from .compute import StyleSource
 from ..core import retarget as rt
 from ..core.bone_mapping import auto_map
 from ..core.errors import GestureError
-from ..core.motion import Motion
 
 _DEFAULT_CHANNELS = {"rotation_quaternion": (1.0, 0.0, 0.0, 0.0), "rotation_axis_angle": (0.0, 0.0, 1.0, 0.0),
                      "rotation_euler": (0.0, 0.0, 0.0), "location": (0.0, 0.0, 0.0)}
@@ -94,9 +94,9 @@ def find_action_rig(action, fallback=None):
     return best if (score > 0 or best is fallback) else None
 
 
-def action_motion(action, rig_obj, fps: float) -> Motion:
-    """Evaluate an Action's pose-bone channels on `rig_obj` at `fps` (scene frames rescaled) ->
-    Motion on the rig's armature_skeleton (basis rotations and locations)."""
+def read_action(action, rig_obj, fps: float) -> StyleSource:
+    """Evaluate an Action's pose-bone channels on `rig_obj` at `fps` (scene frames rescaled) into
+    plain arrays (compute turns them into a Motion on the rig's armature_skeleton)."""
     rest = export_rest(rig_obj)
     curves = compat.action_fcurves(action, rig_obj)
     if not curves:
@@ -113,11 +113,12 @@ def action_motion(action, rig_obj, fps: float) -> Motion:
         bone, path = _bone_of(curve.data_path)
         if bone is not None:
             table[(bone, path, curve.array_index)] = curve
-    basis = np.zeros((count, len(rest.names), 3))
+    modes = []
+    rotations = {}
     locations = {}
-    found = False
     for k, name in enumerate(rest.names):
         mode = rig_obj.pose.bones[name].rotation_mode
+        modes.append(mode)
         path = "rotation_quaternion" if mode == "QUATERNION" else (
             "rotation_axis_angle" if mode == "AXIS_ANGLE" else "rotation_euler")
         defaults = _DEFAULT_CHANNELS[path]
@@ -129,8 +130,7 @@ def action_motion(action, rig_obj, fps: float) -> Motion:
                 values[:, i] = [curve.evaluate(float(f)) for f in frames]
                 hit = True
         if hit:
-            basis[:, k] = rt.channels_to_expmap(values, mode)
-            found = True
+            rotations[k] = values
         loc_curves = [table.get((name, "location", i)) for i in range(3)]
         if any(c is not None for c in loc_curves):
             loc = np.zeros((count, 3))
@@ -138,7 +138,7 @@ def action_motion(action, rig_obj, fps: float) -> Motion:
                 if curve is not None:
                     loc[:, i] = [curve.evaluate(float(f)) for f in frames]
             locations[k] = loc
-    if not found:
+    if not rotations:
         raise GestureError(f"Action {action.name!r} does not animate the bones of {rig_obj.name!r}; choose "
                            "an Action made for an armature in this file.")
-    return rt.armature_motion(rest, basis, fps, locations or None)
+    return StyleSource(rest, modes, rotations, locations, float(fps))

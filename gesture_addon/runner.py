@@ -27,8 +27,18 @@ class RuntimeStatus:
     hint: str = ""
 
 
+def available(name: str) -> bool:
+    """Whether `import name` can work in this interpreter (without importing it)."""
+    if name in sys.modules:
+        return sys.modules[name] is not None
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        return False
+
+
 def torch_in_process() -> bool:
-    return importlib.util.find_spec("torch") is not None and importlib.util.find_spec("soundfile") is not None
+    return all(available(name) for name in ("torch", "scipy", "soundfile"))
 
 
 def _check_interpreter(path: str):

@@ -7,8 +7,16 @@ import bpy
 import numpy as np
 
 from . import compat
+from .compute import visible_audio
 from ..core.audio import SAMPLE_RATE, load_audio
 from ..core.errors import AudioError, GestureError
+
+
+def can_decode() -> bool:
+    """soundfile and scipy importable here (the bpy module, or a Blender with them installed)."""
+    from .runner import available
+
+    return available("soundfile") and available("scipy")
 
 
 def scene_fps(scene) -> float:
@@ -36,8 +44,10 @@ class SoundStripAudio:
     frame_start: int        # first visible scene frame (frame_final_start)
     frame_end: int          # one past the last visible frame (frame_final_end)
     fps: float              # scene fps including fps_base
-    audio: np.ndarray       # float32 mono 16 kHz covering exactly [frame_start, frame_end)
-    source: str             # what was read (path or "packed")
+    audio: np.ndarray | None  # float32 mono 16 kHz covering exactly [frame_start, frame_end)
+    source: str             # what was read (path or "packed sound")
+    encoded: bytes | None = None  # without soundfile here: the file's bytes, decoded by the worker
+    first: int = 0          # first 16 kHz sample of the visible audio in the whole sound
 
     @property
     def frame_count(self) -> int:
@@ -55,7 +65,6 @@ class SoundStripAudio:
         sound = strip.sound
         if sound is None:
             raise GestureError(f"sound strip {strip.name!r} has no sound data; re-add the audio file.")
-        full = decode_sound(sound)
         fps = scene_fps(scene)
         start, end = int(strip.frame_final_start), int(strip.frame_final_end)
         if end <= start:
@@ -64,11 +73,14 @@ class SoundStripAudio:
         t0 = (start - strip.frame_start) / fps + compat.sound_offset(strip)
         first = int(round(t0 * SAMPLE_RATE))
         count = int(round((end - start) / fps * SAMPLE_RATE))
-        audio = np.zeros(count, dtype=np.float32)
-        lo, hi = max(first, 0), min(first + count, len(full))
-        if hi > lo:
-            audio[lo - first:hi - first] = full[lo:hi]
-        return cls(strip.name, start, end, fps, audio, _describe(sound))
+        if not can_decode():
+            return cls(strip.name, start, end, fps, None, _describe(sound), sound_bytes(sound), first)
+        audio = visible_audio(decode_sound(sound), first, count)
+        return cls(strip.name, start, end, fps, audio, _describe(sound), None, first)
+
+    @property
+    def sample_count(self) -> int:
+        return int(round(self.frame_count / self.fps * SAMPLE_RATE))
 
 
 def sound_path(sound) -> str:
@@ -77,6 +89,18 @@ def sound_path(sound) -> str:
 
 def _describe(sound) -> str:
     return "packed sound" if sound.packed_file is not None else sound_path(sound)
+
+
+def sound_bytes(sound) -> bytes:
+    """The encoded sound file (packed data, or the file's bytes) for decoding elsewhere."""
+    if sound.packed_file is not None:
+        return bytes(sound.packed_file.data)
+    path = sound_path(sound)
+    if not os.path.isfile(path):
+        raise GestureError(f"the sound file of {sound.name!r} is missing: {path}. Relink it "
+                           "(File > External Data > Find Missing Files) or pack it into the .blend.")
+    with open(path, "rb") as handle:
+        return handle.read()
 
 
 def decode_sound(sound) -> np.ndarray:

@@ -104,3 +104,45 @@ def test_worker_process_reports_user_errors(addon, tmp_path):
                       checkpoint=str(tmp_path / "missing.safetensors"))
     with pytest.raises(errors.GestureError, match="checkpoint not found"):
         runner.run_in_worker_process(job, sys.executable)
+
+
+def test_model_joints_match_core(addon):
+    gen = importlib.import_module(f"{addon.__name__}.gesture_addon.generate")
+    zeggs = importlib.import_module(f"{addon.__name__}.core.zeggs")
+    assert list(gen.MODEL_JOINTS) == zeggs.UPPER9_NAMES and list(gen.MODEL_PARENTS) == zeggs.UPPER9_PARENTS.tolist()
+
+
+def test_blender_without_torch_scipy_soundfile_uses_the_worker(tiny_flow, tmp_path):
+    """As in a stock Blender (numpy only): the operator reads the scene with numpy, the configured
+    worker Python decodes the packed speech, generates and retargets; the keys land on the rig."""
+    h.needs_audaspace()
+    import os
+    import subprocess
+
+    wav = h.write_wav(tmp_path / "s.wav", 1.5)
+    script = tmp_path / "run.py"
+    script.write_text(
+        "import sys\n"
+        "for name in ('torch', 'scipy', 'soundfile'):\n"
+        "    sys.modules[name] = None\n"
+        f"sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})\n"
+        "import bpy, addon_helpers as h\n"
+        "h.enable_addon()\n"
+        "bpy.ops.wm.read_homefile(use_empty=True)\n"
+        "rig = h.rigify_metarig()\n"
+        f"strip = h.add_sound_strip(bpy.context.scene, {str(wav)!r}, frame_start=3)\n"
+        "strip.sound.pack()\n"
+        f"bpy.context.preferences.addons[h.PACKAGE].preferences.python_path = {sys.executable!r}\n"
+        f"bpy.context.scene.gesture.checkpoint = {str(tiny_flow)!r}\n"
+        "assert bpy.ops.anim.gesture_generate(armature=rig.name, generator='FLOW') == {'FINISHED'}\n"
+        "assert 'scipy' not in [m for m in sys.modules if sys.modules[m] is not None]\n"
+        "import importlib\n"
+        "compat = importlib.import_module(h.PACKAGE + '.gesture_addon.compat')\n"
+        "curves = compat.action_fcurves(rig.animation_data.action, rig)\n"
+        "print('KEYS', len(curves), curves[0].keyframe_points[0].co[0], curves[0].keyframe_points[-1].co[0])\n")
+    result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300,
+                            env={**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "user")})
+    assert result.returncode == 0, result.stderr[-3000:]
+    line = next(x for x in result.stdout.splitlines() if x.startswith("KEYS"))
+    _, count, first, last = line.split()
+    assert int(count) > 20 and float(first) == 3 and float(last) == 3 + 36 - 1  # 1.5 s at 24 fps
