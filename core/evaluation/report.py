@@ -404,14 +404,22 @@ def run(args) -> int:
 # ------------------------------------------------------------------------------------ output
 
 
-def write_plots(folder: Path, results, sweep, speed_curves, segment, hist_sources=None) -> list[Path]:
+def write_plots(*args, **kwargs) -> list[Path]:
+    import warnings
+
+    with warnings.catch_warnings():  # matplotlib 3.9 with pyparsing 3.3: deprecation noise only
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return _write_plots(*args, **kwargs)
+
+
+def _write_plots(folder: Path, results, sweep, speed_curves, segment, hist_sources=None) -> list[Path]:
     try:
         import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
     except ImportError:
         _progress("matplotlib is not installed: no plots (pip install matplotlib==3.9.4)")
         return []
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     folder.mkdir(parents=True, exist_ok=True)
     for stale in ("diffusion_vs_steps.png", "flow_vs_temperature.png", "joint_speed.png", "speed_histogram.png"):
