@@ -385,9 +385,11 @@ def run(args) -> int:
             if abs(temperature - getattr(flow, "default_temperature", 1.0)) < 1e-9 or "flow" not in speed_curves:
                 speed_curves["flow"] = samples[0][0]
                 hist_sources[f"flow (T={temperature:g})"] = samples[0]
-    notes.append("MFCC against WavLM features: not evaluated: no WavLM-feature checkpoint exists in this "
-                 "project (WavLM weights cannot be downloaded here), so every generator uses the MFCC-based "
-                 "features of core/features.py.")
+    kinds = {g.kind: getattr(getattr(g, "feature_config", None), "kind", "?") for g in (diffusion, flow) if g}
+    used = ", ".join(f"{k}: `{v}`" for k, v in kinds.items()) or "none evaluated"
+    notes.append("MFCC/log-mel against WavLM speech features: not evaluated. No WavLM-feature checkpoint exists in "
+                 "this project (WavLM weights cannot be downloaded on these machines); the evaluated checkpoints "
+                 f"use the hand-crafted features of core/features.py ({used}).")
 
     # keep one entry per generator (the default setting, which overwrote earlier ones above)
     for kind in ("diffusion", "flow"):
