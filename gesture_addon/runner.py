@@ -85,17 +85,28 @@ def run_in_worker_process(job, python_path: str, progress=None, should_cancel=No
         np.savez(request, **job.to_arrays())
         process = subprocess.Popen([python_path, str(WORKER), request, result], stdout=subprocess.PIPE,
                                    stderr=subprocess.PIPE, text=True, cwd=folder)
-        errors = []
+        import queue
+
+        errors, lines = [], queue.Queue()
         reader = threading.Thread(target=lambda: errors.extend(process.stderr.readlines()), daemon=True)
         reader.start()
+        pump = threading.Thread(target=lambda: [lines.put(x) for x in process.stdout] + [lines.put(None)],
+                                daemon=True)
+        pump.start()
         try:
-            for line in process.stdout:
-                if line.startswith("PROGRESS ") and progress is not None:
-                    fraction, _, message = line[9:].partition(" ")
-                    progress(float(fraction), message.strip())
+            while True:  # poll: Esc cancels even while the worker prints nothing (e.g. importing torch)
                 if should_cancel is not None and should_cancel():
                     process.terminate()
                     raise Cancelled("generation cancelled")
+                try:
+                    line = lines.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                if line is None:
+                    break
+                if line.startswith("PROGRESS ") and progress is not None:
+                    fraction, _, message = line[9:].partition(" ")
+                    progress(float(fraction), message.strip())
             process.wait()
         finally:
             if process.poll() is None:

@@ -147,3 +147,71 @@ def test_disable_enable_twice_leaves_nothing(addon):
             not hasattr(bpy.types, "ANIM_OT_gesture_generate")
         h.enable_addon()
         assert hasattr(bpy.types.Scene, "gesture")
+
+
+def test_background_job_reports_progress_and_cancels(scene, addon, monkeypatch):
+    """The UI's worker thread (the modal operator polls it): progress, results, Esc = cancel."""
+    import threading
+
+    double = h.use_double(monkeypatch, addon)
+    compute, *_ = _mods(addon)
+    runner = importlib.import_module(f"{addon.__name__}.gesture_addon.runner")
+    errors = importlib.import_module(f"{addon.__name__}.core.errors")
+    rig = h.rigify_metarig()
+    job = runner.BackgroundJob(_job(addon, rig, takes=2)).start()
+    job.join(60)
+    assert job.done and job.error is None and len(job.results) == 2 and job.progress == 1.0
+    # cancel while the generator runs: it raises Cancelled at its next check
+    gate = threading.Event()
+    original = double.generate
+
+    def slow(audio, **kwargs):
+        gate.wait(10)
+        return original(audio, **kwargs)
+
+    monkeypatch.setattr(double, "generate", slow)
+    job = runner.BackgroundJob(_job(addon, rig)).start()
+    job.cancel()
+    gate.set()
+    job.join(60)
+    assert isinstance(job.error, errors.Cancelled) and job.results is None
+
+
+def test_panels_draw_without_errors(scene, addon, tmp_path):
+    """Headless there is no region to draw into: the panels' draw code runs on a recording layout."""
+    from types import SimpleNamespace
+    from unittest.mock import MagicMock
+
+    ui = importlib.import_module(f"{addon.__name__}.ui.panel")
+    rig = h.rigify_metarig()
+    for generator in ("DIFFUSION", "FLOW"):
+        scene.gesture.generator = generator
+        for running in (False, True):
+            scene.gesture.running = running
+            for cls in (ui.VIEW3D_PT_gesture_main, ui.VIEW3D_PT_gesture_style, ui.VIEW3D_PT_gesture_mapping):
+                layout = MagicMock()
+                cls.draw(SimpleNamespace(layout=layout), bpy.context)
+                assert layout.mock_calls
+    scene.gesture.running = False
+    bpy.ops.anim.gesture_detect_mapping(armature=rig.name)
+    layout = MagicMock()
+    ui.VIEW3D_PT_gesture_mapping.draw(SimpleNamespace(layout=layout), bpy.context)
+    assert any("template_list" in str(c) for c in layout.mock_calls)
+    item = rig.gesture_rig.mapping[0]
+    ui.GESTURE_UL_bone_mapping.draw_item(None, bpy.context, MagicMock(), rig.gesture_rig, item, 0, None, "", 0)
+
+
+def test_preferences_show_the_runtime(addon):
+    from types import SimpleNamespace
+    from unittest.mock import MagicMock
+
+    prefs = importlib.import_module(f"{addon.__name__}.gesture_addon.preferences")
+    runner = importlib.import_module(f"{addon.__name__}.gesture_addon.runner")
+    assert prefs.get() is not None and prefs.python_path() == ""
+    layout = MagicMock()
+    prefs.GestureAddonPreferences.draw(SimpleNamespace(layout=layout, python_path=""), bpy.context)
+    status = runner.runtime_status("")
+    assert status.usable == runner.torch_in_process()
+    bad = runner.runtime_status("/nonexistent/python", refresh=True)
+    if not runner.torch_in_process():
+        assert not bad.usable and "worker" in bad.summary
