@@ -97,7 +97,9 @@ def test_zeggs_rig_world_orientations_match_generator_fk(scene, addon, monkeypat
     assert previous.name in {s.action.name for t in rig.animation_data.nla_tracks for s in t.strips}
     _check_generated(addon, rig, strip)
     assert double.calls[-1]["seed"] == 3
-    # generator output after FK, converted to Blender's z-up world
+    # generator output after FK, converted to Blender's z-up world. Compared as rotation since the
+    # first compared frame: the model's rest (identity rotations, arms along +y) and the rig's rest
+    # (T-pose) differ by the rest alignment, which cancels in P(t) P(t0)^-1 = A G(t) G(t0)^-1 A^T.
     core_skeleton = importlib.import_module(f"{addon.__name__}.core.skeleton")
     rt = importlib.import_module(f"{addon.__name__}.core.retarget")
     audio = importlib.import_module(f"{addon.__name__}.gesture_addon.sound").SoundStripAudio.from_strip(scene, strip).audio
