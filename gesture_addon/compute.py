@@ -20,8 +20,12 @@ ROTATION_PATH = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_ax
 
 
 def _load_generator(kind, checkpoint):
-    from ..core.generator import load_generator
+    from ..core.generator import DEFAULT_CHECKPOINTS, load_generator
 
+    bundled = DEFAULT_CHECKPOINTS.get(kind)
+    if not checkpoint and bundled is not None and not bundled.is_file():
+        raise GestureError(f"the bundled {kind} model is missing from this installation ({bundled}); "
+                           "choose a checkpoint file in the Gesture panel or reinstall the extension.")
     return load_generator(kind, checkpoint or None)
 
 
