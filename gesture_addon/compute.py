@@ -186,7 +186,7 @@ def take_channels(job: Job, motion, target=None) -> dict:
     channels = {}
     # unmapped bones between mapped ones are keyed at rest: the retarget assumes their rest pose,
     # and a stale pose left by an earlier Action must not bend the chain
-    for k in between_bones(job.rig, set(mapping.values())):
+    for k in between_bones(job.rig, set(mapping.values()), ancestors=job.body_parts == "ALL"):
         mode = job.rotation_modes[k]
         channels[job.rig.names[k]] = {rotation_path(mode): rt.bone_channels(np.zeros((job.frame_count, 3)), mode)}
     for bone in mapping.values():
@@ -201,8 +201,9 @@ def take_channels(job: Job, motion, target=None) -> dict:
     return channels
 
 
-def between_bones(rig: rt.ArmatureRest, mapped: set) -> list:
-    """Indices of unmapped bones with a mapped ancestor and a mapped descendant."""
+def between_bones(rig: rt.ArmatureRest, mapped: set, ancestors: bool = False) -> list:
+    """Indices of unmapped bones with a mapped descendant and a mapped ancestor (or any unmapped
+    ancestor of a mapped bone when `ancestors`: e.g. a root control above the hips)."""
     count = len(rig.names)
     is_mapped = [n in mapped for n in rig.names]
     has_mapped_ancestor = [False] * count
@@ -214,7 +215,8 @@ def between_bones(rig: rt.ArmatureRest, mapped: set) -> list:
         p = int(rig.parents[k])
         if p >= 0 and (is_mapped[k] or has_mapped_descendant[k]):
             has_mapped_descendant[p] = True
-    return [k for k in range(count) if not is_mapped[k] and has_mapped_ancestor[k] and has_mapped_descendant[k]]
+    return [k for k in range(count) if not is_mapped[k] and has_mapped_descendant[k]
+            and (ancestors or has_mapped_ancestor[k])]
 
 
 def run_job(job: Job, progress=None, should_cancel=None) -> list:

@@ -119,7 +119,8 @@ def main(argv=None) -> int:
 
     header = (f"\n## {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: Blender {bpy.app.version_string}, "
               f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU threads, torch "
-              f"{torch.__version__} ({torch.get_num_threads()} threads), CPU only\n\n"
+              f"{torch.__version__} ({torch.get_num_threads()} threads), CPU only, load average "
+              f"{os.getloadavg()[0]:.1f} (other jobs share the CPU)\n\n"
               "`.venv/bin/python scripts/benchmark_addon.py` (best of 3 for keyframe writing; one run for Generate, "
               "including model loading, speech features, sampling, retargeting and writing the keys)\n\n"
               "| what | size | time | rate |\n|---|---|---|---|\n")

@@ -117,7 +117,11 @@ def test_mapping_is_saved_on_the_armature_and_used(scene, addon, monkeypatch):
         if item.joint not in ("LeftArm", "LeftForeArm"):
             item.bone = ""
     channels = compute.run_job(_job(addon, rig))[0].channels
-    assert set(channels) == {"upper_arm.L", "forearm.L"}
+    assert {"upper_arm.L", "forearm.L"} <= set(channels)
+    for bone, entry in channels.items():  # everything else only holds the chain at rest
+        moving = np.ptp(entry["rotation_quaternion"], axis=0).max() > 1e-6
+        assert moving == (bone in ("upper_arm.L", "forearm.L")), bone
+    assert set(channels) - {"upper_arm.L", "forearm.L"} <= {"spine", "spine.001", "spine.002", "spine.003", "shoulder.L"}
 
 
 def test_job_exchange_round_trip(scene, addon, monkeypatch):
@@ -215,3 +219,14 @@ def test_preferences_show_the_runtime(addon):
     bad = runner.runtime_status("/nonexistent/python", refresh=True)
     if not runner.torch_in_process():
         assert not bad.usable and "worker" in bad.summary
+
+
+def test_unmapped_bones_on_the_chain_are_keyed_at_rest(addon):
+    compute, *_ = _mods(addon)
+    rt = importlib.import_module(f"{addon.__name__}.core.retarget")
+    # root -> hips -> spine -> chest -> arm ; hips, chest and arm mapped; "spine" between, "root" above
+    rest = rt.ArmatureRest(["root", "hips", "spine", "chest", "arm", "tail"], [-1, 0, 1, 2, 3, 1],
+                           np.tile(np.eye(4), (6, 1, 1)), np.eye(4))
+    mapped = {"hips", "chest", "arm"}
+    assert [rest.names[k] for k in compute.between_bones(rest, mapped)] == ["spine"]
+    assert [rest.names[k] for k in compute.between_bones(rest, mapped, ancestors=True)] == ["root", "spine"]
