@@ -119,7 +119,8 @@ def test_mapping_is_saved_on_the_armature_and_used(scene, addon, monkeypatch):
     channels = compute.run_job(_job(addon, rig))[0].channels
     assert {"upper_arm.L", "forearm.L"} <= set(channels)
     for bone, entry in channels.items():  # everything else only holds the chain at rest
-        moving = np.ptp(entry["rotation_quaternion"], axis=0).max() > 1e-6
+        values = next(v for p, v in entry.items() if p.startswith("rotation"))
+        moving = np.ptp(values, axis=0).max() > 1e-6
         assert moving == (bone in ("upper_arm.L", "forearm.L")), bone
     assert set(channels) - {"upper_arm.L", "forearm.L"} <= {"spine", "spine.001", "spine.002", "spine.003", "shoulder.L"}
 
