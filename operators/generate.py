@@ -40,8 +40,11 @@ class ANIM_OT_gesture_generate(bpy.types.Operator):
     def _finish(self, results):
         actions = generate.finish(self._prepared, results)
         job = self._prepared.job
+        note = ""
+        if job.generator != "flow" and (self.style_action or bpy.context.scene.gesture.style_action):
+            note = "; the style reference is ignored: only the Flow generator uses it"
         self.report({"INFO"}, f"{len(actions)} take(s) on {self._prepared.obj.name!r}: frames "
-                              f"{job.frame_start}-{job.frame_start + job.frame_count - 1} ({actions[0].name})")
+                              f"{job.frame_start}-{job.frame_start + job.frame_count - 1} ({actions[0].name}){note}")
         return {"FINISHED"}
 
     def execute(self, context):
@@ -96,6 +99,7 @@ class ANIM_OT_gesture_generate(bpy.types.Operator):
         if event.type == "ESC" and event.value == "PRESS":
             job.cancel()
             context.scene.gesture.status = "cancelling..."
+            return {"RUNNING_MODAL"}  # consumed; the timer picks up the end of the job
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
         settings = context.scene.gesture
