@@ -88,6 +88,8 @@ class Job:
     temperature: float | None = None
     style: StyleSource | None = None  # the style reference Action as read from the scene
     style_mapping: dict = field(default_factory=dict)  # {style bone: model joint}
+    constants: dict = field(default_factory=dict)  # {bone: {data path: value}} held for the take
+                                      # (e.g. Rigify's '["IK_FK"]' = 1.0 so the FK controls drive the arms)
     encoded: bytes | None = None      # the sound file's bytes when Blender cannot decode (no soundfile)
     encoded_first: int = 0            # first 16 kHz sample of the visible audio in the decoded file
     encoded_count: int = 0
@@ -102,7 +104,7 @@ class Job:
         meta = {k: getattr(self, k) for k in ("frame_start", "frame_count", "scene_fps", "rotation_modes",
                                               "mapping", "generator", "checkpoint", "seed", "takes", "steps",
                                               "temperature", "style_mapping", "style_strength",
-                                              "body_parts", "root_motion")}
+                                              "body_parts", "root_motion", "constants")}
         meta["rig_names"] = self.rig.names
         meta.update(encoded_first=self.encoded_first, encoded_count=self.encoded_count)
         arrays = {"rig_parents": self.rig.parents,
@@ -198,6 +200,9 @@ def take_channels(job: Job, motion, target=None) -> dict:
             if loc is not None:
                 entry["location"] = loc
         channels[bone] = entry
+    for bone, values in job.constants.items():
+        for path, value in values.items():
+            channels.setdefault(bone, {})[path] = np.full((job.frame_count, 1), float(value))
     return channels
 
 

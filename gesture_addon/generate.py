@@ -73,6 +73,18 @@ def _resolve_strip(scene, name):
     return strip
 
 
+def rigify_fk_switches(obj, mapping) -> dict:
+    """On a generated Rigify rig the arms follow IK unless IK_FK = 1: key it in the new Action for
+    every arm whose FK controls are driven (the rig's own setting stays as it is)."""
+    constants = {}
+    bones = set(mapping.values())
+    for side in ("L", "R"):
+        holder = obj.pose.bones.get(f"upper_arm_parent.{side}")
+        if holder is not None and "IK_FK" in holder.keys() and f"upper_arm_fk.{side}" in bones:
+            constants[holder.name] = {'["IK_FK"]': 1.0}
+    return constants
+
+
 def prepare(context, request: Request) -> Prepared:
     scene = context.scene
     settings = scene.gesture
@@ -108,6 +120,7 @@ def prepare(context, request: Request) -> Prepared:
         if not style_mapping:
             raise GestureError(f"the bones of {style_rig.name!r} (style reference) match no model joint; "
                                "fill in its bone mapping in the Gesture panel.")
+    constants = rigify_fk_switches(obj, mapping)
     job = compute.Job(
         audio=speech.audio, encoded=speech.encoded, encoded_first=speech.first,
         encoded_count=speech.sample_count, frame_start=speech.frame_start, frame_count=speech.frame_count,
@@ -117,7 +130,7 @@ def prepare(context, request: Request) -> Prepared:
         steps=(settings.steps or None) if kind == "diffusion" else None,
         temperature=(settings.temperature if settings.temperature >= 0 else None) if kind == "flow" else None,
         style=style, style_mapping=style_mapping or {}, style_strength=settings.style_strength,
-        body_parts=settings.body_parts, root_motion=settings.root_motion)
+        body_parts=settings.body_parts, root_motion=settings.root_motion, constants=constants)
     return Prepared(job, obj, strip.name)
 
 

@@ -28,7 +28,8 @@ def write_action(obj, name: str, frames: np.ndarray, channels: dict):
     for bone in sorted(channels, key=lambda b: obj.data.bones.find(b)):
         for path, values in channels[bone].items():
             values = np.asarray(values, dtype=np.float64)
-            data_path = f'pose.bones["{bpy.utils.escape_identifier(bone)}"].{path}'
+            separator = "" if path.startswith("[") else "."  # custom properties: pose.bones["x"]["prop"]
+            data_path = f'pose.bones["{bpy.utils.escape_identifier(bone)}"]{separator}{path}'
             for index in range(values.shape[1]):
                 curve = writer.fcurve(data_path, index, bone)
                 write_curve(curve, frames, values[:, index])
