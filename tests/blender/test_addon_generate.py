@@ -42,7 +42,7 @@ def _check_generated(addon, obj, strip, expect_bones=4):
     mapping = _mapped(addon, obj)
     assert len(mapping) >= expect_bones
     keyed = {c.data_path.split('"')[1] for c in curves}
-    assert set(mapping.values()) <= keyed | ({mapping.get("Hips")} if obj.id_data.scene_gesture_upper else set())
+    assert set(mapping.values()) <= keyed  # every mapped bone has F-curves
     first, last = strip.frame_final_start, strip.frame_final_end - 1
     for curve in curves:
         co = np.zeros(2 * len(curve.keyframe_points))
@@ -55,9 +55,6 @@ def _check_generated(addon, obj, strip, expect_bones=4):
     # groups: one per bone
     assert all(c.group is not None and c.group.name == c.data_path.split('"')[1] for c in curves)
     return curves
-
-
-bpy.types.Object.scene_gesture_upper = False  # plain class attribute used by _check_generated
 
 
 def test_rigify_metarig_from_sound_strip(scene, addon, monkeypatch, tmp_path):
