@@ -504,6 +504,13 @@ class FlowGenerator:
     (ZEGGS takes contain pauses), and it makes the codes describe everything the motion does that
     silence does not explain, which is the style. The alternative, the new speech, would pair the
     reference with words it never accompanied and make part of its movement "explained away".
+    docs/STYLE_TRANSFER.md measures both.
+
+    Two safeguards make codes of motion from other captures usable (both measured on retargeted
+    Bandai clips, whose raw codes have an RMS of 40+ against about 1 for a latent sample):
+    reference channels whose mean is a retargeting offset far outside the training range are
+    re-centred and clamped (reference_poses), and the codes lose their constant part and are
+    scaled down to the typical size of a sample at the sampling temperature.
     """
 
     kind = "flow"
@@ -585,6 +592,19 @@ class FlowGenerator:
         full[:, self.active] = active_poses
         return self.encoding.decode(full.numpy())
 
+    # A reference channel whose mean sits further than this from the training mean (in training
+    # standard deviations) is a rest-pose/capture offset left by retargeting (measured: Bandai's
+    # Spine2 twist lands ~30 std away), not style: it is re-centred. Then channels are clamped.
+    reference_code_centering = True
+    reference_offset_limit = 3.0
+    reference_clamp = 4.0
+
+    def reference_poses(self, style) -> torch.Tensor:
+        poses = self.encode_motion(style)
+        mean = poses.mean(0, keepdim=True)
+        poses = torch.where(mean.abs() > self.reference_offset_limit, poses - mean, poses)
+        return poses.clamp(-self.reference_clamp, self.reference_clamp)
+
     # how the reference's missing audio is conditioned: "silence" (shipped, see the class
     # docstring) or "speech" (the new speech, tiled; kept to measure the choice)
     reference_audio = "silence"
@@ -593,7 +613,7 @@ class FlowGenerator:
         """Latent codes (N_ref, C) of a reference motion through the forward flow, its missing
         audio conditioned as silence (see the class docstring)."""
         c = self.model.config
-        poses = self.encode_motion(style)
+        poses = self.reference_poses(style)
         if poses.shape[0] < 2:
             raise GestureError("the style reference has fewer than 2 frames at 20 fps; use a longer motion")
         # the reference's first pose stands still for `history` frames before it starts, exactly
@@ -622,7 +642,18 @@ class FlowGenerator:
         generator = torch.Generator().manual_seed(int(seed))
         codes = self.model.latent.sample((takes, frames, c.pose_dim), temperature, generator)
         if style is not None:
-            reference = fit_codes(self.style_codes(style, audio), frames)
+            reference = self.style_codes(style, audio)
+            # an overconfident flow maps unseen motion far into the tails of the latent (measured
+            # RMS 3 for held-out ZEGGS, 40+ for retargeted Bandai), which decodes to jitter: codes
+            # are scaled down, as a whole sequence, to the typical size of a sample at this
+            # temperature (the relative pattern over time and channels is kept)
+            typical = temperature * math.sqrt(c.student_df / (c.student_df - 2)) if c.student_df > 2 else temperature
+            if self.reference_code_centering:
+                reference = reference - reference.mean(0, keepdim=True)
+            rms = float(reference.pow(2).mean().sqrt())
+            if rms > typical:
+                reference = reference * (typical / rms)
+            reference = fit_codes(reference, frames)
             codes = blend_codes(reference[None].expand_as(codes), codes, style_strength)
         start = self.neutral[self.active].repeat(takes, c.history, 1)
         return self.model.sample(audio[None].expand(takes, -1, -1), start, codes,

@@ -137,6 +137,16 @@ def markdown(rows, meta: dict) -> str:
     lines += ["", f"Moved toward the reference in **{hits} of {total}** (style, statistic) cells.", ""]
     per_stat = {s: sum(moved_toward(r, s) for r in rows) for s in STATS}
     lines.append("Per statistic: " + ", ".join(f"{s} {per_stat[s]}/{len(rows)}" for s in STATS) + ".")
+    if len(rows) >= 3:
+        from scipy.stats import spearmanr
+
+        # "toward" can also come from a change shared by every style (e.g. all references being
+        # calmer than random gestures); the rank correlation across styles asks whether the output
+        # follows the *differences between* the references
+        lines += ["", "Spearman rank correlation across styles between the reference's statistic and "
+                  "the styled output's (1 = the outputs are ordered like the references): " +
+                  ", ".join(f"{s} {spearmanr([r['ref'][s] for r in rows], [r['styled'][s] for r in rows])[0]:.2f}"
+                            for s in STATS) + "."]
     lines += ["", "## Transfer or replay?", "",
               "Mean hand distance (m) to the reference clip over the frames they share (the start of "
               "the output). Small values mean the output largely replays the reference motion "
