@@ -277,21 +277,19 @@ def test_cli_generate_end_to_end_with_the_shipped_checkpoint(tmp_path, speech):
     assert bad.returncode == 2 and "error:" in bad.stderr
 
 
-@pytest.mark.parametrize("clip, stat", [("dataset-1_bye_old_001.bvh", "arm_height"),
-                                        ("dataset-1_guide_angry_001.bvh", "range")])
-def test_style_codes_move_the_output_toward_the_reference(speech, clip, stat):
-    """The measured direction of docs/STYLE_TRANSFER.md on one clip: a waving "old" reference lifts
-    the hands, an "angry" guiding one widens their range, compared with random codes."""
-    from core.bvh import read_bvh
+def test_style_codes_move_the_output_toward_the_reference(speech):
+    """The measured direction of docs/STYLE_TRANSFER.md, recomputed on the same held-out speech
+    and seeds: "happy" references raise the hands and "tired" ones narrow their range, compared
+    with random codes on the same speech."""
     from core.flow import FlowGenerator
-    from core.flow_style_eval import style_statistics
-    from core.retarget import retarget_motion
+    from core.flow_style_eval import bandai_references, evaluate, moved_toward
 
     generator = FlowGenerator.from_checkpoint(shipped_checkpoint())
-    reference = read_bvh(shared_path("bandai", clip))
-    target = style_statistics(retarget_motion(reference, generator.skeleton).resample(20.0))[stat]
-    audio = speech[16000 * 10:16000 * 18]
-    random = np.mean([style_statistics(m)[stat] for m in generator.generate(audio, seed=5, takes=2)])
-    styled = np.mean([style_statistics(m)[stat] for m in generator.generate(audio, seed=5, takes=2,
-                                                                            style=reference)])
-    assert abs(styled - target) < abs(random - target)
+    audio = speech[int(55.2 * 16000):int(68.7 * 16000)]
+    references = bandai_references(shared_path("bandai"), styles=("happy", "tired"))
+    rows = {row["style"]: row for row in evaluate(generator, audio, references, seeds=(0, 1, 2),
+                                                  log=lambda line: None)}
+    assert moved_toward(rows["happy"], "arm_height")
+    assert rows["happy"]["styled"]["arm_height"] > rows["happy"]["random"]["arm_height"]
+    assert moved_toward(rows["tired"], "range")
+    assert rows["tired"]["styled"]["range"] < rows["tired"]["random"]["range"]
