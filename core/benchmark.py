@@ -1,7 +1,7 @@
 """`python -m core benchmark`: time each stage of generation on this machine -> docs/BENCHMARK.md.
 
 Stages: load (checkpoint -> generator), features (speech features), sampling (the network),
-conversion (pose vectors -> Motion), write (BVH). For each: seconds, network evaluations, ms per
+conversion (output smoothing + pose vectors -> Motion), write (BVH). For each: seconds, network evaluations, ms per
 evaluation and the peak resident memory of the process during the stage (sampled from
 /proc/self/statm every 2 ms). Diffusion runs the fast sampler and the paper's DDPM-500; the flow
 generator is timed too when its checkpoint exists (as one generate() call: its stages are internal).
@@ -127,7 +127,7 @@ def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
         if best is None or t_sampling < best[1]:
             best = (poses, t_sampling, m_sampling, dict(stats))
     poses, t_sampling, m_sampling, stats = best
-    motion, t_convert, m_convert = timed(lambda: generator.encoding.decode(poses[0].numpy()))
+    motion, t_convert, m_convert = timed(lambda: generator.encoding.decode(generator.smooth(poses)[0].numpy()))
     with tempfile.TemporaryDirectory() as folder:
         _, t_write, m_write = timed(lambda: write_bvh(Path(folder) / "take.bvh", motion))
     label = f"{sampler} {stats['evaluations']} steps"
@@ -166,22 +166,27 @@ def quality_rows(generator, segments, settings, seeds):
                 float(np.nanmean(beats)))
 
     real_jerk, real_speed, real_beat = summary(real)
-    rows = [("real validation motion", "", 0.0, 1.0, 1.0, real_beat, "")]
+    rows = [("real validation motion", "", "", 0.0, 1.0, 1.0, real_beat, "")]
+    smoothings = sorted({0.0, generator.smoothing_frames})
     for sampler, steps in settings:
-        generated, evaluations, seconds = [], 0, 0.0
+        samples, evaluations, seconds = [], 0, 0.0
         for seed in range(seeds):
             for audio, _ in segments:
                 stats = {}
                 start = time.perf_counter()
-                poses = generator.generate_normalised(audio, seed=seed, sampler=sampler, steps=steps, stats=stats)
+                samples.append(generator.generate_normalised(audio, seed=seed, sampler=sampler, steps=steps,
+                                                             stats=stats))
                 seconds += time.perf_counter() - start
                 evaluations = stats["evaluations"]
-                generated.append(positions_of(generator.encoding.decode(poses[0].numpy())))
-        g_jerk, g_speed, g_beat = summary(generated)
-        fgd = raw_pose_fgd(generated, real)
         label = "DDPM (Algorithm 2)" if sampler == "ddpm" else {"dpmpp": "DPM-Solver++(2M)", "ddim": "DDIM"}[sampler]
-        rows.append((label, evaluations, fgd, g_jerk / real_jerk, g_speed / real_speed, g_beat, seconds))
-        print(rows[-1], flush=True)
+        for sigma in smoothings:   # the same samples, with and without the output filter
+            generated = [positions_of(generator.encoding.decode(generator.smooth(p, sigma)[0].numpy()))
+                         for p in samples]
+            g_jerk, g_speed, g_beat = summary(generated)
+            fgd = raw_pose_fgd(generated, real)
+            rows.append((label, evaluations, f"{sigma:g}", fgd, g_jerk / real_jerk, g_speed / real_speed, g_beat,
+                         seconds))
+            print(rows[-1], flush=True)
     return rows
 
 
@@ -217,10 +222,12 @@ def run_quality(args) -> int:
              "Beat alignment: speech onsets against motion beats, sigma 0.1 s (core.evaluation.metrics). "
              "Seconds: total sampling time for all clips and seeds on this machine (shared CPU: "
              "indicative only; see BENCHMARK.md for stage timings).", "",
-             "| sampler | network evaluations | raw-pose FGD | jerk ratio | speed ratio | beat alignment | sampling seconds |",
-             "|---|---|---|---|---|---|---|"]
-    for label, evals, fgd, jr, sr, beat, seconds in rows:
-        lines.append(f"| {label} | {evals} | {fgd:.4f} | {jr:.2f} | {sr:.2f} | {beat:.3f} | "
+             "Smoothing: sigma in frames of the Gaussian output filter (0 = raw samples; the checkpoint's "
+             f"default is {generator.smoothing_frames:g}); both rows of a sampler use the same samples.", "",
+             "| sampler | network evaluations | smoothing | raw-pose FGD | jerk ratio | speed ratio | beat alignment | sampling seconds |",
+             "|---|---|---|---|---|---|---|---|"]
+    for label, evals, sigma, fgd, jr, sr, beat, seconds in rows:
+        lines.append(f"| {label} | {evals} | {sigma} | {fgd:.4f} | {jr:.2f} | {sr:.2f} | {beat:.3f} | "
                      f"{'' if seconds == '' else f'{seconds:.1f}'} |")
     out = Path(args.out or REPO / "docs" / "DIFFUSION_STEPS.md")
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -408,8 +408,12 @@ class DiffusionGenerator:
     kind = "diffusion"
 
     def __init__(self, model: DiffMotionV2, encoding, feature_config, fps: float,
-                 default_steps: int = 20, default_sampler: str = "dpmpp"):
+                 default_steps: int = 20, default_sampler: str = "dpmpp", smoothing_frames: float = 0.0):
         self.model = model.eval()
+        # Not in the paper: a Gaussian filter over time (sigma in frames) on the sampled pose
+        # vectors. A briefly trained model leaves high-frequency jitter (jerk 12x real motion for
+        # the shipped checkpoint); sigma 1.5 brings jerk and speed to ~1x (docs/DIFFUSION_STEPS.md).
+        self.smoothing_frames = float(smoothing_frames)
         self.encoding = encoding
         self.feature_config = feature_config
         self.fps = float(fps)
@@ -435,15 +439,24 @@ class DiffusionGenerator:
                                   f"{error}") from error
         return cls(model, PoseEncoding.from_dict(config["encoding"]),
                    FeatureConfig.from_dict(config["features"]), config["fps"],
-                   config.get("default_steps", 20), config.get("default_sampler", "dpmpp"))
+                   config.get("default_steps", 20), config.get("default_sampler", "dpmpp"),
+                   config.get("smoothing_frames", 0.0))
 
     def speech_features(self, audio16k: np.ndarray) -> torch.Tensor:
         from .features import compute_features
         features = compute_features(np.asarray(audio16k, dtype=np.float32), self.fps, self.feature_config)
         return torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
 
+    def smooth(self, poses: torch.Tensor, smoothing_frames: float | None = None) -> torch.Tensor:
+        sigma = self.smoothing_frames if smoothing_frames is None else float(smoothing_frames)
+        if sigma <= 0:
+            return poses
+        from scipy.ndimage import gaussian_filter1d
+        return torch.from_numpy(gaussian_filter1d(poses.numpy(), sigma, axis=-2, mode="nearest"))
+
     def generate_normalised(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None,
                             sampler=None, progress=None, should_cancel=None, stats=None):
+        """Sampled pose vectors (takes, T, C), normalised, before smoothing and decoding."""
         from .audio import n_frames
         if takes < 1:
             raise GestureError(f"takes must be at least 1, got {takes}")
@@ -457,7 +470,8 @@ class DiffusionGenerator:
                       progress=progress, should_cancel=should_cancel, stats=stats)
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
-                 style_strength=1.0, progress=None, should_cancel=None, sampler=None):
+                 style_strength=1.0, progress=None, should_cancel=None, sampler=None,
+                 smoothing_frames=None):
         if style is not None:
             raise GestureError("the diffusion generator takes its style from the speech itself; "
                                "use the flow generator for a style reference motion")
@@ -465,6 +479,7 @@ class DiffusionGenerator:
             poses = self.generate_normalised(audio16k, seed=seed, takes=takes, steps=steps,
                                              temperature=temperature, sampler=sampler,
                                              progress=progress, should_cancel=should_cancel)
+            poses = self.smooth(poses, smoothing_frames)
         return [self.encoding.decode(p.numpy()) for p in poses]
 
     def config_dict(self) -> dict:
@@ -492,6 +507,8 @@ def add_training_arguments(parser) -> None:
     parser.add_argument("--diffusion-dropout", type=float, default=defaults.dropout)
     parser.add_argument("--diffusion-default-steps", type=int, default=20,
                         help="fast-sampler steps stored as the checkpoint default")
+    parser.add_argument("--diffusion-smoothing", type=float, default=1.5,
+                        help="Gaussian sigma (frames) over time applied to sampled poses (0 = off)")
 
 
 def _clip_summary(clips):
@@ -530,6 +547,7 @@ def build_diffusion_for_training(args, dataset):
     config = {"kind": "diffusion", "model": asdict(cfg), "encoding": encoding.to_dict(),
               "features": features.to_dict(), "fps": float(args.fps),
               "default_steps": args.diffusion_default_steps, "default_sampler": "dpmpp",
+              "smoothing_frames": float(getattr(args, "diffusion_smoothing", 0.0)),
               "schedule": f"DDPM linear beta {cfg.beta_start:g}..{cfg.beta_end:g}, N={cfg.diffusion_steps}",
               "data": {"root": str(args.data), "train": _clip_summary(dataset.train),
                        "val": _clip_summary(dataset.val),

@@ -236,7 +236,8 @@ def test_wrong_checkpoint_kind_is_a_clear_error(tmp_path):
 
 
 def test_shipped_model_has_no_seam_at_window_joins():
-    """20 s from the shipped checkpoint: acceleration where windows meet is like anywhere else."""
+    """20 s from the shipped checkpoint: acceleration where windows meet is like anywhere else,
+    while windows sampled independently and cut together (the control) show their seams."""
     import numpy as np
 
     from core.diffusion import DiffusionGenerator
@@ -246,14 +247,50 @@ def test_shipped_model_has_no_seam_at_window_joins():
     generator = DiffusionGenerator.from_checkpoint(DEFAULT_CHECKPOINTS["diffusion"])
     t = np.arange(20 * 16000) / 16000
     audio = (0.2 * np.sin(2 * np.pi * 150 * t) * np.clip(np.sin(2 * np.pi * 3 * t), 0, None)).astype(np.float32)
-    motion = generator.generate(audio, seed=0, steps=10)[0]
-    assert motion.num_frames == 400
-    positions = fk(motion)[0]
-    accel = np.linalg.norm(np.diff(positions, n=2, axis=0), axis=-1).mean(axis=1)   # (T-2,)
-    window = generator.model.cfg.window
+    features = generator.speech_features(audio)
+    window, k = generator.model.cfg.window, generator.model.cfg.subframes
     starts = window_starts(400, window, window // 3)
     assert len(starts) >= 4
     joins = [(b + a + window) // 2 for a, b in zip(starts, starts[1:])]   # middle of each overlap
-    near = np.concatenate([accel[max(0, j - 4):j + 4] for j in joins])
-    assert near.max() <= 2.0 * np.percentile(accel, 99)
-    assert near.mean() <= 2.0 * accel.mean()
+
+    def seam_ratios(poses):
+        motion = generator.encoding.decode(generator.smooth(poses[None])[0].numpy())
+        accel = np.linalg.norm(np.diff(fk(motion)[0], n=2, axis=0), axis=-1).mean(axis=1)
+        near = np.concatenate([accel[max(0, j - 4):j + 4] for j in joins])
+        return near.max() / np.percentile(accel, 99), near.mean() / accel.mean()
+
+    with torch.inference_mode():
+        blended = sample(generator.model, features, seed=0, steps=10)[0]
+        pieces = [sample(generator.model, features[s * k:(s + window) * k], seed=i, steps=10)[0]
+                  for i, s in enumerate(starts)]
+    assert blended.shape[0] == 400
+    cut = blended.clone()
+    bounds = [0] + joins + [400]
+    for i, s in enumerate(starts):
+        cut[bounds[i]:bounds[i + 1]] = pieces[i][bounds[i] - s:bounds[i + 1] - s]
+    peak, mean = seam_ratios(blended)
+    assert peak <= 1.0 and mean <= 1.2
+    control_peak, control_mean = seam_ratios(cut)
+    assert control_peak > 1.0 or control_mean > 1.2   # the measure does see real seams
+
+
+def test_output_smoothing_of_the_shipped_model_lowers_jerk_only():
+    import numpy as np
+
+    from core.diffusion import DiffusionGenerator
+    from core.generator import DEFAULT_CHECKPOINTS
+    from core.skeleton import fk
+
+    generator = DiffusionGenerator.from_checkpoint(DEFAULT_CHECKPOINTS["diffusion"])
+    assert generator.smoothing_frames > 0
+    audio = (0.1 * np.random.default_rng(0).standard_normal(5 * 16000 + 77)).astype(np.float32)
+    raw = generator.generate(audio, seed=2, steps=6, smoothing_frames=0)[0]
+    smoothed = generator.generate(audio, seed=2, steps=6)[0]
+    assert raw.num_frames == smoothed.num_frames == 100
+
+    def jerk(motion):
+        return np.linalg.norm(np.diff(fk(motion)[0], n=3, axis=0), axis=-1).mean()
+
+    assert jerk(smoothed) < 0.7 * jerk(raw)
+    # a low-pass filter keeps the pose: the mean pose hardly moves
+    assert np.abs(raw.rotations.mean(0) - smoothed.rotations.mean(0)).max() < 0.05
