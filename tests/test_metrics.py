@@ -301,7 +301,9 @@ def test_evaluate_command_writes_the_report_with_baselines(tmp_path):
     text = report.read_text()
     for row in ("Real validation motion", "Real motion, mismatched speech", "Mean pose (static)", "Noise"):
         assert f"| {row}" in text
+    header = next(line for line in text.splitlines() if line.startswith("| System | n |"))
     real = next(line for line in text.splitlines() if line.startswith("| Real validation motion |"))
-    cells = [c.strip() for c in real.split("|")]
-    assert cells[8] == "1.000"  # jerk of real motion relative to itself
+    cells = dict(zip([c.strip() for c in header.split("|")], [c.strip() for c in real.split("|")]))
+    assert cells["Jerk / real"] == "1.000"  # real motion relative to itself
+    assert cells["FGD vs val ↓"] == "0.000"
     assert "WavLM" in text

@@ -133,6 +133,9 @@ class Scorer:
 
     def set_segments(self, segments):
         self.segments = segments
+        main = self._main()
+        val_feats = self.extractors[main].features([seg.positions for seg in segments], EVAL_STRIDE)
+        self.val_stats = M.gaussian_stats(val_feats) if len(val_feats) >= 2 else None
         real = [s.positions for s in segments]
         self.real_hist = M.speed_histogram(real, segments[0].fps)
         fps = segments[0].fps
@@ -157,6 +160,8 @@ class Scorer:
             out[f"fgd{w}"] = M.frechet_distance_from_stats(*M.gaussian_stats(feats), *self.ref_stats[w])
             if w == self._main():
                 out["div"] = M.diversity(feats, seed=seed)
+                if self.val_stats is not None:
+                    out["fgd_val"] = M.frechet_distance_from_stats(*M.gaussian_stats(feats), *self.val_stats)
         out["fgd_raw"] = raw_pose_fgd(self.train_positions, positions_list, self.facing)
         for sigma in SIGMAS:
             total, count = 0.0, 0
@@ -518,7 +523,7 @@ def write_report(path: Path, args, data, segments, extractors, results, notes, p
                  checkpoints=()):
     windows = sorted(extractors)
     main = f"fgd{MAIN_WINDOW}" if MAIN_WINDOW in extractors else f"fgd{windows[0]}"
-    cols = [(main, f"FGD ↓ (AE, {main[3:]} f)"), ("fgd_raw", "FGD ↓ (raw pos.)"),
+    cols = [(main, f"FGD ↓ (AE, {main[3:]} f)"), ("fgd_val", "FGD vs val ↓"), ("fgd_raw", "FGD ↓ (raw pos.)"),
             ("ba0.1", "BA σ=0.1 s"), ("ba0.3", "BA σ=0.3 s"), ("div", "Diversity"),
             ("jerk", "Jerk / real"), ("acc", "Accel. / real"), ("hellinger", "Hellinger speed ↓"),
             ("beats_per_s", "motion beats /s")]
@@ -647,8 +652,23 @@ def conclusions(results) -> list[str]:
                            f"jerk ratio closest to 1 at {closest_jerk.system} ({get(closest_jerk, 'jerk'):.3g}); "
                            f"multimodality {min(r.mm for r in rows):.3f}–{max(r.mm for r in rows):.3f}.")
         if real:
-            out.append(f"- Distance to real motion: the best generator's FGD is {get(best, main) / max(get(real, main), 1e-9):.3g}× "
-                       "the real-vs-real floor.")
+            ratio = get(best, main) / max(get(real, main), 1e-9)
+            if ratio < 1:
+                out.append(f"- {best.system} scores *below* the real-vs-real floor ({ratio:.3g}× it). That is not "
+                           "'better than real': the reference is the training motion, which the generator was fitted "
+                           "to, while the real validation motion is other minutes of speech; at this data size FGD "
+                           "against the training motion cannot tell this generator's output from real motion. The "
+                           "'FGD vs val' column (reference = the real validation motion on the same speech) is the "
+                           f"held-out comparison: {best.system} {get(best, 'fgd_val'):.3g}, noise "
+                           f"{get(noise, 'fgd_val'):.3g}, mean pose {get(by.get('Mean pose (static)', best), 'fgd_val'):.3g}.")
+            else:
+                out.append(f"- Distance to real motion: the best generator's FGD is {ratio:.3g}× the real-vs-real floor.")
+            more = [r.system for r in gens if get(r, "ba0.1") > get(real, "ba0.1")
+                    and get(r, "beats_per_s") > get(real, "beats_per_s")]
+            if more:
+                out.append(f"- Beat alignment above real motion's ({get(real, 'ba0.1'):.3f}) for {len(more)} generator "
+                           f"setting(s), all with more speed minima per second than real motion "
+                           f"({get(real, 'beats_per_s'):.2f}/s): denser beats, not better synchrony (see the noise row).")
         mean_pose = by.get("Mean pose (static)")
         if mean_pose:
             worse = [r.system for r in gens if get(r, main) >= get(mean_pose, main)]
@@ -686,6 +706,7 @@ def head_to_head(results, get, main) -> list[str]:
     real = next((r for r in results if r.system == "Real validation motion"), None)
     criteria = [
         ("FGD", lambda r: get(r, main), "lower"),
+        ("FGD vs validation motion", lambda r: get(r, "fgd_val"), "lower"),
         ("raw-position FGD", lambda r: get(r, "fgd_raw"), "lower"),
         ("jerk ratio (closeness to 1)", lambda r: abs(np.log(max(get(r, "jerk"), 1e-9))), "lower"),
         ("speed-histogram Hellinger distance", lambda r: get(r, "hellinger"), "lower"),
@@ -714,6 +735,9 @@ def metric_definitions(windows) -> list[str]:
         "of the 9 joints' global positions with the root x/z and heading at the window start removed, z-normalised. Covariances with np.cov; scipy sqrtm; if not finite, "
         "1e-6·I is added to both covariances; a negligible imaginary part is dropped. Lower is better; only "
         "comparable within this report (its own extractor, skeleton and data).",
+        "- **FGD vs val**: the same distance (main window) with the real validation motion of the scored segments as "
+        "the reference instead of the training motion: 0 for the real rows by construction; for the generators "
+        "the held-out comparison (the training reference favours a generator that reproduces its training data).",
         "- **FGD (raw pos.)**: the same distance on single-frame 27-d joint-position vectors (root x/z removed), "
         "per frame rather than GENEA's flattened windows because the validation set has fewer windows than a "
         "flattened window has dimensions.",
