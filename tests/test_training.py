@@ -131,9 +131,13 @@ def test_two_process_ddp_on_cpu_with_gloo(tmp_path):
     script.write_text(DDP_SCRIPT.format(repo=str(REPO), tests=str(REPO / "tests"),
                                         out=str(tmp_path / "run"), result=str(result_path)))
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    completed = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(script)],
-        env=env, capture_output=True, text=True, timeout=300)
+    for attempt in range(2):
+        completed = subprocess.run(
+            [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(script)],
+            env=env, capture_output=True, text=True, timeout=300)
+        # another job on this machine can take the rendezvous port between its choice and its use
+        if completed.returncode == 0 or "address already in use" not in completed.stderr.lower():
+            break
     assert completed.returncode == 0, completed.stderr[-3000:]
     result = json.loads(result_path.read_text())
     assert result["steps"] == 60 and result["shape"] == [2, 4]
