@@ -113,7 +113,7 @@ def moved_toward(row, stat) -> bool:
 def markdown(rows, meta: dict) -> str:
     lines = ["# Style transfer with the flow generator (measured)", "",
              "Written by `" + meta["command"] + "`.", "",
-             f"Checkpoint `{meta['checkpoint']}`; speech: {meta['speech']}; seeds {meta['seeds']}; "
+             f"Checkpoint `{meta['checkpoint']}` (training step {meta.get('step', '?')}); speech: {meta['speech']}; seeds {meta['seeds']}; "
              f"style strength {meta['strength']}; temperature: the checkpoint default.", "",
              "Method: each reference clip (Bandai, no audio, 22-joint skeleton) is retargeted onto the "
              "model skeleton with `core.retarget.retarget_motion`, resampled to 20 fps and passed "
@@ -235,7 +235,7 @@ def main(argv=None) -> int:
             return str(p)
 
     meta = {"command": "python -m core.flow_style_eval " + " ".join(argv if argv is not None else sys.argv[1:]),
-            "checkpoint": rel(args.checkpoint), "speech": f"{len(audio) / 16000:g} s of `{speech.name}` from {args.start:g} s"
+            "checkpoint": rel(args.checkpoint), "step": generator.config.get("training", {}).get("step", "?"), "speech": f"{len(audio) / 16000:g} s of `{speech.name}` from {args.start:g} s"
                       + (" (the validation split)" if args.speech is None and args.start >= 55.2 else ""),
             "seeds": f"0..{args.seeds - 1}", "strength": args.strength, "seconds": time.time() - started}
     if "speech" in results and len(variants) == 2:
