@@ -4,9 +4,16 @@ Full channel layout per frame (C_full = 3 + 3 J):
   0, 1   root x and z velocity in metres per second, in the heading frame (yaw of joint 0 about +y),
          v[t] = R_heading(t)^-1 (p[t] - p[t-1]) * fps, v[0] = 0; decoding integrates from x = z = 0;
   2      root height (y, metres);
-  3 ...  J * 3 local exp-maps (radians), joint 0's being its global rotation (heading included).
+  3 ...  J * 3 exp-maps (radians) of each joint's local rotation relative to a reference pose
+         (`reference`, the mean local rotation per joint over the training motion): R = R_ref . exp(v).
+         Joint 0's rotation is global (heading included).
 Velocities make the representation invariant to where the speaker stands; the heading stays in
 the root rotation so decoding needs nothing else.
+
+Why the reference pose: in the ZEGGS joint frames the arm bones lie along +y, so hanging arms sit
+at 2.6 rad on average and up to 2.94 rad, next to the exp-map's singularity at pi, where nearby
+poses have far-apart vectors and averaging (what a regression or a denoiser does) pulls the arms
+up. Relative to the mean pose the same data stays at 0.45 rad on average (2.0 rad at most).
 
 Normalisation: (x - mean) / std per channel; channels whose std is below `constant_std` are
 dropped (they decode to their mean), so models see `dim` channels.
@@ -14,6 +21,7 @@ dropped (they decode to their mean), so models see `dim` channels.
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from . import rotations as rot
 from .errors import GestureError
@@ -37,6 +45,7 @@ class PoseEncoding:
     std: np.ndarray = None        # (C_full,)
     mask: np.ndarray = None       # (C_full,) bool, True = channel kept
     constant_std: float = 1e-4
+    reference: np.ndarray = None  # (J, 4) xyzw reference pose; None = identity (older checkpoints)
 
     @property
     def full_dim(self) -> int:
@@ -79,13 +88,21 @@ class PoseEncoding:
         raw[:, 0] = local_step[:, 0]
         raw[:, 1] = local_step[:, 2]
         raw[:, 2] = motion.root_positions[:, 1]
-        raw[:, ROOT_CHANNELS:] = rot.expmap_continuity(motion.rotations, axis=0).reshape(frames, -1)
+        relative = rot.quat_to_expmap(rot.quat_mul(rot.quat_inv(self._reference()), rot.expmap_to_quat(motion.rotations)))
+        raw[:, ROOT_CHANNELS:] = rot.expmap_continuity(relative, axis=0).reshape(frames, -1)
         return raw
+
+    def _reference(self) -> np.ndarray:
+        if self.reference is None:
+            return np.tile([0.0, 0.0, 0.0, 1.0], (self.skeleton.num_joints, 1))
+        return self.reference
 
     def from_raw(self, raw: np.ndarray, start_xz=(0.0, 0.0)) -> Motion:
         raw = np.asarray(raw, dtype=np.float64)
         frames = raw.shape[0]
-        rotations = raw[:, ROOT_CHANNELS:].reshape(frames, self.skeleton.num_joints, 3)
+        relative = raw[:, ROOT_CHANNELS:].reshape(frames, self.skeleton.num_joints, 3)
+        absolute = rot.quat_mul(self._reference(), rot.expmap_to_quat(relative))
+        rotations = rot.quat_to_expmap_continuous(absolute, axis=0)
         heading = rot.heading_angle(rot.expmap_to_quat(rotations[:, 0]))
         local_step = np.zeros((frames, 3))
         local_step[:, 0] = raw[:, 0]
@@ -101,10 +118,19 @@ class PoseEncoding:
     # --- statistics -----------------------------------------------------------------------
 
     def fit(self, motions) -> "PoseEncoding":
-        """Channel mean/std over all frames of `motions` (Motions or raw (T, C_full) arrays)."""
-        raws = [m if isinstance(m, np.ndarray) else self.to_raw(m) for m in motions]
-        if not raws:
+        """Reference pose and channel mean/std over all frames of `motions` (Motions, or raw
+        (T, C_full) arrays made with this encoding's current reference)."""
+        motions = list(motions)
+        if not motions:
             raise GestureError("cannot fit pose statistics on no motions")
+        given = [m for m in motions if isinstance(m, Motion)]
+        if given:
+            for motion in given:
+                self._check(motion)
+            quats = np.concatenate([rot.expmap_to_quat(m.rotations) for m in given], axis=0)
+            self.reference = np.stack([Rotation.from_quat(quats[:, j]).mean().as_quat()
+                                       for j in range(self.skeleton.num_joints)])
+        raws = [m if isinstance(m, np.ndarray) else self.to_raw(m) for m in motions]
         stacked = np.concatenate(raws, axis=0)
         self.mean = stacked.mean(axis=0)
         self.std = stacked.std(axis=0)
@@ -139,9 +165,11 @@ class PoseEncoding:
         self._require_stats()
         return {"skeleton": self.skeleton.to_dict(), "fps": float(self.fps), "mean": self.mean.tolist(),
                 "std": self.std.tolist(), "mask": self.mask.astype(bool).tolist(),
-                "constant_std": self.constant_std, "layout": "root_vxz_heading,root_y,expmap"}
+                "constant_std": self.constant_std, "layout": "root_vxz_heading,root_y,expmap_from_reference",
+                "reference": None if self.reference is None else self.reference.tolist()}
 
     @classmethod
     def from_dict(cls, data: dict) -> "PoseEncoding":
         return cls(Skeleton.from_dict(data["skeleton"]), float(data["fps"]), np.array(data["mean"]),
-                   np.array(data["std"]), np.array(data["mask"], dtype=bool), float(data["constant_std"]))
+                   np.array(data["std"]), np.array(data["mask"], dtype=bool), float(data["constant_std"]),
+                   None if data.get("reference") is None else np.array(data["reference"]))

@@ -91,6 +91,17 @@ def test_windows_and_encoding_round_trip(shared_dataset):
         windows(shared_dataset.val, length=10**6, stride=1, encoding=encoding)
 
 
+def test_encoding_keeps_rotations_away_from_the_exp_map_singularity(shared_dataset):
+    # hanging arms are ~2.6 rad from the ZEGGS rest frames; relative to the reference pose they
+    # must stay well inside the ball of radius pi, where the exp-map is smooth
+    encoding = shared_dataset.fit_encoding()
+    absolute = np.concatenate([np.linalg.norm(c.motion.rotations, axis=-1) for c in shared_dataset.train])
+    relative = np.concatenate([np.linalg.norm(encoding.to_raw(c.motion)[:, 3:].reshape(c.num_frames, -1, 3), axis=-1)
+                               for c in shared_dataset.train])
+    assert absolute.max() > 2.5
+    assert relative.max() < 2.5 and relative.mean() < 0.6
+
+
 def test_near_constant_channels_are_dropped_and_decode_to_their_mean(shared_dataset):
     clip = shared_dataset.train[0]
     motion = clip.motion.copy()
