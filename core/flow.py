@@ -23,7 +23,7 @@ audio is padded with tau frames of silence before and lookahead frames after, so
 has a full window and the output is exactly as long as the audio.
 """
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 import torch
@@ -140,7 +140,7 @@ class ActNorm(nn.Module):
         if not self.initialized and self.training:
             self._initialize(x)
         frames = x.shape[1]
-        return (x + self.bias) * torch.exp(self.logs), self.logs.sum() * frames * torch.ones(x.shape[0])
+        return (x + self.bias) * torch.exp(self.logs), self.logs.sum() * frames * x.new_ones(x.shape[0])
 
     def reverse(self, y, cond=None, state=None):
         return y * torch.exp(-self.logs) - self.bias, state
@@ -172,7 +172,7 @@ class InvConv1x1LU(nn.Module):
         return self.permutation @ lower @ upper
 
     def forward(self, x, cond=None):
-        return x @ self.weight().T, self.log_s.sum() * x.shape[1] * torch.ones(x.shape[0])
+        return x @ self.weight().T, self.log_s.sum() * x.shape[1] * x.new_ones(x.shape[0])
 
     def reverse(self, y, cond=None, state=None, weight_inverse=None):
         inverse = torch.linalg.inv(self.weight()) if weight_inverse is None else weight_inverse
@@ -322,7 +322,7 @@ class GestureFlow(nn.Module):
     # ---- flow over a sequence (teacher-forced conditioning) ----------------------------------
     def flow_forward(self, x, cond):
         """x (B, T, C), cond (B, T, D) -> z (B, T, C), log|det dz/dx| (B,)."""
-        logdet = torch.zeros(x.shape[0])
+        logdet = x.new_zeros(x.shape[0])
         for step in self.steps:
             x, ld = step(x, cond)
             logdet = logdet + ld
@@ -364,7 +364,7 @@ class GestureFlow(nn.Module):
         parts = {"nll": float(nll.detach())}
         if c.lambda_recon > 0 or (c.lambda_perceptual > 0 and self.perceptual):
             # backward pass from a random latent, same conditioning (the paper's AutoEncoder view)
-            z_random = self.latent.sample(tuple(z.shape), c.recon_temperature, generator)
+            z_random = self.latent.sample(tuple(z.shape), c.recon_temperature, generator).to(z.device)
             x_hat, _ = self.flow_reverse(z_random, cond)
             recon = (x_hat - x).abs().mean()
             total = total + c.lambda_recon * recon
