@@ -459,6 +459,12 @@ def _write_plots(folder: Path, results, sweep, speed_curves, segment, hist_sourc
                 if r.group == "ddpm" and key in r.metrics:
                     ax.errorbar([500], [r.metrics[key][0]], yerr=[r.metrics[key][1]], marker="s", color="k",
                                 capsize=3, label="DDPM-500 (subset)")
+            for r in results:
+                if kind == "diffusion" and r.group == "subset" and key in r.metrics:
+                    real_sub = r.system.startswith("Real")
+                    ax.plot([500], [r.metrics[key][0]], marker="x" if real_sub else "^", linestyle="none",
+                            color="g" if real_sub else "tab:blue",
+                            label="real, same subset" if real_sub else "fast sampler, same subset")
             reference_lines(ax, key)
             if kind == "diffusion":
                 ax.set_xscale("log")
@@ -659,7 +665,8 @@ def conclusions(results) -> list[str]:
                            "to, while the real validation motion is other minutes of speech; at this data size FGD "
                            "against the training motion cannot tell this generator's output from real motion. The "
                            "'FGD vs val' column (reference = the real validation motion on the same speech) is the "
-                           f"held-out comparison: {best.system} {get(best, 'fgd_val'):.3g}, noise "
+                           f"held-out comparison (for scale: the training motion is {get(real, main):.3g} from the validation "
+                           f"motion, the distance being symmetric): {best.system} {get(best, 'fgd_val'):.3g}, noise "
                            f"{get(noise, 'fgd_val'):.3g}, mean pose {get(by.get('Mean pose (static)', best), 'fgd_val'):.3g}.")
             else:
                 out.append(f"- Distance to real motion: the best generator's FGD is {ratio:.3g}× the real-vs-real floor.")
