@@ -509,8 +509,9 @@ class FlowGenerator:
     Two safeguards make codes of motion from other captures usable (both measured on retargeted
     Bandai clips, whose raw codes have an RMS of 40+ against about 1 for a latent sample):
     reference channels whose mean is a retargeting offset far outside the training range are
-    re-centred and clamped (reference_poses), and the codes lose their constant part and are
-    scaled down to the typical size of a sample at the sampling temperature.
+    re-centred and clamped (reference_poses), and the codes lose their constant part and their
+    size is compressed toward that of a sample at the sampling temperature (square root of the
+    excess: normalising it away made every style equally calm, keeping it made them jitter).
     """
 
     kind = "flow"
@@ -596,6 +597,8 @@ class FlowGenerator:
     # standard deviations) is a rest-pose/capture offset left by retargeting (measured: Bandai's
     # Spine2 twist lands ~30 std away), not style: it is re-centred. Then channels are clamped.
     reference_code_centering = True
+    reference_code_scaling = True
+    reference_code_exponent = 0.5
     reference_offset_limit = 3.0
     reference_clamp = 4.0
 
@@ -645,14 +648,16 @@ class FlowGenerator:
             reference = self.style_codes(style, audio)
             # an overconfident flow maps unseen motion far into the tails of the latent (measured
             # RMS 3 for held-out ZEGGS, 40+ for retargeted Bandai), which decodes to jitter: codes
-            # are scaled down, as a whole sequence, to the typical size of a sample at this
+            # are scaled down, as a whole sequence, toward the typical size of a sample at this
             # temperature (the relative pattern over time and channels is kept)
             typical = temperature * math.sqrt(c.student_df / (c.student_df - 2)) if c.student_df > 2 else temperature
             if self.reference_code_centering:
                 reference = reference - reference.mean(0, keepdim=True)
             rms = float(reference.pow(2).mean().sqrt())
-            if rms > typical:
-                reference = reference * (typical / rms)
+            if self.reference_code_scaling and rms > typical:
+                # compress rather than normalise: rms -> typical * (rms / typical) ** exponent keeps
+                # the order of energy between references (exponent 0 would make them all equal)
+                reference = reference * (typical / rms) ** (1.0 - self.reference_code_exponent)
             reference = fit_codes(reference, frames)
             codes = blend_codes(reference[None].expand_as(codes), codes, style_strength)
         start = self.neutral[self.active].repeat(takes, c.history, 1)

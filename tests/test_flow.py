@@ -279,20 +279,18 @@ def test_cli_generate_end_to_end_with_the_shipped_checkpoint(tmp_path, speech):
 
 def test_style_codes_move_the_output_toward_the_reference(speech):
     """The measured direction of docs/STYLE_TRANSFER.md, recomputed on the same held-out speech
-    and seeds: calm "happy" and "old" references bring hand speed (and height, range) toward
-    theirs, compared with random codes on the same speech."""
+    and seeds: slow "sad" references make the hands slower than random codes do, fast "active"
+    ones make them faster, on the same speech."""
     from core.flow import FlowGenerator
     from core.flow_style_eval import bandai_references, evaluate, moved_toward
 
     generator = FlowGenerator.from_checkpoint(shipped_checkpoint())
     audio = speech[int(55.2 * 16000):int(68.7 * 16000)]
-    references = bandai_references(shared_path("bandai"), styles=("happy", "old"))
+    references = bandai_references(shared_path("bandai"), styles=("sad", "active"))
     rows = {row["style"]: row for row in evaluate(generator, audio, references, seeds=(0, 1, 2),
                                                   log=lambda line: None)}
-    for style in ("happy", "old"):
-        assert moved_toward(rows[style], "speed")
-        assert moved_toward(rows[style], "arm_height")
-        # the references are slower than random gestures on this speech, and so is the output
-        assert rows[style]["ref"]["speed"] < rows[style]["random"]["speed"]
-        assert rows[style]["styled"]["speed"] < rows[style]["random"]["speed"]
-    assert moved_toward(rows["old"], "range")
+    sad, active = rows["sad"], rows["active"]
+    assert sad["ref"]["speed"] < sad["random"]["speed"] < active["ref"]["speed"]
+    assert sad["styled"]["speed"] < sad["random"]["speed"] < active["styled"]["speed"]
+    assert moved_toward(sad, "speed") and moved_toward(active, "speed")
+    assert moved_toward(sad, "arm_height")
