@@ -411,8 +411,9 @@ class DiffusionGenerator:
                  default_steps: int = 20, default_sampler: str = "dpmpp", smoothing_frames: float = 0.0):
         self.model = model.eval()
         # Not in the paper: a Gaussian filter over time (sigma in frames) on the sampled pose
-        # vectors. A briefly trained model leaves high-frequency jitter (jerk 12x real motion for
-        # the shipped checkpoint); sigma 1.5 brings jerk and speed to ~1x (docs/DIFFUSION_STEPS.md).
+        # vectors. A briefly trained model leaves high-frequency jitter (jerk 12x real motion with
+        # the fast samplers for the shipped checkpoint); sigma 1.5 brings jerk and speed to ~1x
+        # (docs/DIFFUSION_STEPS.md). Off by default for the ddpm sampler, which it over-smooths.
         self.smoothing_frames = float(smoothing_frames)
         self.encoding = encoding
         self.feature_config = feature_config
@@ -479,6 +480,8 @@ class DiffusionGenerator:
             poses = self.generate_normalised(audio16k, seed=seed, takes=takes, steps=steps,
                                              temperature=temperature, sampler=sampler,
                                              progress=progress, should_cancel=should_cancel)
+            if smoothing_frames is None and (sampler or self.default_sampler) == "ddpm":
+                smoothing_frames = 0.0   # tuned for the fast samplers; over-smooths DDPM-500 (measured)
             poses = self.smooth(poses, smoothing_frames)
         return [self.encoding.decode(p.numpy()) for p in poses]
 
