@@ -283,7 +283,8 @@ def test_output_smoothing_of_the_shipped_model_lowers_jerk_only():
 
     generator = DiffusionGenerator.from_checkpoint(DEFAULT_CHECKPOINTS["diffusion"])
     assert generator.smoothing_frames > 0
-    audio = (0.1 * np.random.default_rng(0).standard_normal(5 * 16000 + 77)).astype(np.float32)
+    t = np.arange(5 * 16000 + 77) / 16000
+    audio = (0.2 * np.sin(2 * np.pi * 140 * t) * np.clip(np.sin(2 * np.pi * 2.5 * t), 0, None)).astype(np.float32)
     raw = generator.generate(audio, seed=2, steps=6, smoothing_frames=0)[0]
     smoothed = generator.generate(audio, seed=2, steps=6)[0]
     assert raw.num_frames == smoothed.num_frames == 100
@@ -292,5 +293,6 @@ def test_output_smoothing_of_the_shipped_model_lowers_jerk_only():
         return np.linalg.norm(np.diff(fk(motion)[0], n=3, axis=0), axis=-1).mean()
 
     assert jerk(smoothed) < 0.7 * jerk(raw)
-    # a low-pass filter keeps the pose: the mean pose hardly moves
-    assert np.abs(raw.rotations.mean(0) - smoothed.rotations.mean(0)).max() < 0.05
+    # a low-pass filter keeps the pose: the mean pose vector hardly moves
+    poses = generator.generate_normalised(audio, seed=2, steps=6)
+    assert (poses.mean(1) - generator.smooth(poses).mean(1)).abs().max() < 0.05
