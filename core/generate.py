@@ -26,6 +26,8 @@ def add_arguments(parser):
     parser.add_argument("--temperature", type=float, default=None, help="noise scale (1 = as trained)")
     parser.add_argument("--style", default=None, help="style reference BVH (flow generator)")
     parser.add_argument("--style-strength", type=float, default=1.0)
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads (1 is fastest when other jobs share the CPU)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -48,6 +50,11 @@ def run(args) -> int:
     out = Path(args.out)
     if not out.parent.exists():
         raise GestureError(f"output folder does not exist: {out.parent}. Create it or choose another --out.")
+    if args.threads is not None:
+        if args.threads < 1:
+            raise GestureError(f"--threads must be at least 1, got {args.threads}")
+        import torch
+        torch.set_num_threads(args.threads)
     audio = load_audio(args.audio)
     style = read_bvh(args.style) if args.style else None
     generator = load_generator(args.generator, args.checkpoint)

@@ -39,7 +39,7 @@ def test_generate_end_to_end_in_a_subprocess(speech_wav, tmp_path):
     out = tmp_path / "gestures.bvh"
     completed = subprocess.run(
         [sys.executable, "-m", "core", "generate", "--audio", str(speech_wav), "--out", str(out),
-         "--steps", "4", "--takes", "2", "--seed", "5", "--quiet"],
+         "--steps", "4", "--takes", "2", "--seed", "5", "--threads", "1", "--quiet"],
         cwd=REPO, capture_output=True, text=True, timeout=300)
     assert completed.returncode == 0, completed.stderr
     samples = sf.info(str(speech_wav)).frames
