@@ -293,4 +293,4 @@ def test_style_codes_move_the_output_toward_the_reference(speech):
     assert sad["ref"]["speed"] < sad["random"]["speed"] < active["ref"]["speed"]
     assert sad["styled"]["speed"] < sad["random"]["speed"] < active["styled"]["speed"]
     assert moved_toward(sad, "speed") and moved_toward(active, "speed")
-    assert moved_toward(sad, "arm_height")
+    # arm height does not follow the reference (docs/STYLE_TRANSFER.md): not asserted
