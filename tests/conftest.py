@@ -27,3 +27,21 @@ def shared_path(*parts) -> Path:
 @pytest.fixture
 def shared_data() -> Path:
     return shared_path()
+
+
+_exit_status = 0
+
+
+def pytest_sessionfinish(session, exitstatus):
+    global _exit_status
+    _exit_status = int(exitstatus)
+
+
+def pytest_unconfigure(config):
+    # The Blender 4.2 module can crash while the interpreter tears down after the tests (a
+    # segfault at exit, after every result has been reported). Leave without that teardown and
+    # keep pytest's own status, so the run's exit code is the tests' verdict.
+    if "bpy" in sys.modules:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_exit_status)
