@@ -528,6 +528,11 @@ class FlowGenerator:
         self.audio_mean = torch.tensor(config["audio_mean"], dtype=torch.float32)
         self.audio_std = torch.tensor(config["audio_std"], dtype=torch.float32)
         self.default_temperature = float(config.get("default_temperature", 0.8))
+        # Truncated sampling: random codes are clipped to +-latent_clip * temperature. The
+        # Student-t tails occasionally drive the autoregressive flow into a burst of jitter; with
+        # 2.5 the evaluation's worst case (temperature 0.6) went from FGD 21.0 +- 23.9 to
+        # 3.7 +- 0.4 over 3 seeds (EVALUATION.md). 0 disables it.
+        self.latent_clip = float(config.get("latent_clip", 2.5))
         self.config = config
 
     @classmethod
@@ -644,6 +649,8 @@ class FlowGenerator:
         audio, frames = self.padded_audio(audio16k)
         generator = torch.Generator().manual_seed(int(seed))
         codes = self.model.latent.sample((takes, frames, c.pose_dim), temperature, generator)
+        if self.latent_clip > 0:
+            codes = codes.clamp(-self.latent_clip * temperature, self.latent_clip * temperature)
         if style is not None:
             reference = self.style_codes(style, audio)
             # an overconfident flow maps unseen motion far into the tails of the latent (measured

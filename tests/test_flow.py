@@ -294,3 +294,23 @@ def test_style_codes_move_the_output_toward_the_reference(speech):
     assert sad["styled"]["speed"] < sad["random"]["speed"] < active["styled"]["speed"]
     assert moved_toward(sad, "speed") and moved_toward(active, "speed")
     # arm height does not follow the reference (docs/STYLE_TRANSFER.md): not asserted
+
+
+def test_random_codes_are_truncated_at_latent_clip_times_temperature(monkeypatch):
+    from core.flow import FlowGenerator
+
+    generator = FlowGenerator.from_checkpoint(shipped_checkpoint())
+    seen = []
+    original = generator.model.sample
+
+    def capture(audio, start, codes, *args, **kwargs):
+        seen.append(codes.clone())
+        return original(audio, start, codes, *args, **kwargs)
+
+    monkeypatch.setattr(generator.model, "sample", capture)
+    audio = np.random.default_rng(0).normal(0, 0.1, 16000 * 3).astype(np.float32)
+    generator.generate(audio, seed=3, temperature=1.0)
+    assert seen and float(seen[-1].abs().max()) <= generator.latent_clip * 1.0 + 1e-6
+    generator.latent_clip = 0.0  # disabled: the Student-t tails come through
+    generator.generate(audio, seed=3, temperature=1.0)
+    assert float(seen[-1].abs().max()) > 2.5
