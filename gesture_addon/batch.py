@@ -169,11 +169,12 @@ def add_camera(scene, obj):
     corners = [obj.matrix_world @ mathutils.Vector(c) for c in obj.bound_box]
     low = mathutils.Vector([min(c[i] for c in corners) for i in range(3)])
     high = mathutils.Vector([max(c[i] for c in corners) for i in range(3)])
-    centre, size = (low + high) / 2, max((high - low).length, 1e-3)
+    centre, height = (low + high) / 2, max(high.z - low.z, 1e-3)
     data = bpy.data.cameras.new("Gesture Preview")
     camera = bpy.data.objects.new("Gesture Preview", data)
     scene.collection.objects.link(camera)
-    camera.location = centre + mathutils.Vector((0.0, -1.6 * size, 0.05 * size))
+    # a 50 mm lens sees 0.4 x its distance vertically (16:9): 3 heights away fits the whole body
+    camera.location = centre + mathutils.Vector((0.0, -3.0 * height, 0.0))
     camera.rotation_euler = (1.5708, 0.0, 0.0)
     data.lens = 50
     scene.camera = camera
