@@ -9,17 +9,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import addon_helpers as h  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def addon():
-    return h.enable_addon()
-
-
-@pytest.fixture
-def scene(addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    return bpy.context.scene
-
-
 @pytest.fixture
 def keyed_rig(scene):
     """A Rigify meta-rig that already has an Action (which must survive failures untouched)."""

@@ -14,11 +14,6 @@ import addon_helpers as h  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def addon():
-    return h.enable_addon()
-
-
-@pytest.fixture(scope="module")
 def tiny_flow(tmp_path_factory):
     pytest.importorskip("torch")
     root = h.shared_path()
@@ -36,12 +31,6 @@ def tiny_flow(tmp_path_factory):
                                        val_batch_size=64, ema_decay=None, checkpoint_every_minutes=None),
         out, config, log=lambda line: None)
     return out / "model.safetensors"
-
-
-@pytest.fixture
-def scene(addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    return bpy.context.scene
 
 
 def _keys(addon, obj):

@@ -13,17 +13,6 @@ import addon_helpers as h  # noqa: E402
 from addon_helpers import shared_path  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def addon():
-    return h.enable_addon()
-
-
-@pytest.fixture
-def scene(addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    return bpy.context.scene
-
-
 def _curves(addon, obj):
     compat = importlib.import_module(f"{addon.__name__}.gesture_addon.compat")
     return compat.action_fcurves(obj.animation_data.action, obj)

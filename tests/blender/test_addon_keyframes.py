@@ -13,17 +13,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import addon_helpers as h  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def addon():
-    return h.enable_addon()
-
-
-@pytest.fixture
-def scene(addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    return bpy.context.scene
-
-
 def _mods(addon):
     get = lambda name: importlib.import_module(f"{addon.__name__}.{name}")  # noqa: E731
     return get("gesture_addon.compute"), get("gesture_addon.keyframes"), get("gesture_addon.rig"), \
