@@ -38,3 +38,18 @@ def load_checkpoint(path):
         raise CheckpointError(f"cannot read checkpoint {path}: {error}. The file is damaged or "
                               "not a gesture-addon checkpoint.") from error
     return tensors, config
+
+
+def load_generator_checkpoint(path, kind: str, build_model):
+    """(model with the weights loaded, config) for a `kind` checkpoint ("diffusion" / "flow");
+    `build_model(config["model"])` makes the untrained network the weights belong to."""
+    state, config = load_checkpoint(path)
+    if config.get("kind") != kind:
+        raise CheckpointError(f"{path} is a {config.get('kind', 'unknown')!r} checkpoint, not a "
+                              f"{kind} one; pass --generator matching the checkpoint")
+    model = build_model(config["model"])
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as error:
+        raise CheckpointError(f"{path} does not match the {kind} model in this version: {error}") from error
+    return model, config

@@ -35,7 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .errors import Cancelled, CheckpointError, GestureError
+from .errors import Cancelled, GestureError
 
 SAMPLERS = ("ddpm", "ddim", "dpmpp")
 
@@ -424,20 +424,12 @@ class DiffusionGenerator:
 
     @classmethod
     def from_checkpoint(cls, path) -> "DiffusionGenerator":
-        from .checkpoint import load_checkpoint
+        from .checkpoint import load_generator_checkpoint
         from .features import FeatureConfig
         from .representation import PoseEncoding
 
-        state, config = load_checkpoint(path)
-        if config.get("kind") != "diffusion":
-            raise CheckpointError(f"{path} is a {config.get('kind', 'unknown')!r} checkpoint, not a "
-                                  "diffusion one; pass --generator matching the checkpoint")
-        model = DiffMotionV2(DiffusionConfig.from_dict(config["model"]))
-        try:
-            model.load_state_dict(state)
-        except RuntimeError as error:
-            raise CheckpointError(f"{path} does not match the DiffMotion-v2 model in this version: "
-                                  f"{error}") from error
+        model, config = load_generator_checkpoint(
+            path, "diffusion", lambda sizes: DiffMotionV2(DiffusionConfig.from_dict(sizes)))
         return cls(model, PoseEncoding.from_dict(config["encoding"]),
                    FeatureConfig.from_dict(config["features"]), config["fps"],
                    config.get("default_steps", 20), config.get("default_sampler", "dpmpp"),

@@ -30,7 +30,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from .errors import Cancelled, CheckpointError, GestureError
+from .errors import Cancelled, GestureError
 
 
 # --------------------------------------------------------------------------------------------
@@ -537,22 +537,14 @@ class FlowGenerator:
 
     @classmethod
     def from_checkpoint(cls, path) -> "FlowGenerator":
-        from .checkpoint import load_checkpoint
+        from .checkpoint import load_generator_checkpoint
         from .features import FeatureConfig
         from .representation import PoseEncoding
 
-        state, config = load_checkpoint(path)
-        if config.get("kind") != "flow":
-            raise CheckpointError(f"{path} is a {config.get('kind', 'unknown')!r} checkpoint, not a "
-                                  "flow one; pass --generator matching the checkpoint")
-        model = GestureFlow(FlowConfig.from_dict(config["model"]))
-        try:
-            model.load_state_dict(state)
-        except RuntimeError as error:
-            raise CheckpointError(f"{path} does not match the flow model in this version: {error}") from error
+        model, config = load_generator_checkpoint(
+            path, "flow", lambda sizes: GestureFlow(FlowConfig.from_dict(sizes)))
         return cls(model, PoseEncoding.from_dict(config["encoding"]),
-                   FeatureConfig.from_dict(config["features"]) if hasattr(FeatureConfig, "from_dict")
-                   else FeatureConfig(**config["features"]), config)
+                   FeatureConfig.from_dict(config["features"]), config)
 
     # ---- audio -------------------------------------------------------------------------------
     def padded_audio(self, audio16k: np.ndarray) -> tuple[torch.Tensor, int]:

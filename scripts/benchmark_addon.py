@@ -70,13 +70,7 @@ def main(argv=None) -> int:
     module = demo.enable_extension()
     package = module.__name__
     compat = importlib.import_module(f"{package}.gesture_addon.compat")
-    bpy.ops.wm.read_homefile(use_empty=True)
-    scene = bpy.context.scene
-    scene.render.fps, scene.render.fps_base = 30, 1.0
-    if "rigify" not in bpy.context.preferences.addons:
-        bpy.ops.preferences.addon_enable(module="rigify")
-    bpy.ops.object.armature_human_metarig_add()
-    rig = bpy.context.active_object
+    scene, rig = demo.new_metarig_scene(fps=30)
     lines = []
     small = keyframe_throughput(package, rig, int(args.seconds * 30))
     large = keyframe_throughput(package, rig, 3000)

@@ -45,6 +45,19 @@ def enable_extension():
     return importlib.import_module(module)
 
 
+def new_metarig_scene(fps):
+    """An empty file at `fps` frames per second holding Blender's Rigify Human meta-rig."""
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = fps, 1.0
+    if "rigify" not in bpy.context.preferences.addons:
+        bpy.ops.preferences.addon_enable(module="rigify")
+    bpy.ops.object.armature_human_metarig_add()
+    return scene, bpy.context.active_object
+
+
 def build_body(rig):
     """One mesh of capsules, one per deforming bone of the meta-rig's body, skinned to its bone."""
     import bmesh
@@ -101,13 +114,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     package = enable_extension()
-    bpy.ops.wm.read_homefile(use_empty=True)
-    scene = bpy.context.scene
-    scene.render.fps, scene.render.fps_base = 25, 1.0
-    if "rigify" not in bpy.context.preferences.addons:
-        bpy.ops.preferences.addon_enable(module="rigify")
-    bpy.ops.object.armature_human_metarig_add()
-    rig = bpy.context.active_object
+    scene, rig = new_metarig_scene(fps=25)
     rig.name = "Speaker"
     body = build_body(rig)
     print(f"built rig {rig.name!r} ({len(rig.data.bones)} bones) with body mesh {body.name!r} "

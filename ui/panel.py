@@ -68,13 +68,17 @@ class VIEW3D_PT_gesture_main(bpy.types.Panel):
             op.seed = settings.seed
 
 
-class VIEW3D_PT_gesture_style(bpy.types.Panel):
-    bl_label = "Style Reference"
+class GestureSubPanel:
+    """Where the sub-panels of the Gesture tab live: under the main panel, closed at first."""
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "Gesture"
     bl_parent_id = "VIEW3D_PT_gesture_main"
     bl_options = {"DEFAULT_CLOSED"}
+
+
+class VIEW3D_PT_gesture_style(GestureSubPanel, bpy.types.Panel):
+    bl_label = "Style Reference"
 
     def draw(self, context):
         settings = context.scene.gesture
@@ -86,13 +90,8 @@ class VIEW3D_PT_gesture_style(bpy.types.Panel):
             col.label(text="Style transfer needs the Flow generator", icon="INFO")
 
 
-class VIEW3D_PT_gesture_mapping(bpy.types.Panel):
+class VIEW3D_PT_gesture_mapping(GestureSubPanel, bpy.types.Panel):
     bl_label = "Bone Mapping"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Gesture"
-    bl_parent_id = "VIEW3D_PT_gesture_main"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         settings = context.scene.gesture
