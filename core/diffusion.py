@@ -449,10 +449,11 @@ class DiffusionGenerator(CheckpointGenerator):
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None, sampler=None,
-                 smoothing_frames=None, threads=None, speech_adherence=None):
+                 smoothing_frames=None, threads=None, speech_adherence=None, style_report=None):
         """core.generator.Generator.generate; threads: torch threads (None: core.threads' default).
         A style reference steers the sampling toward its statistics (core.style_guidance).
-        speech_adherence: classifier-free guidance scale (None = the checkpoint's default)."""
+        speech_adherence: classifier-free guidance scale (None = the checkpoint's default).
+        style_report: a dict that a styled generation fills with the plain output's statistics."""
         from .style import check_strength
         from .threads import torch_threads
         from .validation import generation_options
@@ -468,7 +469,7 @@ class DiffusionGenerator(CheckpointGenerator):
         with torch_threads(options["threads"]), torch.inference_mode():
             if strength > 0:
                 from .style_guidance import diffusion_styled
-                poses = diffusion_styled(self, audio16k, style, strength, **sampling)
+                poses = diffusion_styled(self, audio16k, style, strength, style_report, **sampling)
             else:
                 features = self.speech_features(audio16k)
                 # a caller that handed over its only reference (the CLI does) gets the speech's memory

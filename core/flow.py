@@ -616,12 +616,13 @@ class FlowGenerator(CheckpointGenerator):
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None, threads=None, style_guidance=True,
-                 smoothing_frames=None):
+                 smoothing_frames=None, style_report=None):
         """core.generator.Generator.generate. A flow has no sampling steps: `steps` is accepted
         for the protocol and ignored with a warning. threads: torch threads (None: core.threads'
         default; frame-by-frame sampling is thousands of tiny ops, see docs/BENCHMARK.md).
         With a style: the statistics correction of core.style_guidance (style_guidance=True), or
-        the paper's latent-code swap alone (False; kept as the measured baseline)."""
+        the paper's latent-code swap alone (False; kept as the measured baseline). style_report: a
+        dict that a guided generation fills with the plain output's statistics (core.style_guidance)."""
         from .style import check_strength
         from .threads import torch_threads
         from .validation import generation_options
@@ -636,7 +637,8 @@ class FlowGenerator(CheckpointGenerator):
         with torch_threads(options["threads"]), torch.inference_mode():
             if guided:
                 from .style_guidance import flow_styled
-                poses = flow_styled(self, audio16k, style, float(options["style_strength"]), **sampling)
+                poses = flow_styled(self, audio16k, style, float(options["style_strength"]), style_report,
+                                    **sampling)
             else:
                 poses = self.generate_normalised(audio16k, style=style, style_strength=options["style_strength"],
                                                  **sampling)

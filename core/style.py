@@ -34,6 +34,9 @@ STYLE_STRENGTH_RANGE = (0.0, 1.0)
 # Shorter references give statistics of one movement at most; below this they are refused
 # (the issue asks for 2 s; Bandai's shortest upper-body clips are 1.6 s and work).
 MIN_REFERENCE_SECONDS = 1.0
+# the rate both generators run at, and so the rate a reference is measured at (speeds are per
+# second, but a reference's jitter counts less at a lower rate)
+STATISTICS_FPS = 20.0
 
 ARMS = {"right": ("RightArm", "RightHand"), "left": ("LeftArm", "LeftHand")}
 TORSO = ("Hips", "Spine3")
@@ -101,16 +104,19 @@ class BodyParts:
 
 
 def part_statistics(positions, fps: float, parts: BodyParts) -> dict:
-    """Per-part statistics of joint positions (..., T, J, 3) (torch) -> {name: (...) tensor}."""
-    import torch
-
+    """Per-part statistics of joint positions (..., T, J, 3) -> {name: (...) array}. Written with
+    the operations numpy arrays and torch tensors share, so the same lines give the reported
+    numbers (numpy: no torch needed, e.g. in Blender's Python) and the guidance loss (torch)."""
     out = {}
 
     def moving(track, length):
         rel = track / length
-        speed = torch.linalg.norm(rel[..., 1:, :] - rel[..., :-1, :], dim=-1).mean(-1) * fps
-        spread = torch.sqrt(rel.var(dim=-2, unbiased=False).sum(-1) + 1e-12)
-        return rel, speed, spread
+        step = rel[..., 1:, :] - rel[..., :-1, :]
+        # the tiny offset keeps the gradient of a frame without motion finite
+        speed = ((step * step).sum(-1) + 1e-30) ** 0.5
+        centred = rel - rel.mean(-2)[..., None, :]
+        spread = ((centred * centred).mean(-2).sum(-1) + 1e-12) ** 0.5
+        return rel, speed.mean(-1) * fps, spread
 
     for side, (s, w, length) in parts.arms.items():
         rel, speed, spread = moving(positions[..., w, :] - positions[..., s, :], length)
@@ -136,17 +142,15 @@ def summary_statistics(part: dict) -> dict:
 
 def style_statistics(motion) -> dict:
     """Per-part and summary statistics (floats) of a Motion on the model skeleton (any length of
-    two frames or more; a motion that does not move has zero speed and range, which is valid)."""
-    import torch
-
+    two frames or more; a motion that does not move has zero speed and range, which is valid).
+    numpy only."""
     from .skeleton import fk
 
     if motion.num_frames < 2:
         raise GestureError("style statistics need a motion of at least two frames")
-    positions = torch.from_numpy(fk(motion)[0])
-    part = part_statistics(positions, motion.fps, BodyParts(motion.skeleton))
+    part = part_statistics(fk(motion)[0], motion.fps, BodyParts(motion.skeleton))
     values = {k: float(v) for k, v in part.items()}
-    values.update({k: float(v) for k, v in summary_statistics(part).items()})
+    values.update({k: float(v) for k, v in summary_statistics(values).items()})
     return values
 
 
@@ -156,16 +160,42 @@ def check_reference(motion) -> None:
                            f"{MIN_REFERENCE_SECONDS:g} s of motion")
 
 
+def reference_statistics(style, skeleton, fps: float) -> dict:
+    """Statistics of a reference Motion on any skeleton core.retarget knows (mapped onto the
+    model skeleton first, with the automatic mapping) at the model rate. numpy only."""
+    from .retarget import retarget_motion
+
+    if list(style.skeleton.names) != list(skeleton.names):
+        style = retarget_motion(style, skeleton)
+    if abs(style.fps - fps) > 1e-6:
+        style = style.resample(fps)
+    check_reference(style)
+    return style_statistics(style)
+
+
+def target_values(plain, reference: dict, strength: float) -> np.ndarray:
+    """Targets (..., K) (GUIDED_STATISTICS order) for takes whose own statistics are `plain`
+    (..., K): plain + strength * (reference - plain); speed and range keep at least CALM_FLOOR of
+    the plain value."""
+    plain = np.asarray(plain, dtype=np.float64)
+    ref = np.array([reference[n] for n in GUIDED_STATISTICS])
+    target = plain + float(strength) * (ref - plain)
+    moving = np.array([not n.endswith("height") for n in GUIDED_STATISTICS])
+    return np.where(moving, np.maximum(target, CALM_FLOOR * plain), target)
+
+
+def expected_statistics(plain: dict, reference: dict, strength: float) -> dict:
+    """The summary statistics the guidance aims at for a take whose plain output measured `plain`
+    (what the panel shows as the current settings' target)."""
+    target = target_values([plain[n] for n in GUIDED_STATISTICS], reference, strength)
+    return summary_statistics(dict(zip(GUIDED_STATISTICS, (float(v) for v in target))))
+
+
 def style_targets(plain, reference: dict, strength: float):
-    """Targets (B, K) for takes whose own statistics are `plain` (B, K) (GUIDED_STATISTICS order):
-    plain + strength * (reference - plain); speed and range keep at least CALM_FLOOR of the plain
-    value."""
+    """target_values for a (B, K) tensor of plain statistics, as a tensor of its dtype."""
     import torch
 
-    ref = torch.tensor([reference[n] for n in GUIDED_STATISTICS], dtype=plain.dtype)
-    target = plain + float(strength) * (ref - plain)
-    moving = torch.tensor([not n.endswith("height") for n in GUIDED_STATISTICS])
-    return torch.where(moving, torch.maximum(target, CALM_FLOOR * plain), target)
+    return torch.as_tensor(target_values(plain.detach().cpu().numpy(), reference, strength), dtype=plain.dtype)
 
 
 def statistic_vector(stats: dict):
@@ -382,7 +412,7 @@ class StyleCorrection:
 # what the panel shows
 # --------------------------------------------------------------------------------------------
 DISPLAY = {
-    "height": ("Hand height", "arm lengths above the shoulder"),
+    "height": ("Hand height", "arm lengths"),
     "speed": ("Hand speed", "m/s"),
     "range": ("Hand range", "m"),
     "balance": ("Right/left", "% right hand"),
@@ -391,7 +421,8 @@ DISPLAY = {
 
 def display_rows(stats: dict, arm_length_m: float) -> list:
     """[(label, value, unit)] in units a user reads: speeds and ranges in metres on an arm of
-    `arm_length_m` (the rig's), height in arm lengths, balance as the right hand's share."""
+    `arm_length_m` (the rig's), height in arm lengths above the shoulder, balance as the right
+    hand's share."""
     return [
         (DISPLAY["height"][0], round(stats["height"], 2), DISPLAY["height"][1]),
         (DISPLAY["speed"][0], round(stats["speed"] * arm_length_m, 2), DISPLAY["speed"][1]),

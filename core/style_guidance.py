@@ -23,31 +23,19 @@ from __future__ import annotations
 
 import torch
 
-from .style import (PoseDecoder, StyleCorrection, check_reference, display_rows, statistic_vector,
-                    style_statistics, style_targets)
+from .style import (PoseDecoder, StyleCorrection, reference_statistics, statistic_vector, style_targets,
+                    summary_statistics)
 
 FLOW_ITERATIONS = 8
 
 
-def reference_statistics(style, skeleton, fps: float) -> dict:
-    """Statistics of a reference Motion on any skeleton core.retarget knows (mapped onto the
-    model skeleton first, with the automatic mapping) at the model rate."""
-    from .retarget import retarget_motion
-
-    if list(style.skeleton.names) != list(skeleton.names):
-        style = retarget_motion(style, skeleton)
-    if abs(style.fps - fps) > 1e-6:
-        style = style.resample(fps)
-    check_reference(style)
-    return style_statistics(style)
-
-
 def decoder_of(generator) -> PoseDecoder:
     """Normalised pose vectors of `generator` -> joint positions, as its generate() decodes them
-    (the diffusion's smoothing included)."""
+    (the checkpoint's output smoothing included: the statistics are those of the output)."""
     if generator.kind == "diffusion":
         return PoseDecoder(generator.encoding, generator.fps, smoothing_frames=generator.smoothing_frames)
-    return PoseDecoder(generator.encoding, generator.fps, channels=generator.active, fill=generator.neutral)
+    return PoseDecoder(generator.encoding, generator.fps, channels=generator.active, fill=generator.neutral,
+                       smoothing_frames=generator.smoothing_frames)
 
 
 class DenoiserGuidance:
@@ -63,38 +51,31 @@ class DenoiserGuidance:
         return eps - a.sqrt() / (1 - a).sqrt() * self.correction.delta(x0)
 
 
-def diffusion_styled(generator, audio16k, style, strength: float, **options) -> torch.Tensor:
+def plain_statistics(decoder, plain, report) -> torch.Tensor:
+    """(takes, K) statistics of the plain sampled poses; `report` (a dict or None) gets
+    "plain": [per-part and summary statistics (floats) of each take]."""
+    part = decoder.statistics(plain)
+    if report is not None:
+        takes = [{k: float(v[i]) for k, v in part.items()} for i in range(plain.shape[0])]
+        report["plain"] = [{**t, **summary_statistics(t)} for t in takes]
+    return statistic_vector(part)
+
+
+def diffusion_styled(generator, audio16k, style, strength: float, report=None, **options) -> torch.Tensor:
     """Guided DiffusionGenerator sampling: (takes, T, C) normalised poses before smoothing."""
     reference = reference_statistics(style, generator.skeleton, generator.fps)
     plain = generator.generate_normalised(audio16k, **options)
     decoder = decoder_of(generator)
-    target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
+    target = style_targets(plain_statistics(decoder, plain, report), reference, strength)
     guidance = DenoiserGuidance(generator.model.schedule.alpha_bars,
                                 StyleCorrection(decoder, target, basis="gradient"))
     return generator.generate_normalised(audio16k, guidance=guidance, **options)
 
 
-def flow_styled(generator, audio16k, style, strength: float, **options) -> torch.Tensor:
+def flow_styled(generator, audio16k, style, strength: float, report=None, **options) -> torch.Tensor:
     """FlowGenerator sampling with the statistics correction: (takes, N, C) normalised poses."""
     reference = reference_statistics(style, generator.skeleton, generator.fps)
     plain = generator.generate_normalised(audio16k, **options)
     decoder = decoder_of(generator)
-    target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
+    target = style_targets(plain_statistics(decoder, plain, report), reference, strength)
     return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS)
-
-
-def style_preview(generator, audio16k, style, strength: float, *, seed: int = 0,
-                  arm_length_m: float | None = None) -> dict:
-    """What the panel shows next to a style reference: {"reference", "plain", "styled"}, each a
-    list of (label, value, unit) rows (core.style.display_rows) for the reference's statistics,
-    the output without style and the output at `strength`. Speeds and ranges are in metres on an
-    arm of `arm_length_m` (the rig's; default the model skeleton's)."""
-    from .style import BodyParts
-
-    parts = BodyParts(generator.skeleton)
-    arm = arm_length_m or sum(length for _s, _w, length in parts.arms.values()) / 2
-    reference = reference_statistics(style, generator.skeleton, generator.fps)
-    plain = style_statistics(generator.generate(audio16k, seed=seed)[0])
-    styled = style_statistics(generator.generate(audio16k, seed=seed, style=style, style_strength=strength)[0])
-    return {"reference": display_rows(reference, arm), "plain": display_rows(plain, arm),
-            "styled": display_rows(styled, arm)}

@@ -6,7 +6,7 @@ import bpy
 
 from types import SimpleNamespace
 
-from . import keyframes, rig, sound
+from . import keyframes, rig, sound, style_preview
 from .job import Job
 from ..core.errors import GestureError
 from ..core.joints import BODY_JOINTS, BODY_PARENTS
@@ -34,6 +34,7 @@ class Prepared:
     options: keyframes.WriteOptions = field(default_factory=keyframes.WriteOptions)
     scene: object = None
     strip_timing: tuple = ()   # what the job was read from, checked again before writing (`finish`)
+    style_name: str = ""       # the style reference Action (recorded on the takes)
 
 
 def write_options(settings, overrides: dict) -> keyframes.WriteOptions:
@@ -210,7 +211,8 @@ def prepare(context, request: Request) -> Prepared:
                                                                     for part in LEG_BONES] if j in mapping)
     if options.placement == "LAYER":
         job.settle_frames = keyframes.blend_frames(options, job.scene_fps, job.frame_count - 1)
-    return Prepared(job, obj, strip.name, options, scene, _strip_timing(scene, strip))
+    return Prepared(job, obj, strip.name, options, scene, _strip_timing(scene, strip),
+                    style_action.name if style_action is not None else "")
 
 
 def take_labels(job) -> list:
@@ -251,5 +253,8 @@ def check_unchanged(prepared: Prepared) -> None:
 def finish(prepared: Prepared, results) -> keyframes.Written:
     job = prepared.job
     check_unchanged(prepared)
-    return keyframes.write_result(prepared.obj, prepared.strip_name, job.frame_start, job.scene_fps, results,
-                                  take_labels(job)[:len(results)], prepared.options)
+    written = keyframes.write_result(prepared.obj, prepared.strip_name, job.frame_start, job.scene_fps, results,
+                                     take_labels(job)[:len(results)], prepared.options)
+    for action, result in zip(written.actions, results):   # what the Style Reference panel compares
+        style_preview.record_take(action, result, job, prepared.style_name)
+    return written

@@ -182,6 +182,9 @@ class Job:
 class TakeResult:
     channels: dict      # {bone name: {data path: (frame_count, k) float array}}
     model_motion: object  # core Motion: the generator's output (None when made in a worker process)
+    statistics: dict | None = None        # core.style statistics of the take (model skeleton)
+    plain_statistics: dict | None = None  # those of the same take without the style (= statistics
+                                          # when it had none): what the style changed
 
 
 def rotation_path(mode: str) -> str:
@@ -190,16 +193,39 @@ def rotation_path(mode: str) -> str:
 
 def model_style(job: Job, skeleton, fps: float):
     """The style Action's motion retargeted onto the model skeleton at the model fps."""
-    if job.style is None:
-        return None
-    mapping = job.style_mapping or None
+    return None if job.style is None else style_motion(job.style, job.style_mapping, skeleton, fps)
+
+
+def style_motion(source: StyleSource, mapping: dict, skeleton, fps: float):
+    """A reference Action's channels -> its Motion on the model skeleton at `fps`."""
     try:
-        source = job.style.motion()
-        if abs(source.fps - fps) > 1e-9:
-            source = source.resample(fps)
-        return rt.retarget_motion(source, skeleton, mapping)
+        motion = source.motion()
+        if abs(motion.fps - fps) > 1e-9:
+            motion = motion.resample(fps)
+        return rt.retarget_motion(motion, skeleton, mapping or None)
     except RetargetError as error:
         raise GestureError(f"the style reference cannot be read onto the model skeleton: {error}") from error
+
+
+def reference_statistics(source: StyleSource, mapping: dict) -> dict:
+    """core.style statistics of a reference Action as the generators measure it (on the model
+    skeleton at their rate). numpy only: the panel computes it without torch."""
+    from ..core import style
+    from ..core.zeggs import zeggs_upper9_skeleton
+
+    skeleton = zeggs_upper9_skeleton()
+    return style.reference_statistics(style_motion(source, mapping, skeleton, style.STATISTICS_FPS),
+                                      skeleton, style.STATISTICS_FPS)
+
+
+def take_statistics(motion) -> dict | None:
+    """core.style statistics of a generated take; None for a motion without the model's arms."""
+    from ..core.style import style_statistics
+
+    try:
+        return style_statistics(motion)
+    except GestureError:
+        return None
 
 
 def whole_body(motion, audio, seed: int):
@@ -301,8 +327,9 @@ def run_job(job: Job, progress=None, should_cancel=None) -> list:
         kwargs["temperature"] = float(job.temperature)
     if job.speech_adherence is not None:
         kwargs["speech_adherence"] = float(job.speech_adherence)
+    style_report = {}
     if style is not None:
-        kwargs["style_strength"] = float(job.style_strength)
+        kwargs.update(style_strength=float(job.style_strength), style_report=style_report)
     motions = generator.generate(audio, **kwargs)
     expected = n_frames(len(audio), generator.fps)
     target = rt.armature_skeleton(job.rig)
@@ -315,7 +342,9 @@ def run_job(job: Job, progress=None, should_cancel=None) -> list:
             raise GestureError("the generator produced non-finite values; the checkpoint is damaged. "
                                "Choose the bundled checkpoint or retrain.")
         report(0.9 + 0.1 * number / len(motions), f"retargeting take {number + 1}")
-        results.append(TakeResult(take_channels(job, motion, target, audio, number), motion))
+        statistics = take_statistics(motion)
+        plain = style_report["plain"][number] if number < len(style_report.get("plain", ())) else statistics
+        results.append(TakeResult(take_channels(job, motion, target, audio, number), motion, statistics, plain))
     report(1.0, "done")
     return results
 
@@ -331,7 +360,8 @@ def results_to_arrays(results) -> dict:
                 key = f"c{len(index)}"
                 arrays[key] = values
                 index.append([t, bone, path, key])
-    arrays["index"] = np.frombuffer(json.dumps([len(results), index]).encode(), dtype=np.uint8)
+    statistics = [[r.statistics, r.plain_statistics] for r in results]
+    arrays["index"] = np.frombuffer(json.dumps([len(results), index, statistics]).encode(), dtype=np.uint8)
     return arrays
 
 
@@ -339,8 +369,8 @@ def results_from_arrays(arrays) -> list:
     """Inverse of results_to_arrays; numpy only (model_motion is None: it stays in the worker)."""
     import json
 
-    count, index = json.loads(bytes(arrays["index"]).decode())
+    count, index, statistics = json.loads(bytes(arrays["index"]).decode())
     takes = [{} for _ in range(count)]
     for t, bone, path, key in index:
         takes[t].setdefault(bone, {})[path] = np.asarray(arrays[key])
-    return [TakeResult(channels, None) for channels in takes]
+    return [TakeResult(channels, None, *stats) for channels, stats in zip(takes, statistics)]

@@ -115,15 +115,21 @@ def test_strength_zero_is_the_plain_output_and_strength_moves_toward_the_referen
         assert 0.1 < moved_half < moved_full, (stat, moved_half, moved_full)
 
 
-def test_the_preview_reports_reference_plain_and_styled_in_display_units(generators, speech):
-    from core.style_guidance import style_preview
+def test_a_styled_take_reports_its_plain_statistics_and_the_target_they_give(generators, speech):
+    from core.style import expected_statistics, reference_statistics
 
-    preview = style_preview(generators["diffusion"], speech[:3 * 16000], rig_like_reference(), 1.0,
-                            arm_length_m=0.6)
-    assert set(preview) == {"reference", "plain", "styled"}
-    labels = [row[0] for row in preview["reference"]]
-    assert labels == [row[0] for row in preview["styled"]] and "Hand speed" in labels
-    units = {row[0]: row[2] for row in preview["reference"]}
-    assert units["Hand speed"] == "m/s"
-    share = {name: dict((r[0], r[1]) for r in rows)["Right/left"] for name, rows in preview.items()}
-    assert share["reference"] < 25 and share["styled"] < share["plain"]
+    reference = rig_like_reference()
+    for kind, generator in generators.items():
+        report = {}
+        styled = generator.generate(speech, seed=2, style=reference, style_strength=0.7, style_report=report)[0]
+        plain = style_statistics(generator.generate(speech, seed=2)[0])
+        assert len(report["plain"]) == 1
+        for name in ("height", "speed", "range", "balance", "left_speed"):
+            assert report["plain"][0][name] == pytest.approx(plain[name], abs=0.02), (kind, name)
+        ref = reference_statistics(reference, generator.skeleton, generator.fps)
+        expected = expected_statistics(report["plain"][0], ref, 0.7)
+        assert expected["height"] == pytest.approx(plain["height"] + 0.7 * (ref["height"] - plain["height"]), abs=0.02)
+        # the guidance reaches what the panel announces, within a fifth of the way
+        out = style_statistics(styled)
+        for name in ("height", "speed"):
+            assert abs(out[name] - expected[name]) <= 0.2 * abs(ref[name] - plain[name]) + 0.03, (kind, name)

@@ -1,7 +1,7 @@
 """3D View sidebar, tab "Gesture": strip, rig, generator settings, style, mapping, Generate."""
 import bpy
 
-from ..gesture_addon import compat, generate, keyframes, preferences, rig, runner, sound
+from ..gesture_addon import compat, generate, keyframes, preferences, rig, runner, sound, style_preview
 
 
 class GESTURE_UL_bone_mapping(bpy.types.UIList):
@@ -99,10 +99,27 @@ class VIEW3D_PT_gesture_style(GestureSubPanel, bpy.types.Panel):
     bl_label = "Style Reference"
 
     def draw(self, context):
-        settings = context.scene.gesture
+        scene = context.scene
+        settings = scene.gesture
         col = self.layout.column()
         col.prop(settings, "style_action")
         col.prop(settings, "style_strength")
+        strip = settings.strip or getattr(sound.default_strip(scene), "name", "")
+        table = style_preview.panel_table(scene, settings, _rig(context), strip)
+        if table is None:
+            return
+        box = col.box()
+        if table.rows:
+            grid = box.grid_flow(row_major=True, columns=len(table.columns) + 1, even_columns=False, align=True)
+            for text in ["", *table.columns]:
+                grid.label(text=text)
+            for label, values in table.rows:
+                grid.label(text=label)
+                for value in values:
+                    grid.label(text=value)
+        for text, icon in table.notes:
+            for number, line in enumerate(style_preview.wrapped(text)):
+                box.label(text=line, icon=icon if number == 0 else "BLANK1")
 
 
 class VIEW3D_PT_gesture_mapping(GestureSubPanel, bpy.types.Panel):

@@ -35,8 +35,8 @@ ACTIONS = ("raise-up-right-hand", "wave-left-hand")
 SCORED = ("height", "speed", "range", "balance")
 # a cell whose reference is this close to the plain output has nowhere to move: not scored
 MIN_GAP = {"height": 0.05, "speed": 0.1, "range": 0.03, "balance": 0.1}
-COUPLING_VOICES = ("en_m_jfk_inaugural1961.wav", "en_f_librispeech_198-209-0000.wav",
-                   "de_m_fleurs_de-de_02.wav", "pt_f_fleurs_pt-br_04.wav")
+# the voices evaluation's coupling metrics (core.evaluation.voices), and which way is better
+COUPLING = {"loudness_r": "higher", "pause_ratio": "lower"}
 COUPLING_REFERENCES = ("raise-up-right-hand_elderly", "raise-up-right-hand_active",
                        "wave-left-hand_feminine", "wave-left-hand_youthful")
 
@@ -58,38 +58,6 @@ def styled(generator, method: str, audio, reference, strength: float, seed: int)
     "swap": the flow's latent-code swap alone (the paper's method, the baseline)."""
     options = {"style_guidance": False} if method == "swap" else {}
     return generator.generate(audio, seed=seed, style=reference, style_strength=strength, **options)[0]
-
-
-def loudness_speed_correlation(motion, audio16k, fps: float = 30.0) -> float:
-    """The voices evaluation's coupling (issue 12): Pearson r of the loudness envelope (dB RMS of
-    66 ms, floored 50 dB below the peak) and the mean wrist speed in the hips' frame, both
-    smoothed over 0.1 s, at the best lag within +-0.5 s."""
-    from scipy.ndimage import gaussian_filter1d
-
-    from .. import rotations as rot
-    from ..audio import n_frames
-    from ..skeleton import fk
-
-    motion = motion.resample(fps, n_frames(len(audio16k), fps))
-    positions, rotations = fk(motion)
-    names = motion.skeleton.names
-    inverse = rot.quat_inv(rotations[:, 0])
-    wrists = np.stack([rot.quat_apply(inverse, positions[:, names.index(w)] - positions[:, 0])
-                       for w in ("RightHand", "LeftHand")], 1)
-    speed = np.linalg.norm(np.diff(wrists, axis=0), axis=-1).mean(-1) * fps
-    half = int(round(16000 / fps))
-    centres = np.round((np.arange(len(speed)) + 0.5) / fps * 16000).astype(np.int64)
-    padded = np.pad(np.asarray(audio16k, np.float64), (half, half + 1))
-    cumulative = np.concatenate([[0.0], np.cumsum(padded ** 2)])
-    db = 10 * np.log10((cumulative[centres + 2 * half] - cumulative[centres]) / (2 * half) + 1e-12)
-    loud = gaussian_filter1d(np.maximum(db, db.max() - 50.0), 0.1 * fps)
-    speed = gaussian_filter1d(speed, 0.1 * fps)
-    best = -1.0
-    for lag in range(-int(0.5 * fps), int(0.5 * fps) + 1):
-        x, y = (loud[:len(loud) - lag], speed[lag:]) if lag >= 0 else (loud[-lag:], speed[:len(speed) + lag])
-        if x.std() > 0 and y.std() > 0:
-            best = max(best, float(np.corrcoef(x, y)[0, 1]))
-    return best
 
 
 def evaluate(generator, method: str, audio, references: dict, seeds, strengths, log=print) -> dict:
@@ -157,22 +125,26 @@ def rank_correlations(result, strength) -> dict:
             for stat in SCORED}
 
 
-def coupling(generator, method: str, data: Path, references: dict, seed: int = 0) -> dict:
-    """Loudness-wrist speed correlation on unseen voices, plain and styled (mean over clips and
-    references)."""
-    from ..audio import load_audio
+def coupling(generator, method: str, data: Path, references: dict, seeds: int = 1) -> dict:
+    """The voices evaluation's speech coupling (core.evaluation.voices: loudness-wrist speed r,
+    pause ratio) on every unseen voice, plain and styled with each COUPLING_REFERENCES clip at
+    strength 1 (the same seeds)."""
     from ..bvh import read_bvh
+    from ..evaluation import voices
 
-    plain, styled_values = [], []
-    for voice in COUPLING_VOICES:
-        audio = load_audio(data / "voices" / voice)
-        plain.append(loudness_speed_correlation(generator.generate(audio, seed=seed)[0], audio))
-        for name in COUPLING_REFERENCES:
-            if name in references:
-                motion = styled(generator, method, audio, read_bvh(references[name][0]), 1.0, seed)
-                styled_values.append(loudness_speed_correlation(motion, audio))
-    return {"plain": float(np.mean(plain)), "styled": float(np.mean(styled_values)),
-            "clips": len(COUPLING_VOICES), "references": len(styled_values) // max(1, len(COUPLING_VOICES))}
+    reference, _ = voices.load_reference(data)
+    clips = voices.conditions(voices.load_voices(data / "voices"), [], degraded=False)["unseen voices"]
+    plain, _ = voices.generate_takes(generator, clips, seeds)
+    styled_takes = []
+    names = [n for n in COUPLING_REFERENCES if n in references]
+    for name in names:
+        options = {"style_guidance": False} if method == "swap" else {}
+        takes, _ = voices.generate_takes(generator, clips, seeds, style=read_bvh(references[name][0]),
+                                         style_strength=1.0, **options)
+        styled_takes += takes
+    plain, styled = voices.summarise(plain, reference), voices.summarise(styled_takes, reference)
+    return {"plain": {k: plain[k] for k in COUPLING}, "styled": {k: styled[k] for k in COUPLING},
+            "clips": len(clips), "references": names}
 
 
 def summary(result, strengths) -> dict:
@@ -279,15 +251,23 @@ def markdown(results: dict, summaries: dict, couplings: dict, meta: dict, streng
         for label, s in summaries.items():
             lines.append(f"| {label} | " + " | ".join(f"{s['by_strength'][k]:.2f}" for k in strengths) + " |")
     if couplings:
+        first = next(iter(couplings.values()))
         lines += ["", "## Speech coupling on unseen voices", "",
-                  "Loudness-wrist speed correlation as the voices evaluation defines it (best lag within "
-                  "+-0.5 s, 0.1 s smoothing, wrists in the hips' frame), mean over "
-                  f"{', '.join(COUPLING_VOICES)} (`../shared/data/voices`), seed 0; styled: strength 1 with "
-                  f"{', '.join(COUPLING_REFERENCES)}.", "",
-                  "| generator / method | plain | styled | change |", "|---|---|---|---|"]
+                  "The voices evaluation's coupling metrics (`core/evaluation/voices.py`: loudness-wrist speed "
+                  "correlation, best lag within +-0.5 s; pause ratio = wrist speed in pauses of >= 0.4 s / while "
+                  f"speaking) on all {first['clips']} unseen voices (`../shared/data/voices`), 1 seed; styled: "
+                  f"strength 1 with {', '.join(first['references'])} in turn, pooled. Target (issue 15): "
+                  "styled no more than 10 % worse than plain.", "",
+                  "| generator / method | loudness r plain | styled | change | pause ratio plain | styled | change |",
+                  "|---|---|---|---|---|---|---|"]
         for label, c in couplings.items():
-            change = (c["styled"] - c["plain"]) / abs(c["plain"]) * 100 if c["plain"] else float("nan")
-            lines.append(f"| {label} | {c['plain']:.3f} | {c['styled']:.3f} | {change:+.0f} % |")
+            cells = []
+            for key, better in COUPLING.items():
+                plain, styled = c["plain"][key], c["styled"][key]
+                change = (styled - plain) / abs(plain) * 100 if plain else float("nan")
+                worse = -change if better == "higher" else change
+                cells.append(f"{plain:.3f} | {styled:.3f} | {change:+.0f} %{' ✗' if worse > 10 else ' ✓'}")
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines += ["", f"![reference against styled output, and joint-speed histograms]({meta['plot']})", ""]
     for label, result in results.items():
         plain = mean_stats(result["plain"])

@@ -52,7 +52,8 @@ BEGIN, END = "<!-- voices:begin -->", "<!-- voices:end -->"
 REFERENCE_EXCLUDED_GROUPS = ("067_Speech_2",)
 SHIFTS = (0.25, 0.5, 0.75)
 ALL_DEGRADED = "validation, all degradations pooled"
-COMPACT_ROWS = ("unseen voices", "validation speech (the actor)", ALL_DEGRADED)  # rows of an ablation table
+STYLED = "unseen voices, styled"   # with --voices-style: the same clips and seeds with each reference
+COMPACT_ROWS = ("unseen voices", STYLED, "validation speech (the actor)", ALL_DEGRADED)  # rows of an ablation table
 
 # issue 12's targets: (metric key, test on the value, text); "real" is the real motion's value
 TARGETS = {
@@ -81,6 +82,11 @@ def add_arguments(parser) -> None:
     group.add_argument("--voices-variants", nargs="*", default=None, metavar="LABEL=CHECKPOINT[@ADHERENCE]",
                        help="instead of the two generators, compare these checkpoints (an ablation); "
                             "@ADHERENCE sets a diffusion checkpoint's speech adherence (guidance scale)")
+    group.add_argument("--voices-style", nargs="*", default=[], metavar="REFERENCE.bvh",
+                       help="style references: every system also runs on the unseen voices styled with each "
+                            "of them (row 'unseen voices, styled'), to check that a style keeps the speech coupling")
+    group.add_argument("--voices-style-strength", type=float, default=1.0,
+                       help="style strength of the styled rows (default 1)")
 
 
 # ------------------------------------------------------------------------------ measurements
@@ -305,6 +311,25 @@ def generate_takes(generator, clips, seeds: int, **options) -> tuple[list, list]
     return out, spent / max(speech, 1e-9)
 
 
+def style_references(paths) -> list:
+    """(name, Motion) of the --voices-style references."""
+    from ..bvh import read_bvh
+
+    return [(Path(p).stem, read_bvh(p)) for p in paths]
+
+
+def styled_row(generator, clips, styles, args, reference, options) -> dict:
+    """The unseen-voice metrics with every style reference in turn (same seeds as the plain
+    row), pooled: takes_per_clip holds one clip's takes per (clip, reference)."""
+    takes = []
+    for name, motion in styles:
+        progress(f"voices: styled with {name} (strength {args.voices_style_strength:g})")
+        styled, _ = generate_takes(generator, clips, max(1, args.voices_seeds), style=motion,
+                                   style_strength=args.voices_style_strength, **options)
+        takes += styled
+    return summarise(takes, reference)
+
+
 def per_clip(takes_per_clip, clips, reference) -> list:
     return [(name, summarise([takes], reference)) for (name, _, _), takes in zip(clips, takes_per_clip)]
 
@@ -349,6 +374,7 @@ def evaluate(args) -> tuple[dict, list, Reference]:
     reference, validation = load_reference(args.data)
     real = real_rows(reference)
     clips = conditions(load_voices(args.voices), validation, degraded=not args.voices_quick)
+    styles = style_references(getattr(args, "voices_style", None) or [])
     results = []
     for label, kind, path, options in systems_to_run(args):
         generator = load_generator(kind, path)
@@ -361,6 +387,8 @@ def evaluate(args) -> tuple[dict, list, Reference]:
             if condition == "unseen voices":
                 result.voices = per_clip(takes, items, reference)
                 result.seconds_per_second = sps
+                if styles:
+                    result.rows[STYLED] = styled_row(generator, items, styles, args, reference, options)
             elif condition.startswith("validation, "):
                 degraded += takes
         if degraded:
@@ -393,6 +421,9 @@ def section(args, real, results, plots) -> list:
              "(non-mirrored tails of the takes; not 067_Speech_2, see `REFERENCE_EXCLUDED_GROUPS`). Wrist positions in the hips' frame at 30 fps; "
              "definitions in `core/evaluation/voices.py`. ✓/✗: issue 12's targets "
              "(" + "; ".join(f"{k.replace('_', ' ')} {t[1]}" for k, t in TARGETS.items()) + ").", ""]
+    if getattr(args, "voices_style", None):
+        lines += [f"\"{STYLED}\": the same clips and seeds with style strength {args.voices_style_strength:g} "
+                  "and each of " + ", ".join(f"`{Path(p).stem}`" for p in args.voices_style) + " in turn.", ""]
     header = "| system | speech | " + " | ".join(title for _, title in COLUMNS) + " |"
     lines += [header, "|" + "---|" * (len(COLUMNS) + 2)]
     for name, row in real.items():

@@ -106,7 +106,11 @@ class EnergyGenerator:
         self.calls = []
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
-                 style_strength=1.0, progress=None, should_cancel=None, speech_adherence=None):
+                 style_strength=1.0, progress=None, should_cancel=None, speech_adherence=None, style_report=None):
+        if style is not None and style_report is not None:   # as the generators report it
+            statistics = importlib.import_module(f"{self.core}.style").style_statistics
+            style_report["plain"] = [statistics(m) for m in self.generate(audio16k, seed=seed, takes=takes)]
+            self.calls.pop()
         audio_mod = importlib.import_module(f"{self.core}.audio")
         motion_mod = importlib.import_module(f"{self.core}.motion")
         errors = importlib.import_module(f"{self.core}.errors")
