@@ -332,7 +332,7 @@ def run(args) -> int:
         print(label)
         results[label] = evaluate(generator, method, audio, references, seeds, strengths)
         summaries[label] = summary(results[label], strengths)
-        if not args.no_coupling:
+        if not args.no_coupling and method == "guided":   # the code swap is the fractions' baseline only
             couplings[label] = coupling(generator, method, data, references)
         print(f"  median fraction {summaries[label]['median']:.2f}, rank {summaries[label]['rank']}")
     out = Path(args.out)
