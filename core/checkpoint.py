@@ -2,6 +2,8 @@
 import json
 from pathlib import Path
 
+import numpy as np
+
 from .atomic import atomic_set
 from .errors import CheckpointError, GestureError
 
@@ -83,6 +85,31 @@ class CheckpointGenerator:
                                   f"({type(error).__name__}: {error}); retrain, or use the bundled model") from error
 
     smoothing_frames: float = 0.0  # config["smoothing_frames"]; 0 = off
+
+    def rhythm_gain(self, audio16k, frames: int, pause_calm=None, emphasis=None, features=None):
+        """Per-frame gesture gain from the speech's pauses and loudness (core.rhythm), or None when
+        both are 0. None settings: the checkpoint config's defaults, else core.rhythm's. Unnormalised
+        `features` of this checkpoint (with VAD and prosody columns) save a second VAD pass."""
+        from . import rhythm
+
+        config = getattr(self, "config", {})
+        calm = config.get("default_pause_calm", rhythm.DEFAULT_PAUSE_CALM) if pause_calm is None else pause_calm
+        gain = config.get("default_emphasis", rhythm.DEFAULT_EMPHASIS) if emphasis is None else emphasis
+        if float(calm) == 0 and float(gain) == 0:
+            return None
+        speech = None if features is None else rhythm.rhythm_from_features(
+            features, self.feature_config, self.fps, frames)
+        speech = speech or rhythm.rhythm_from_audio(audio16k, self.fps, frames)
+        return speech.gain(calm, gain)
+
+    def apply_rhythm(self, poses, gain):
+        """poses (takes, T, C) torch tensor, normalised pose vectors; gain from rhythm_gain."""
+        import torch
+        from .rhythm import apply_rhythm
+
+        if gain is None:
+            return poses
+        return torch.from_numpy(apply_rhythm(poses.numpy(), gain, self.fps).astype(np.float32))
 
     def smooth(self, poses, smoothing_frames: float | None = None):
         """Gaussian filter over time (sigma in frames; default the checkpoint's) on pose vectors

@@ -449,17 +449,19 @@ class DiffusionGenerator(CheckpointGenerator):
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None, sampler=None,
-                 smoothing_frames=None, threads=None, speech_adherence=None):
+                 smoothing_frames=None, threads=None, speech_adherence=None, pause_calm=None, emphasis=None):
         """core.generator.Generator.generate; threads: torch threads (None: core.threads' default).
         A style reference steers the sampling toward its statistics (core.style_guidance).
-        speech_adherence: classifier-free guidance scale (None = the checkpoint's default)."""
+        speech_adherence: classifier-free guidance scale (None = the checkpoint's default).
+        pause_calm, emphasis: the speech rhythm on the motion (core.rhythm; None = defaults)."""
         from .style import check_strength
         from .threads import torch_threads
         from .validation import generation_options
 
         audio16k, options = generation_options(audio16k, self.max_steps, seed=seed, takes=takes, steps=steps,
                                                 temperature=temperature, style_strength=style_strength,
-                                                threads=threads)
+                                                threads=threads, pause_calm=pause_calm, emphasis=emphasis)
+        rhythm = dict(pause_calm=options["pause_calm"], emphasis=options["emphasis"])
         strength = check_strength(options["style_strength"]) if style is not None else 0.0
         self._check_length(len(audio16k))
         sampling = dict(seed=options["seed"], takes=options["takes"], steps=options["steps"],
@@ -469,15 +471,18 @@ class DiffusionGenerator(CheckpointGenerator):
             if strength > 0:
                 from .style_guidance import diffusion_styled
                 poses = diffusion_styled(self, audio16k, style, strength, **sampling)
+                gain = self.rhythm_gain(audio16k, poses.shape[-2], **rhythm)
             else:
                 features = self.speech_features(audio16k)
+                gain = self.rhythm_gain(audio16k, len(features) // self.feature_config.subframes,
+                                        features=features, **rhythm)
                 # a caller that handed over its only reference (the CLI does) gets the speech's memory
                 # back before sampling: 0.7 GB for the 3-hour limit
                 del audio16k
                 poses = self._sample(features, **sampling)
             if smoothing_frames is None and (sampler or self.default_sampler) == "ddpm":
                 smoothing_frames = 0.0   # tuned for the fast samplers; over-smooths DDPM-500 (measured)
-            poses = self.smooth(poses, smoothing_frames)
+            poses = self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)
         return [self.encoding.decode(p.numpy()) for p in poses]
 
     def config_dict(self) -> dict:

@@ -616,12 +616,13 @@ class FlowGenerator(CheckpointGenerator):
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None, threads=None, style_guidance=True,
-                 smoothing_frames=None):
+                 smoothing_frames=None, pause_calm=None, emphasis=None):
         """core.generator.Generator.generate. A flow has no sampling steps: `steps` is accepted
         for the protocol and ignored with a warning. threads: torch threads (None: core.threads'
         default; frame-by-frame sampling is thousands of tiny ops, see docs/BENCHMARK.md).
         With a style: the statistics correction of core.style_guidance (style_guidance=True), or
-        the paper's latent-code swap alone (False; kept as the measured baseline)."""
+        the paper's latent-code swap alone (False; kept as the measured baseline).
+        pause_calm, emphasis: the speech rhythm on the motion (core.rhythm; None = defaults)."""
         from .style import check_strength
         from .threads import torch_threads
         from .validation import generation_options
@@ -629,7 +630,8 @@ class FlowGenerator(CheckpointGenerator):
         if steps is not None:
             warnings.warn("the flow generator has no sampling steps; steps is ignored", stacklevel=2)
         audio16k, options = generation_options(audio16k, seed=seed, takes=takes, temperature=temperature,
-                                                style_strength=style_strength, threads=threads)
+                                                style_strength=style_strength, threads=threads,
+                                                pause_calm=pause_calm, emphasis=emphasis)
         guided = style is not None and style_guidance and check_strength(options["style_strength"]) > 0
         sampling = dict(seed=options["seed"], takes=options["takes"], temperature=options["temperature"],
                         progress=progress, should_cancel=should_cancel)
@@ -640,6 +642,7 @@ class FlowGenerator(CheckpointGenerator):
             else:
                 poses = self.generate_normalised(audio16k, style=style, style_strength=options["style_strength"],
                                                  **sampling)
+            gain = self.rhythm_gain(audio16k, poses.shape[-2], options["pause_calm"], options["emphasis"])
         if progress is not None:
             progress(1.0, "done")
-        return [self.decode(p) for p in self.smooth(poses, smoothing_frames)]
+        return [self.decode(p) for p in self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)]

@@ -20,6 +20,10 @@ MAX_SEED = 2 ** 32 - 1
 MAX_TAKES = 100          # a batch this large already needs several GB for long speech
 # classifier-free guidance scale of the diffusion generator (1 = the plain model)
 SPEECH_ADHERENCE_RANGE = (0.0, 10.0)
+# speech rhythm on the motion (core.rhythm): 1 = hold still through pauses; emphasis is the
+# exponent on relative loudness (2 already doubles the gestures on speech 3.5 dB above its level)
+PAUSE_CALM_RANGE = (0.0, 1.0)
+EMPHASIS_RANGE = (0.0, 2.0)
 MAX_FPS = 1000.0
 MIN_FPS = 1.0
 MAX_TEMPERATURE = 10.0   # noise scale; far beyond anything trained (1.0)
@@ -96,15 +100,25 @@ def style_strength(value, name="style strength"):
 def generation_options(audio16k, max_steps=None, **options):
     """The Python API's checks, shared by both generators (core.generator.Generator.generate):
     the speech array (see audio_array) and any of seed, takes, steps (when max_steps is given),
-    temperature, style_strength, threads. Returns (mono float32 speech, the checked options)."""
+    temperature, style_strength, threads, pause_calm, emphasis (None = the checkpoint's default).
+    Returns (mono float32 speech, the checked options)."""
     checked = dict(options)
     checked["seed"], checked["takes"] = seed_and_takes(options.get("seed", 0), options.get("takes", 1))
     if max_steps is not None and "steps" in options:
         checked["steps"] = steps(options["steps"], max_steps)
-    for key, check in (("temperature", temperature), ("style_strength", style_strength), ("threads", threads)):
+    for key, check in (("temperature", temperature), ("style_strength", style_strength), ("threads", threads),
+                       ("pause_calm", pause_calm), ("emphasis", emphasis)):
         if key in options:
             checked[key] = check(options[key], key.replace("_", " "))
     return audio_array(audio16k, "the speech array"), checked
+
+
+def pause_calm(value, name="pause calm"):
+    return None if value is None else number(name, value, *PAUSE_CALM_RANGE)
+
+
+def emphasis(value, name="emphasis"):
+    return None if value is None else number(name, value, *EMPHASIS_RANGE)
 
 
 def threads(value, name="threads"):

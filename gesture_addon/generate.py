@@ -201,6 +201,7 @@ def prepare(context, request: Request) -> Prepared:
         steps=(settings.steps or None) if kind == "diffusion" else None,
         temperature=(settings.temperature if settings.temperature >= 0 else None) if kind == "flow" else None,
         speech_adherence=settings.speech_adherence if kind == "diffusion" else None,
+        pause_calm=settings.pause_calm, emphasis=settings.emphasis,
         style=style, style_mapping=style_mapping or {}, style_strength=settings.style_strength,
         body_parts=settings.body_parts, root_motion=settings.root_motion, constants=constants,
         legs=settings.legs, head=settings.head, hands=settings.hands, ik_controls=ik_controls)

@@ -109,6 +109,8 @@ class Job:
     steps: int | None = None
     temperature: float | None = None
     speech_adherence: float | None = None  # diffusion: classifier-free guidance (None: checkpoint default)
+    pause_calm: float | None = None   # core.rhythm (None: the checkpoint's default)
+    emphasis: float | None = None
     style: StyleSource | None = None  # the style reference Action as read from the scene
     style_mapping: dict = field(default_factory=dict)  # {style bone: model joint}
     constants: dict = field(default_factory=dict)  # {bone: {data path: value}} held for the take
@@ -133,7 +135,7 @@ class Job:
 
         meta = {k: getattr(self, k) for k in ("frame_start", "frame_count", "scene_fps", "rotation_modes",
                                               "mapping", "generator", "checkpoint", "seed", "takes", "steps",
-                                              "temperature", "speech_adherence", "style_mapping", "style_strength",
+                                              "temperature", "speech_adherence", "pause_calm", "emphasis", "style_mapping", "style_strength",
                                               "body_parts", "root_motion", "constants", "legs", "head",
                                               "hands", "ik_controls", "settle_frames")}
         meta["rig_names"] = self.rig.names
@@ -301,6 +303,9 @@ def run_job(job: Job, progress=None, should_cancel=None) -> list:
         kwargs["temperature"] = float(job.temperature)
     if job.speech_adherence is not None:
         kwargs["speech_adherence"] = float(job.speech_adherence)
+    for option in ("pause_calm", "emphasis"):
+        if getattr(job, option) is not None:
+            kwargs[option] = float(getattr(job, option))
     if style is not None:
         kwargs["style_strength"] = float(job.style_strength)
     motions = generator.generate(audio, **kwargs)

@@ -4,7 +4,8 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        PointerProperty, StringProperty)
 
 from ..core.style import STYLE_STRENGTH_RANGE  # what both generators accept
-from ..core.validation import SPEECH_ADHERENCE_RANGE
+from ..core.rhythm import DEFAULT_EMPHASIS, DEFAULT_PAUSE_CALM
+from ..core.validation import EMPHASIS_RANGE, PAUSE_CALM_RANGE, SPEECH_ADHERENCE_RANGE
 
 
 GENERATORS = [("DIFFUSION", "Diffusion", "DiffMotion-v2 diffusion model (steps control quality/speed)"),
@@ -75,6 +76,13 @@ class GestureSceneSettings(bpy.types.PropertyGroup):
                                     description="Diffusion: how strongly the motion follows the speech "
                                                 "(classifier-free guidance; 1 = the plain model, higher "
                                                 "doubles the sampling cost)")
+    pause_calm: FloatProperty(name="Calm in Pauses", default=DEFAULT_PAUSE_CALM, min=PAUSE_CALM_RANGE[0],
+                              max=PAUSE_CALM_RANGE[1], subtype="FACTOR",
+                              description="How still the hands hold while the speaker pauses (0: as the "
+                                          "model moves, 1: a hold that ends as the next phrase begins)")
+    emphasis: FloatProperty(name="Emphasis", default=DEFAULT_EMPHASIS, min=EMPHASIS_RANGE[0], max=EMPHASIS_RANGE[1],
+                            description="How much more the gestures move on loud, stressed speech than on "
+                                        "quiet speech (0: as the model moves)")
     temperature: FloatProperty(name="Temperature", default=-1.0, min=-1.0, max=2.0,
                                description="Flow sampling temperature (negative: the checkpoint's default)")
     takes: IntProperty(name="Takes", default=1, min=1, max=8,

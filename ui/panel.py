@@ -56,6 +56,9 @@ class VIEW3D_PT_gesture_main(bpy.types.Panel):
             col.prop(settings, "speech_adherence")
         else:
             col.prop(settings, "temperature")
+        row = col.row(align=True)
+        row.prop(settings, "pause_calm")
+        row.prop(settings, "emphasis")
         col.prop(settings, "body_parts")
         row = col.row(align=True)
         row.prop(settings, "head", toggle=True)

@@ -35,6 +35,12 @@ def add_arguments(parser):
     parser.add_argument("--speech-adherence", type=check.cli_float(*check.SPEECH_ADHERENCE_RANGE), default=None,
                         help="diffusion: classifier-free guidance scale, how strongly the motion follows "
                              "the speech (1 = plain model; default from the checkpoint)")
+    parser.add_argument("--pause-calm", type=check.cli_float(*check.PAUSE_CALM_RANGE), default=None,
+                        help="how still the hands hold through pauses in the speech (0 = as the model "
+                             "moves, 1 = a hold; default 1; core/rhythm.py)")
+    parser.add_argument("--emphasis", type=check.cli_float(*check.EMPHASIS_RANGE), default=None,
+                        help="how much more the gestures move on loud, stressed speech than on quiet "
+                             "speech (0 = as the model moves; default 0.5)")
     parser.add_argument("--takes", type=check.cli_int(1, check.MAX_TAKES), default=1,
                         help="number of takes, generated together")
     parser.add_argument("--fps", type=check.cli_float(check.MIN_FPS, check.MAX_FPS), default=None,
@@ -127,15 +133,16 @@ def run(args) -> int:
     body_audio = audio if body is not None else None  # the head follows the speech's loudness
     del audio
     strength = 1.0 if args.style_strength is None else args.style_strength
+    rhythm = dict(pause_calm=args.pause_calm, emphasis=args.emphasis)
     if args.generator == "diffusion":
         motions = generator.generate(speech.pop("audio"), seed=args.seed, takes=args.takes,
                                      temperature=args.temperature, progress=progress, threads=args.threads,
                                      style=style, style_strength=strength, steps=args.steps, sampler=args.sampler,
-                                     speech_adherence=args.speech_adherence)
+                                     speech_adherence=args.speech_adherence, **rhythm)
     else:
         motions = generator.generate(speech.pop("audio"), seed=args.seed, takes=args.takes,
                                      temperature=args.temperature, progress=progress, threads=args.threads,
-                                     style=style, style_strength=strength)
+                                     style=style, style_strength=strength, **rhythm)
     if not args.quiet:
         print(file=sys.stderr)
     fps = args.fps or generator.fps

@@ -78,9 +78,10 @@ def add_arguments(parser) -> None:
     group.add_argument("--voices-seeds", type=int, default=2, help="takes (seeds) per clip (default 2)")
     group.add_argument("--voices-quick", action="store_true",
                        help="unseen voices and the clean validation speech only (no degraded copies)")
-    group.add_argument("--voices-variants", nargs="*", default=None, metavar="LABEL=CHECKPOINT[@ADHERENCE]",
+    group.add_argument("--voices-variants", nargs="*", default=None, metavar="LABEL=CHECKPOINT[@OPTIONS]",
                        help="instead of the two generators, compare these checkpoints (an ablation); "
-                            "@ADHERENCE sets a diffusion checkpoint's speech adherence (guidance scale)")
+                            "@1.5 sets a diffusion checkpoint's speech adherence (guidance scale), "
+                            "@pause_calm=0,emphasis=0 the speech rhythm (core.rhythm)")
 
 
 # ------------------------------------------------------------------------------ measurements
@@ -320,6 +321,24 @@ class SystemResult:
     seconds_per_second: float = float("nan")
 
 
+VARIANT_OPTIONS = ("speech_adherence", "pause_calm", "emphasis")
+
+
+def variant_options(spec: str) -> dict:
+    """'1.5' (a speech adherence) or 'pause_calm=0,emphasis=0' -> generate() options."""
+    options = {}
+    for item in spec.split(","):
+        key, _, value = item.rpartition("=")
+        key = key or "speech_adherence"
+        if key not in VARIANT_OPTIONS:
+            raise GestureError(f"--voices-variants: unknown option {key!r} (use {', '.join(VARIANT_OPTIONS)})")
+        try:
+            options[key] = float(value)
+        except ValueError:
+            raise GestureError(f"--voices-variants: {key} takes a number, got {value!r}") from None
+    return options
+
+
 def systems_to_run(args) -> list:
     """(label, kind, checkpoint, generate options) per system: the two generators, or the --voices-variants."""
     from ..checkpoint import load_checkpoint
@@ -333,8 +352,8 @@ def systems_to_run(args) -> list:
             label, path = item.split("=", 1)
             options = {}
             if "@" in path:
-                path, adherence = path.rsplit("@", 1)
-                options["speech_adherence"] = float(adherence)
+                path, spec = path.rsplit("@", 1)
+                options = variant_options(spec)
             _, config = load_checkpoint(path)
             out.append((label, config.get("kind", "diffusion"), path, options))
         return out

@@ -1,0 +1,110 @@
+"""Speech rhythm on the motion: the hands calm down in pauses and move more on loud speech.
+
+Trained on one actor whose pauses are long (3-4 s on her validation speech), both generators
+calm down in long pauses but keep gesturing through the short phrase pauses (0.4-1 s) of other
+speakers, and follow their loudness only weakly (docs/VOICES_RHYTHM.md). Both cues are measured
+speaker-independently: pauses by the Silero VAD (core.vad), loudness relative to the utterance's
+own speech level. Each frame's pose vector is split into a slow component (a wide Gaussian over
+time) and the gesture around it; the gesture is scaled by a per-frame gain:
+
+    gain = (1 - pause_calm * in_pause) * clip(exp(emphasis * relative_loudness), 0.5, 1.6)
+
+so a gesture settles into a hold during a pause (its preparation for the next phrase starting
+ANTICIPATION_S before speech resumes) and strokes grow on stressed, loud syllables. Works on
+normalised pose vectors, the same for both generators. pause_calm = emphasis = 0 is the plain
+output, unchanged.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from .audio import SAMPLE_RATE
+
+PAUSE_MIN_S = 0.3      # shorter silences are stop closures and breaths inside a phrase
+ANTICIPATION_S = 0.15  # gesture preparation leads speech (McNeill): the hold ends this early
+RAMP_S = 0.06          # sigma of the pause weight's ramps: smooth, no velocity step
+SLOW_S = 0.5           # sigma of the slow component the gestures ride on
+LOUDNESS_S = 0.2       # sigma of the loudness envelope: a stressed syllable; faster gain changes add jerk
+LOUDNESS_WINDOW_S = 0.05
+GAIN_RANGE = (0.5, 1.6)
+DEFAULT_PAUSE_CALM = 1.0
+DEFAULT_EMPHASIS = 0.5
+
+
+@dataclass
+class SpeechRhythm:
+    pause: np.ndarray      # (T,) 0..1: how far each motion frame lies inside a pause
+    loudness: np.ndarray   # (T,) dB / 10 relative to the utterance's median speech level
+
+    def gain(self, pause_calm: float, emphasis: float) -> np.ndarray:
+        calm = 1.0 - float(pause_calm) * self.pause
+        loud = np.clip(np.exp(float(emphasis) * self.loudness), *GAIN_RANGE)
+        speaking = self.pause < 0.5
+        if speaking.any():   # emphasis redistributes the motion over the speech, keeping its mean
+            loud = loud / loud[speaking].mean()
+        return calm * loud
+
+
+def pause_weights(speech: np.ndarray, fps: float) -> np.ndarray:
+    """(T,) from a per-frame speech mask: 1 inside pauses >= PAUSE_MIN_S, smooth ramps."""
+    from scipy.ndimage import gaussian_filter1d
+
+    frames = len(speech)
+    pause = np.zeros(frames)
+    lead = int(round(ANTICIPATION_S * fps))
+    start = None
+    for i, speaking in enumerate(np.append(speech, True)):
+        if not speaking and start is None:
+            start = i
+        elif speaking and start is not None:
+            if (i - start) / fps >= PAUSE_MIN_S:
+                # the last pause of a clip has no next phrase to prepare
+                pause[start:i if i == frames else max(start, i - lead)] = 1.0
+            start = None
+    return np.clip(gaussian_filter1d(pause, RAMP_S * fps, mode="nearest"), 0.0, 1.0) if frames else pause
+
+
+def _smoothed_loudness(relative: np.ndarray, fps: float) -> np.ndarray:
+    from scipy.ndimage import gaussian_filter1d
+    return gaussian_filter1d(relative, LOUDNESS_S * fps, mode="nearest") if len(relative) else relative
+
+
+def rhythm_from_audio(audio16k: np.ndarray, fps: float, frames: int) -> SpeechRhythm:
+    from .prosody import ENERGY_FLOOR
+    from .vad import speech_activity
+
+    times = (np.arange(frames) + 0.5) / fps
+    _, speech = speech_activity(audio16k, times)
+    half = int(round(LOUDNESS_WINDOW_S * SAMPLE_RATE / 2))
+    padded = np.pad(np.asarray(audio16k, np.float64).ravel(), (half, half + 1))
+    cumulative = np.concatenate([[0.0], np.cumsum(padded ** 2)])
+    centres = np.clip(np.round(times * SAMPLE_RATE).astype(np.int64), 0, len(padded) - 2 * half - 1)
+    db = 10 * np.log10((cumulative[centres + 2 * half] - cumulative[centres]) / (2 * half) + 1e-10)
+    level = np.median(db[speech]) if speech.any() else (db.max() if frames else 0.0)
+    relative = np.maximum((db - level) / 10.0, ENERGY_FLOOR)
+    return SpeechRhythm(pause_weights(speech, fps), _smoothed_loudness(relative, fps))
+
+
+def rhythm_from_features(features: np.ndarray, feature_config, fps: float, frames: int) -> SpeechRhythm | None:
+    """The same from a feature matrix (rows = frames * subframes) that has the VAD and prosody
+    columns (core.features): no second VAD pass. None when the features lack them."""
+    from .vad import speech_mask
+
+    if not (feature_config.kind == "logmel" and feature_config.vad and feature_config.prosody):
+        return None
+    k = feature_config.subframes
+    rows = np.asarray(features[:frames * k], dtype=np.float64)
+    if len(rows) < frames * k:
+        return None
+    column = feature_config.base_dim
+    speech = speech_mask(rows[:, column]).reshape(frames, k).any(axis=1)
+    relative = rows[:, column + 1].reshape(frames, k).mean(axis=1)   # prosody's "relative energy"
+    return SpeechRhythm(pause_weights(speech, fps), _smoothed_loudness(relative, fps))
+
+
+def apply_rhythm(poses: np.ndarray, gain: np.ndarray, fps: float) -> np.ndarray:
+    """poses (..., T, C): the slow component plus the gestures around it scaled by gain (T,)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    slow = gaussian_filter1d(poses, SLOW_S * fps, axis=-2, mode="nearest")
+    return slow + gain[:, None] * (poses - slow)

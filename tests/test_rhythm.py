@@ -1,0 +1,109 @@
+"""core.rhythm: the hands calm in the speech's pauses and move more on loud speech, both generators."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from core.audio import SAMPLE_RATE, load_audio
+from core.errors import ArgumentError
+
+pytest.importorskip("silero_vad", reason="needs silero-vad==6.2.3 (requirements/common.txt)")
+pytest.importorskip("parselmouth", reason="needs praat-parselmouth==0.4.7 (requirements/common.txt)")
+
+from core import rhythm  # noqa: E402
+from core.generator import load_generator  # noqa: E402
+from core.skeleton import fk  # noqa: E402
+
+FPS = 20.0
+PAUSE = (5.0, 6.5)   # seconds of the test speech: a silence cut into the bundled TTS sample
+
+
+@pytest.fixture(scope="module")
+def speech_with_pause():
+    """The demo speech with 1.5 s of silence (room-tone level noise) inserted at 5 s."""
+    audio = load_audio(REPO / "assets" / "speech_sample.wav")
+    cut = int(PAUSE[0] * SAMPLE_RATE)
+    gap = np.random.default_rng(0).normal(0, 1e-4, int((PAUSE[1] - PAUSE[0]) * SAMPLE_RATE)).astype(np.float32)
+    return np.concatenate([audio[:cut], gap, audio[cut:]])
+
+
+def test_pause_weights_hold_through_pauses_and_release_before_speech():
+    speech = np.ones(100, bool)
+    speech[40:60] = False       # a 1 s pause at 20 fps
+    speech[80:84] = False       # 0.2 s: a gap inside a phrase, no hold
+    w = rhythm.pause_weights(speech, FPS)
+    assert w[45] > 0.95 and w[30] < 0.01 and w[70] < 0.01
+    assert w[80:84].max() < 0.01
+    lead = int(round(rhythm.ANTICIPATION_S * FPS))
+    assert w[60 - lead] < 0.6 < w[60 - lead - 3]     # the hold ends before speech resumes
+    assert np.abs(np.diff(w)).max() < 0.35           # smooth ramps, no velocity step
+
+
+def test_gain_is_one_when_off_and_redistributes_loudness_over_the_speech():
+    pause = np.zeros(50)
+    pause[20:30] = 1.0
+    loudness = np.linspace(-1.0, 1.0, 50)
+    speech = rhythm.SpeechRhythm(pause, loudness)
+    assert np.array_equal(speech.gain(0.0, 0.0), np.ones(50))
+    gain = speech.gain(1.0, 0.5)
+    assert gain[20:30].max() == 0.0
+    speaking = pause < 0.5
+    assert gain[speaking].mean() == pytest.approx(1.0)
+    assert np.all(np.diff(gain[speaking][:19]) > 0)   # louder -> more motion
+
+
+def test_features_give_the_same_rhythm_as_the_audio(speech_with_pause):
+    generator = load_generator("diffusion")
+    features = generator.speech_features(speech_with_pause).numpy()
+    frames = len(features) // generator.feature_config.subframes
+    from_features = rhythm.rhythm_from_features(features, generator.feature_config, generator.fps, frames)
+    from_audio = rhythm.rhythm_from_audio(speech_with_pause, generator.fps, frames)
+    assert np.mean(np.abs(from_features.pause - from_audio.pause) < 0.2) > 0.95
+    assert np.corrcoef(from_features.loudness, from_audio.loudness)[0, 1] > 0.9
+    middle = int(np.mean(PAUSE) * generator.fps)
+    assert from_features.pause[middle] > 0.95 and from_audio.pause[middle] > 0.95
+
+
+def _wrist_speed(motion):
+    positions, _ = fk(motion)
+    names = motion.skeleton.names
+    wrists = positions[:, [names.index("RightHand"), names.index("LeftHand")]]
+    return np.linalg.norm(np.diff(wrists, axis=0), axis=-1).mean(axis=1) * motion.fps
+
+
+@pytest.mark.parametrize("kind", ["diffusion", "flow"])
+def test_hands_calm_in_the_pause_and_off_is_the_plain_model(kind, speech_with_pause):
+    generator = load_generator(kind)
+    plain = generator.generate(speech_with_pause, seed=3, pause_calm=0.0, emphasis=0.0)[0]
+    calm = generator.generate(speech_with_pause, seed=3)[0]           # the defaults: calm 1, emphasis 0.5
+    again = generator.generate(speech_with_pause, seed=3, pause_calm=0.0, emphasis=0.0)[0]
+    assert np.array_equal(plain.rotations, again.rotations)
+    fps = generator.fps
+    inside = slice(int((PAUSE[0] + 0.3) * fps), int((PAUSE[1] - 0.3) * fps))
+    plain_speed, calm_speed = _wrist_speed(plain), _wrist_speed(calm)
+    # what is left is the slow component: a hold drifting toward where the next phrase starts
+    assert calm_speed[inside].mean() < 0.65 * plain_speed[inside].mean()
+    # while speaking the motion keeps its size (emphasis moves it around, it does not shrink it)
+    speaking = np.ones(len(plain_speed), bool)
+    speaking[int((PAUSE[0] - 0.5) * fps):int((PAUSE[1] + 0.5) * fps)] = False
+    speaking[int(13 * fps):] = False     # the sample's last words and trailing silence
+    ratio = calm_speed[speaking].mean() / plain_speed[speaking].mean()
+    assert 0.8 < ratio < 1.3
+
+
+def test_settings_are_checked():
+    generator = load_generator("diffusion")
+    audio = np.zeros(SAMPLE_RATE, np.float32)
+    for option, value in (("pause_calm", 1.5), ("pause_calm", -0.1), ("emphasis", float("nan")), ("emphasis", 3)):
+        with pytest.raises(ArgumentError, match=option.replace("_", " ")):
+            generator.generate(audio, **{option: value})
+
+
+def test_cli_refuses_out_of_range_settings(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "core", "generate", "--audio", str(REPO / "assets" / "speech_sample.wav"),
+                             "--out", str(tmp_path / "x.bvh"), "--pause-calm", "2"],
+                            cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "--pause-calm" in result.stderr and "Traceback" not in result.stderr
+    assert not (tmp_path / "x.bvh").exists()
