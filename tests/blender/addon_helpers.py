@@ -106,11 +106,13 @@ class EnergyGenerator:
         self.calls = []
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
-                 style_strength=1.0, progress=None, should_cancel=None, speech_adherence=None):
+                 style_strength=1.0, progress=None, should_cancel=None, speech_adherence=None,
+                 pause_calm=None, emphasis=None):
         audio_mod = importlib.import_module(f"{self.core}.audio")
         motion_mod = importlib.import_module(f"{self.core}.motion")
         errors = importlib.import_module(f"{self.core}.errors")
-        self.calls.append(dict(seed=seed, takes=takes, style=style, samples=len(audio16k)))
+        self.calls.append(dict(seed=seed, takes=takes, style=style, samples=len(audio16k),
+                               pause_calm=pause_calm, emphasis=emphasis))
         n = audio_mod.n_frames(len(audio16k), self.fps)
         hop = 16000 / self.fps
         energy = np.array([np.sqrt(np.mean(np.square(audio16k[int(t * hop):int((t + 1) * hop)]) + 1e-12))

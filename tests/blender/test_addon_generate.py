@@ -77,7 +77,9 @@ def test_zeggs_rig_world_orientations_match_generator_fk(scene, addon, monkeypat
     wav = h.write_wav(tmp_path / "speech.wav", seconds=3.0)
     strip = h.add_sound_strip(scene, wav, frame_start=1)
     scene.gesture.body_parts = "ALL"
+    scene.gesture.pause_calm, scene.gesture.emphasis = 0.25, 0.75
     assert bpy.ops.anim.gesture_generate(armature=rig.name, seed=3) == {"FINISHED"}
+    assert (double.calls[-1]["pause_calm"], double.calls[-1]["emphasis"]) == (0.25, 0.75)  # the panel's rhythm
     assert rig.animation_data.action is not previous
     assert previous.name in {s.action.name for t in rig.animation_data.nla_tracks for s in t.strips}
     _check_generated(addon, rig, strip)

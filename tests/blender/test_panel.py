@@ -35,6 +35,7 @@ def test_main_panel_offers_generate_or_shows_progress(scene, addon):
             assert _asked(calls, "'steps'") == (generator == "DIFFUSION")
             assert _asked(calls, "'speech_adherence'") == (generator == "DIFFUSION")
             assert _asked(calls, "'temperature'") == (generator == "FLOW")
+            assert _asked(calls, "'pause_calm'") and _asked(calls, "'emphasis'")   # both generators
     scene.gesture.running = False
 
 

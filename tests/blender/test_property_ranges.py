@@ -56,6 +56,13 @@ def test_generator_settings_are_what_the_generators_accept(addon, generators):
     low, high = _range(settings, "speech_adherence")
     for value in (low, high):  # both ends of the slider run (guidance on the bundled diffusion)
         assert len(diffusion.generate(_audio(0.1), steps=1, speech_adherence=value)) == 1
+    for option in ("pause_calm", "emphasis"):   # the speech rhythm's sliders, both generators
+        low, high = _range(settings, option)
+        for generator in (diffusion, flow):
+            for value in (low, high):
+                assert len(generator.generate(_audio(0.5), steps=1, **{option: value})) == 1
+            with pytest.raises(errors.GestureError, match=option.replace("_", " ")):
+                generator.generate(_audio(0.5), **{option: high + 0.01})
     low, high = _range(settings, "takes")
     for generator in (diffusion, flow):
         assert len(generator.generate(_audio(0.1), takes=int(high), steps=1)) == high
