@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import torch
 
-from .style import (PoseDecoder, StyleCorrection, reference_statistics, statistic_vector, style_targets,
-                    summary_statistics)
+from .style import (PoseDecoder, StyleCorrection, reference_statistics, statistic_vector, style_statistics,
+                    style_targets)
 
 FLOW_ITERATIONS = 8
 
@@ -51,14 +51,17 @@ class DenoiserGuidance:
         return eps - a.sqrt() / (1 - a).sqrt() * self.correction.delta(x0)
 
 
-def plain_statistics(decoder, plain, report) -> torch.Tensor:
-    """(takes, K) statistics of the plain sampled poses; `report` (a dict or None) gets
-    "plain": [per-part and summary statistics (floats) of each take]."""
-    part = decoder.statistics(plain)
+def keep_plain(report, plain) -> None:
+    """A styled generation's plain poses go into `report` (a dict or None) for report_plain."""
     if report is not None:
-        takes = [{k: float(v[i]) for k, v in part.items()} for i in range(plain.shape[0])]
-        report["plain"] = [{**t, **summary_statistics(t)} for t in takes]
-    return statistic_vector(part)
+        report["plain_poses"] = plain
+
+
+def report_plain(report, finish) -> None:
+    """report["plain"]: the statistics of the plain takes as generate() returns them;
+    finish(normalised poses) -> Motions is the generator's own smoothing, rhythm and decoding."""
+    if report is not None and "plain_poses" in report:
+        report["plain"] = [style_statistics(m) for m in finish(report.pop("plain_poses"))]
 
 
 def diffusion_styled(generator, audio16k, style, strength: float, report=None, **options) -> torch.Tensor:
@@ -66,7 +69,8 @@ def diffusion_styled(generator, audio16k, style, strength: float, report=None, *
     reference = reference_statistics(style, generator.skeleton, generator.fps)
     plain = generator.generate_normalised(audio16k, **options)
     decoder = decoder_of(generator)
-    target = style_targets(plain_statistics(decoder, plain, report), reference, strength)
+    target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
+    keep_plain(report, plain)
     guidance = DenoiserGuidance(generator.model.schedule.alpha_bars,
                                 StyleCorrection(decoder, target, basis="gradient"))
     return generator.generate_normalised(audio16k, guidance=guidance, **options)
@@ -77,5 +81,6 @@ def flow_styled(generator, audio16k, style, strength: float, report=None, **opti
     reference = reference_statistics(style, generator.skeleton, generator.fps)
     plain = generator.generate_normalised(audio16k, **options)
     decoder = decoder_of(generator)
-    target = style_targets(plain_statistics(decoder, plain, report), reference, strength)
+    target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
+    keep_plain(report, plain)
     return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS)
