@@ -472,8 +472,7 @@ class DiffusionGenerator(CheckpointGenerator):
         with torch_threads(options["threads"]), torch.inference_mode():
             if strength > 0:
                 from .style_guidance import diffusion_styled
-                poses = diffusion_styled(self, audio16k, style, strength, style_report, **sampling)
-                gain = self.rhythm_gain(audio16k, poses.shape[-2], **rhythm)
+                poses, gain = diffusion_styled(self, audio16k, style, strength, style_report, rhythm, **sampling)
             else:
                 features = self.speech_features(audio16k)
                 gain = self.rhythm_gain(audio16k, len(features) // self.feature_config.subframes,

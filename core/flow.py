@@ -634,17 +634,18 @@ class FlowGenerator(CheckpointGenerator):
                                                 style_strength=style_strength, threads=threads,
                                                 pause_calm=pause_calm, emphasis=emphasis)
         guided = style is not None and style_guidance and check_strength(options["style_strength"]) > 0
+        rhythm = dict(pause_calm=options["pause_calm"], emphasis=options["emphasis"])
         sampling = dict(seed=options["seed"], takes=options["takes"], temperature=options["temperature"],
                         progress=progress, should_cancel=should_cancel)
         with torch_threads(options["threads"]), torch.inference_mode():
             if guided:
                 from .style_guidance import flow_styled
-                poses = flow_styled(self, audio16k, style, float(options["style_strength"]), style_report,
-                                    **sampling)
+                poses, gain = flow_styled(self, audio16k, style, float(options["style_strength"]), style_report,
+                                          rhythm, **sampling)
             else:
                 poses = self.generate_normalised(audio16k, style=style, style_strength=options["style_strength"],
                                                  **sampling)
-            gain = self.rhythm_gain(audio16k, poses.shape[-2], options["pause_calm"], options["emphasis"])
+                gain = self.rhythm_gain(audio16k, poses.shape[-2], **rhythm)
         if progress is not None:
             progress(1.0, "done")
 

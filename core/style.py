@@ -215,13 +215,13 @@ class PoseDecoder:
     channels: indices of the encoding's kept channels that the model's vectors hold (the flow
     drops constant ones and fills them from `fill`, a full normalised vector); None = all."""
 
-    def __init__(self, encoding, fps: float, channels=None, fill=None, smoothing_frames: float = 0.0):
+    def __init__(self, encoding, fps: float, channels=None, fill=None, smoothing_frames: float = 0.0, gain=None):
         import torch
 
         with torch.inference_mode(False):   # constants that autograd may save (guidance)
-            self._init(encoding, fps, channels, fill, smoothing_frames)
+            self._init(encoding, fps, channels, fill, smoothing_frames, gain)
 
-    def _init(self, encoding, fps, channels, fill, smoothing_frames):
+    def _init(self, encoding, fps, channels, fill, smoothing_frames, gain):
         import torch
 
         from .representation import ROOT_CHANNELS
@@ -240,9 +240,18 @@ class PoseDecoder:
         self.root_channels = ROOT_CHANNELS
         self.smoothing_frames = float(smoothing_frames)
         self.kernel = gaussian_kernel(self.smoothing_frames) if self.smoothing_frames > 0 else None
+        # the speech rhythm after the smoothing (core.rhythm.apply_rhythm, the same linear map)
+        self.gain = None if gain is None else torch.as_tensor(np.asarray(gain), dtype=torch.float64)
+        if self.gain is not None:
+            from .rhythm import SLOW_S
+            self.slow_kernel = gaussian_kernel(SLOW_S * self.fps)
 
     def smooth(self, x):
-        return x if self.kernel is None else smooth_time(x, self.kernel)
+        x = x if self.kernel is None else smooth_time(x, self.kernel)
+        if self.gain is not None:
+            slow = smooth_time(x, self.slow_kernel)
+            x = slow + self.gain[:, None] * (x - slow)
+        return x
 
     def part_channels(self, part: str) -> list:
         """Indices into the model's pose vectors of the rotation channels of a part's chain."""

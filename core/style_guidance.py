@@ -29,13 +29,14 @@ from .style import (PoseDecoder, StyleCorrection, reference_statistics, statisti
 FLOW_ITERATIONS = 8
 
 
-def decoder_of(generator) -> PoseDecoder:
+def decoder_of(generator, gain=None) -> PoseDecoder:
     """Normalised pose vectors of `generator` -> joint positions, as its generate() decodes them
-    (the checkpoint's output smoothing included: the statistics are those of the output)."""
+    (the checkpoint's output smoothing and the speech rhythm's `gain` included: the statistics
+    are those of the output)."""
     if generator.kind == "diffusion":
-        return PoseDecoder(generator.encoding, generator.fps, smoothing_frames=generator.smoothing_frames)
+        return PoseDecoder(generator.encoding, generator.fps, smoothing_frames=generator.smoothing_frames, gain=gain)
     return PoseDecoder(generator.encoding, generator.fps, channels=generator.active, fill=generator.neutral,
-                       smoothing_frames=generator.smoothing_frames)
+                       smoothing_frames=generator.smoothing_frames, gain=gain)
 
 
 class DenoiserGuidance:
@@ -64,23 +65,27 @@ def report_plain(report, finish) -> None:
         report["plain"] = [style_statistics(m) for m in finish(report.pop("plain_poses"))]
 
 
-def diffusion_styled(generator, audio16k, style, strength: float, report=None, **options) -> torch.Tensor:
-    """Guided DiffusionGenerator sampling: (takes, T, C) normalised poses before smoothing."""
+def diffusion_styled(generator, audio16k, style, strength: float, report=None, rhythm=None, **options):
+    """Guided DiffusionGenerator sampling: ((takes, T, C) normalised poses before smoothing, the
+    rhythm gain that generate() applies after it)."""
     reference = reference_statistics(style, generator.skeleton, generator.fps)
     plain = generator.generate_normalised(audio16k, **options)
-    decoder = decoder_of(generator)
+    gain = generator.rhythm_gain(audio16k, plain.shape[-2], **(rhythm or {}))
+    decoder = decoder_of(generator, gain)
     target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
     keep_plain(report, plain)
     guidance = DenoiserGuidance(generator.model.schedule.alpha_bars,
                                 StyleCorrection(decoder, target, basis="gradient"))
-    return generator.generate_normalised(audio16k, guidance=guidance, **options)
+    return generator.generate_normalised(audio16k, guidance=guidance, **options), gain
 
 
-def flow_styled(generator, audio16k, style, strength: float, report=None, **options) -> torch.Tensor:
-    """FlowGenerator sampling with the statistics correction: (takes, N, C) normalised poses."""
+def flow_styled(generator, audio16k, style, strength: float, report=None, rhythm=None, **options):
+    """FlowGenerator sampling with the statistics correction: ((takes, N, C) normalised poses,
+    the rhythm gain)."""
     reference = reference_statistics(style, generator.skeleton, generator.fps)
     plain = generator.generate_normalised(audio16k, **options)
-    decoder = decoder_of(generator)
+    gain = generator.rhythm_gain(audio16k, plain.shape[-2], **(rhythm or {}))
+    decoder = decoder_of(generator, gain)
     target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
     keep_plain(report, plain)
-    return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS)
+    return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS), gain
