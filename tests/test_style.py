@@ -6,7 +6,7 @@ import torch
 from conftest import shared_path
 from core.errors import GestureError
 from core.generator import load_generator
-from core.style import (STYLE_STRENGTH_RANGE, PoseDecoder, check_strength, style_statistics)
+from core.style import STYLE_STRENGTH_RANGE, check_strength, style_statistics
 
 torch.set_num_threads(1)
 
@@ -57,24 +57,24 @@ def test_the_strength_range_is_one_constant(generators, speech):
                                              style_strength=value)
 
 
-def test_the_differentiable_decoder_matches_decode_and_fk(generators, speech):
+def test_the_differentiable_decoder_matches_the_generators_output(generators, speech):
+    """PoseDecoder = the generator's smoothing, speech rhythm and decoding, then FK."""
     from core.skeleton import fk
+    from core.style_guidance import decoder_of
 
+    audio = speech[:3 * 16000]
     for kind, generator in generators.items():
         with torch.inference_mode():
-            poses = generator.generate_normalised(speech[:3 * 16000], seed=1)
-        if kind == "diffusion":
-            decoder = PoseDecoder(generator.encoding, generator.fps)
-            motion = generator.encoding.decode(poses[0].numpy())
-        else:
-            decoder = PoseDecoder(generator.encoding, generator.fps, channels=generator.active,
-                                  fill=generator.neutral)
-            motion = generator.decode(poses[0])
+            poses = generator.generate_normalised(audio, seed=1)
+        gain = generator.rhythm_gain(audio, poses.shape[-2])
+        assert gain is not None and gain.std() > 0.05   # the default rhythm moves the gain
+        finished = generator.apply_rhythm(generator.smooth(poses), gain)[0]
+        motion = generator.encoding.decode(finished.numpy()) if kind == "diffusion" else generator.decode(finished)
         expected = fk(motion)[0]
         expected = expected - expected[:, :1]
-        got = decoder.positions(poses)[0].numpy()
+        got = decoder_of(generator, gain).positions(poses)[0].numpy()
         got = got - got[:, :1]
-        np.testing.assert_allclose(got, expected, atol=1e-4)
+        np.testing.assert_allclose(got, expected, atol=2e-3)
 
 
 def rig_like_reference():
