@@ -1,7 +1,8 @@
 """Style from a reference at sampling time: both generators move toward its statistics.
 
 The same recipe for any checkpoint, nothing retrained:
-  1. sample the plain output (same seed) and measure its statistics (core.style);
+  1. sample the plain output (same seed) and measure its statistics as generate() returns it
+     (decoder_of: the checkpoint's output smoothing and the speech rhythm included);
   2. target = plain + strength * (reference - plain)  (core.style.style_targets);
   3. steer toward the target with core.style.StyleCorrection:
        diffusion  the denoiser is guided: at every denoising step the clean-motion prediction x0
@@ -65,15 +66,21 @@ def report_plain(report, finish) -> None:
         report["plain"] = [style_statistics(m) for m in finish(report.pop("plain_poses"))]
 
 
-def diffusion_styled(generator, audio16k, style, strength: float, report=None, rhythm=None, **options):
-    """Guided DiffusionGenerator sampling: ((takes, T, C) normalised poses before smoothing, the
-    rhythm gain that generate() applies after it)."""
+def plain_and_target(generator, audio16k, style, strength: float, report, rhythm, options):
+    """Step 1 and 2 for either generator: (plain poses, rhythm gain, decoder, target)."""
     reference = reference_statistics(style, generator.skeleton, generator.fps)
     plain = generator.generate_normalised(audio16k, **options)
     gain = generator.rhythm_gain(audio16k, plain.shape[-2], **(rhythm or {}))
     decoder = decoder_of(generator, gain)
     target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
     keep_plain(report, plain)
+    return plain, gain, decoder, target
+
+
+def diffusion_styled(generator, audio16k, style, strength: float, report=None, rhythm=None, **options):
+    """Guided DiffusionGenerator sampling: ((takes, T, C) normalised poses before smoothing, the
+    rhythm gain that generate() applies after it)."""
+    _, gain, decoder, target = plain_and_target(generator, audio16k, style, strength, report, rhythm, options)
     guidance = DenoiserGuidance(generator.model.schedule.alpha_bars,
                                 StyleCorrection(decoder, target, basis="gradient"))
     return generator.generate_normalised(audio16k, guidance=guidance, **options), gain
@@ -82,10 +89,5 @@ def diffusion_styled(generator, audio16k, style, strength: float, report=None, r
 def flow_styled(generator, audio16k, style, strength: float, report=None, rhythm=None, **options):
     """FlowGenerator sampling with the statistics correction: ((takes, N, C) normalised poses,
     the rhythm gain)."""
-    reference = reference_statistics(style, generator.skeleton, generator.fps)
-    plain = generator.generate_normalised(audio16k, **options)
-    gain = generator.rhythm_gain(audio16k, plain.shape[-2], **(rhythm or {}))
-    decoder = decoder_of(generator, gain)
-    target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
-    keep_plain(report, plain)
+    plain, gain, decoder, target = plain_and_target(generator, audio16k, style, strength, report, rhythm, options)
     return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS), gain
