@@ -102,6 +102,14 @@ class CheckpointGenerator:
         speech = speech or rhythm.rhythm_from_audio(audio16k, self.fps, frames)
         return speech.gain(calm, gain)
 
+    def calibrate_gestures(self, poses):
+        """poses (takes, T, C) torch tensor with the gestures around their slow component scaled
+        by the config's `gesture_gain` (default 1: unchanged). Not in the papers: a briefly trained
+        flow under-disperses (wrist speed 0.55x real on the actor's held-out speech); the gain is
+        measured on that speech, see the checkpoint's TRAINING.md."""
+        gain = float(getattr(self, "config", {}).get("gesture_gain", 1.0))
+        return poses if gain == 1.0 else self.apply_rhythm(poses, np.full(poses.shape[-2], gain))
+
     def apply_rhythm(self, poses, gain):
         """poses (takes, T, C) torch tensor, normalised pose vectors; gain from rhythm_gain."""
         import torch

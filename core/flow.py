@@ -611,8 +611,8 @@ class FlowGenerator(CheckpointGenerator):
             reference = fit_codes(reference, frames)
             codes = blend_codes(reference[None].expand_as(codes), codes, style_strength)
         start = self.neutral[self.active].repeat(takes, c.history, 1)
-        return self.model.sample(audio[None].expand(takes, -1, -1), start, codes,
-                                 progress=progress, should_cancel=should_cancel)
+        return self.calibrate_gestures(self.model.sample(audio[None].expand(takes, -1, -1), start, codes,
+                                                         progress=progress, should_cancel=should_cancel))
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None, threads=None, style_guidance=True,
