@@ -7,6 +7,7 @@ import numpy as np
 from .atomic import atomic_set
 from .errors import CheckpointError, GestureError
 
+ARM_ROOTS = ("RightArm", "LeftArm")   # model skeleton joints whose chains calibrate_gestures scales
 # the terms every model trained on the shared data inherits (stored in each checkpoint's config)
 LICENCE = ("non-commercial: trained on ZEGGS data (c) 2022 Ubisoft, CC BY-NC-ND 4.0; the weights "
            "inherit its terms")
@@ -102,13 +103,29 @@ class CheckpointGenerator:
         speech = speech or rhythm.rhythm_from_audio(audio16k, self.fps, frames)
         return speech.gain(calm, gain)
 
+    def channel_names(self) -> list:
+        """Names of the pose vector's channels as the generator samples them."""
+        return [n for n, kept in zip(self.encoding.channel_names(), self.encoding.mask) if kept]
+
     def calibrate_gestures(self, poses):
-        """poses (takes, T, C) torch tensor with the gestures around their slow component scaled
-        by the config's `gesture_gain` (default 1: unchanged). Not in the papers: a briefly trained
-        flow under-disperses (wrist speed 0.55x real on the actor's held-out speech); the gain is
-        measured on that speech, see the checkpoint's TRAINING.md."""
+        """poses (takes, T, C) torch tensor with the arms' gestures around their slow component
+        scaled by the config's `gesture_gain` (default 1: unchanged; the torso and hips keep the
+        model's motion). Not in the papers: a briefly trained flow under-disperses (wrist speed
+        0.55x real on the actor's held-out speech); the gain is measured on that speech, see the
+        checkpoint's TRAINING.md."""
         gain = float(getattr(self, "config", {}).get("gesture_gain", 1.0))
-        return poses if gain == 1.0 else self.apply_rhythm(poses, np.full(poses.shape[-2], gain))
+        if gain == 1.0:
+            return poses
+        skeleton = self.encoding.skeleton
+        arm_names = set()
+        for joint, name in enumerate(skeleton.names):   # the upper arms and everything below them
+            j = joint
+            while j >= 0 and skeleton.names[j] not in ARM_ROOTS:
+                j = int(skeleton.parents[j])
+            if j >= 0:
+                arm_names.add(name)
+        per_channel = np.array([gain if n.rsplit("_", 1)[0] in arm_names else 1.0 for n in self.channel_names()])
+        return self.apply_rhythm(poses, np.broadcast_to(per_channel, poses.shape[-2:]))
 
     def apply_rhythm(self, poses, gain):
         """poses (takes, T, C) torch tensor, normalised pose vectors; gain from rhythm_gain."""

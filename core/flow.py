@@ -536,6 +536,10 @@ class FlowGenerator(CheckpointGenerator):
         full = torch.as_tensor(np.asarray(self.encoding.encode(motion)), dtype=torch.float32)
         return full[:, self.active]
 
+    def channel_names(self) -> list:
+        names = super().channel_names()
+        return [names[i] for i in self.active]
+
     def decode(self, active_poses: torch.Tensor):
         full = self.neutral.repeat(active_poses.shape[0], 1)
         full[:, self.active] = active_poses

@@ -103,8 +103,9 @@ def rhythm_from_features(features: np.ndarray, feature_config, fps: float, frame
 
 
 def apply_rhythm(poses: np.ndarray, gain: np.ndarray, fps: float) -> np.ndarray:
-    """poses (..., T, C): the slow component plus the gestures around it scaled by gain (T,)."""
+    """poses (..., T, C): the slow component plus the gestures around it scaled by gain, (T,) or
+    per channel (T, C)."""
     from scipy.ndimage import gaussian_filter1d
 
     slow = gaussian_filter1d(poses, SLOW_S * fps, axis=-2, mode="nearest")
-    return slow + gain[:, None] * (poses - slow)
+    return slow + (gain[:, None] if gain.ndim == 1 else gain) * (poses - slow)

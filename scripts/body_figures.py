@@ -27,8 +27,8 @@ def _world(rig, bone):
     return np.array(rig.matrix_world @ rig.pose.bones[bone].head)
 
 
-def generate(scene, rig):
-    """Generate with the panel's defaults on the speech sample; returns the strip."""
+def generate(scene, rig, generator="DIFFUSION"):
+    """Generate with the panel's defaults (and `generator`) on the speech sample; returns the strip."""
     import importlib
 
     import bpy
@@ -36,6 +36,7 @@ def generate(scene, rig):
     compat = importlib.import_module(f"{PACKAGE}.gesture_addon.compat")
     strip = compat.new_sound_strip(scene, "speech", str(demo.SAMPLE), 1, 1)
     scene.frame_start, scene.frame_end = strip.frame_final_start, strip.frame_final_end - 1
+    scene.gesture.generator = generator
     if bpy.ops.anim.gesture_generate(armature=rig.name) != {"FINISHED"}:
         raise SystemExit("Generate failed")
     return strip
@@ -86,13 +87,13 @@ def render_views(scene, rig, name, frames, out):
     return written
 
 
-def figures(scene, rig, name, out, plot=False):
+def figures(scene, rig, name, out, plot=False, generator="DIFFUSION"):
     from importlib import import_module
 
     rig_module = import_module(f"{PACKAGE}.gesture_addon.rig")
     legs = import_module(f"{PACKAGE}.core.legs")
     gen = import_module(f"{PACKAGE}.gesture_addon.generate")
-    strip = generate(scene, rig)
+    strip = generate(scene, rig, generator)
     mapping = rig_module.mapping_for(rig, gen.model_skeleton())
     skeleton = rig_module.export_rest(rig).skeleton()
     found = legs.find_legs(skeleton)
@@ -149,6 +150,7 @@ def figures(scene, rig, name, out, plot=False):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(REPO / "docs" / "body"))
+    parser.add_argument("--generator", default="diffusion", choices=("diffusion", "flow"))
     args = parser.parse_args(argv)
     os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-figures-user-"))
     import bpy
@@ -158,14 +160,15 @@ def main(argv=None) -> int:
     demo.enable_extension()
     scene, rig = demo.new_metarig_scene(fps=25)
     demo.build_body(rig)
-    figures(scene, rig, "metarig", out, plot=True)
+    kind = args.generator.upper()
+    figures(scene, rig, "metarig", out, plot=True, generator=kind)
     if LAFORGE.exists():
         bpy.ops.wm.read_homefile(use_empty=True)
         scene = bpy.context.scene
         scene.render.fps, scene.render.fps_base = 25, 1.0
         bpy.ops.import_scene.fbx(filepath=str(LAFORGE))
         rig = next(o for o in scene.objects if o.type == "ARMATURE")
-        figures(scene, rig, "laforge", out)
+        figures(scene, rig, "laforge", out, generator=kind)
     else:
         print(f"skipped the LaForge character: {LAFORGE} is absent")
     return 0
