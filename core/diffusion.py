@@ -38,6 +38,7 @@ from torch import nn
 
 from .checkpoint import CheckpointGenerator
 from .errors import Cancelled, GestureError
+from .representation import settle_root
 from .samplers import NoiseSchedule, make_scheduler
 
 @dataclass
@@ -478,7 +479,7 @@ class DiffusionGenerator(CheckpointGenerator):
             if smoothing_frames is None and (sampler or self.default_sampler) == "ddpm":
                 smoothing_frames = 0.0   # tuned for the fast samplers; over-smooths DDPM-500 (measured)
             poses = self.smooth(poses, smoothing_frames)
-        return [self.encoding.decode(p.numpy()) for p in poses]
+        return [settle_root(self.encoding.decode(p.numpy())) for p in poses]
 
     def config_dict(self) -> dict:
         return asdict(self.model.cfg)

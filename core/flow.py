@@ -35,6 +35,7 @@ from .audio import SAMPLE_RATE
 from .checkpoint import CheckpointGenerator
 from .errors import Cancelled, GestureError
 from .perceptual import perceptual_loss
+from .representation import settle_root
 
 
 # --------------------------------------------------------------------------------------------
@@ -642,4 +643,4 @@ class FlowGenerator(CheckpointGenerator):
                                                  **sampling)
         if progress is not None:
             progress(1.0, "done")
-        return [self.decode(p) for p in self.smooth(poses, smoothing_frames)]
+        return [settle_root(self.decode(p)) for p in self.smooth(poses, smoothing_frames)]

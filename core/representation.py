@@ -7,7 +7,9 @@ Full channel layout per frame (C_full = 3 + 3 J):
          heading frame (yaw of joint 0 about +y), v[t] = R_heading(t)^-1 (p[t] - p[t-1]) * fps,
          v[0] = 0; decoding integrates from start_xz. Integrating generated velocities lets every
          small bias add up (hips 0.75-2.5 m from the start after a minute); offsets stay where
-         the training speakers stood (within ~20 cm), so the drift is gone by construction;
+         the training speakers stood (within ~20 cm), so the drift is gone by construction
+         (each window still picks its own place to stand: the generators settle the decoded
+         root about one place, `settle_root`);
   2      root height (y, metres);
   3 ...  J * 3 exp-maps (radians) of each joint's local rotation relative to a reference pose
          (`reference`, the mean local rotation per joint over the training motion): R = R_ref . exp(v).
@@ -26,6 +28,7 @@ dropped (they decode to their mean), so models see `dim` channels.
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
 from . import rotations as rot
@@ -36,11 +39,39 @@ from .skeleton import Skeleton
 ROOT_CHANNELS = 3
 ROOT_MODES = {"velocity": "root_vxz_heading", "offset": "root_xz_offset"}
 
+# Where the generated speaker stands (settle_root). Real ZEGGS hips (the three takes, 20 fps,
+# `python scripts/hips_excursion.py`, docs/HIPS.md): their sway about a running centre grows
+# with the centre's window up to about 4 s and hardly beyond (std 2.3/3.7/4.1/4.2 cm for
+# 1/2/4/8 s, take 003), so weight shifts live within 4 s, which is also the diffusion model's
+# window; slower motion is the actor repositioning, which speech cannot predict (each generated
+# window picks its own place). About that centre the real hips stay within 13 cm in 90 % of
+# frames and 16 cm in 99 %.
+ROOT_SWAY_SECONDS = 4.0   # sigma of the running centre
+ROOT_SWAY_KNEE = 0.12     # metres: sways up to here are kept as generated
+ROOT_SWAY_LIMIT = 0.15    # metres: larger ones approach this smoothly (so 2 x 15 cm from any start)
+
 
 def _heading_quat(angle):
     half = 0.5 * np.asarray(angle)
     zeros = np.zeros_like(half)
     return np.stack([zeros, np.sin(half), zeros, np.cos(half)], axis=-1)
+
+
+def settle_root(motion: Motion, start_xz=(0.0, 0.0)) -> Motion:
+    """The generated root x/z as weight shifts about `start_xz`: the running centre (Gaussian,
+    ROOT_SWAY_SECONDS) is removed (slow wander, and any drift of integrated velocities), and sways
+    beyond ROOT_SWAY_KNEE are compressed smoothly towards ROOT_SWAY_LIMIT (no frame leaves that
+    radius, so the hips stay within twice it of their first position over any length). Rotations
+    and the root height are unchanged."""
+    xz = motion.root_positions[:, [0, 2]]
+    sway = xz - gaussian_filter1d(xz, ROOT_SWAY_SECONDS * motion.fps, axis=0, mode="nearest")
+    radius = np.linalg.norm(sway, axis=1, keepdims=True)
+    span = ROOT_SWAY_LIMIT - ROOT_SWAY_KNEE
+    limited = ROOT_SWAY_KNEE + span * np.tanh((radius - ROOT_SWAY_KNEE) / span)
+    sway *= np.where(radius > ROOT_SWAY_KNEE, limited / np.maximum(radius, 1e-12), 1.0)
+    root = motion.root_positions.copy()
+    root[:, [0, 2]] = sway + np.asarray(start_xz, dtype=np.float64)
+    return Motion(motion.skeleton, motion.rotations, root, motion.fps, motion.translations)
 
 
 @dataclass
