@@ -9,8 +9,9 @@ turns their output into a Motion on the full 75-joint ZEGGS skeleton:
   on stressed syllables), plus smooth seeded variation whose amplitude follows the loudness, so
   that the head moves more while the voice is loud, as in the real take.
 - Clavicles: linear in the upper-arm direction in the chest frame (shrug when the arm rises).
-- Fingers: the real take's relaxed hand (not a rig's flat rest) plus a small linear following of
-  the wrist's flexion.
+- Fingers: the real take's relaxed hand (not a rig's flat rest) plus a linear following of the
+  wrist's flexion and smooth motion of their own that runs on the wrist's clock (faster while the
+  wrist turns fast, still while it rests), so that they move with the hand as in the real take.
 - Legs: at rest; `core.legs.plant_feet` puts the feet on the floor.
 All parameters are fitted on the full-body ZEGGS take by `python -m core.body_fit` and ship as
 `checkpoints/body/body_model.json` (see its FITTING.md; ZEGGS licence, non-commercial).
@@ -33,6 +34,7 @@ from .paths import CHECKPOINT_DIR
 from .skeleton import Skeleton, fk
 
 DEFAULT_MODEL = CHECKPOINT_DIR / "body" / "body_model.json"
+MODEL_FORMAT = "gesture-body-model-2"   # 2: fingers with their own motion on the wrist's clock
 HEAD_JOINTS = ("Neck", "Neck1", "Head")
 SIDES = ("Right", "Left")
 FINGERS = tuple(f"{finger}{k}" for finger in ("Thumb", "Index", "Middle", "Ring", "Pinky") for k in (1, 2, 3, 4))
@@ -84,6 +86,28 @@ def arm_directions(positions, chest_q, arm, forearm) -> np.ndarray:
     return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
 
 
+def wrist_motion(wrist_q: np.ndarray, wrist_mean: np.ndarray) -> np.ndarray:
+    """(T, 3): the wrist's local rotation away from its mean, lightly smoothed (the input of the
+    fingers' linear part)."""
+    return gaussian_filter1d(deviation(wrist_q, wrist_mean), 1.0, axis=0, mode="nearest")
+
+
+def wrist_speed(wrist_q: np.ndarray, fps: float) -> np.ndarray:
+    """(T,) rad/s: angular speed of the wrist's local rotation, smoothed over 0.1 s (what the
+    fingers' own motion follows)."""
+    q = rot.quat_continuity(wrist_q, axis=0)
+    step = rot.angle_between_quats(q[1:], q[:-1]) * fps
+    return gaussian_filter1d(np.concatenate([step[:1], step]), 0.1 * fps, mode="nearest")
+
+
+def wrist_clock(speed: np.ndarray, mean_speed: float, max_speed: float) -> np.ndarray:
+    """(T,) the wrist's clock in frames: it runs at the real take's frame rate on average
+    (`mean_speed`), faster while the wrist turns faster (up to the real take's fastest), and
+    stands while the wrist rests. The fingers' own motion runs on it."""
+    step = np.minimum(speed, max_speed) / mean_speed
+    return np.concatenate([[0.0], np.cumsum(step[1:])])
+
+
 def deviation(local_q: np.ndarray, mean_q: np.ndarray) -> np.ndarray:
     """exp-map deviation of local rotations from a mean: q = mean * exp(dev)."""
     return rot.quat_to_expmap(rot.quat_mul(rot.quat_inv(mean_q)[None], local_q))
@@ -113,7 +137,7 @@ def smoothness(series: np.ndarray, lag: int = 5) -> np.ndarray:
     """Gaussian-kernel width (frames) per column whose autocorrelation at `lag` matches the
     series' (white noise smoothed by sigma has autocorrelation exp(-lag^2 / (4 sigma^2)))."""
     c = series - series.mean(axis=0)
-    r = np.sum(c[lag:] * c[:-lag], axis=0) / np.sum(c * c, axis=0)
+    r = np.sum(c[lag:] * c[:-lag], axis=0) / np.maximum(np.sum(c * c, axis=0), 1e-30)  # constant: 0
     r = np.clip(r, 0.05, 0.999)
     return lag / (2.0 * np.sqrt(-np.log(r)))
 
@@ -137,8 +161,9 @@ class BodyModel:
             params = json.loads(path.read_text())
         except (OSError, ValueError) as error:
             raise GestureError(f"cannot read the body model {path}: {error}") from error
-        if params.get("format") != "gesture-body-model-1":
-            raise GestureError(f"{path} is not a body model (format gesture-body-model-1)")
+        if params.get("format") != MODEL_FORMAT:
+            raise GestureError(f"{path} is not a body model of this version (format {MODEL_FORMAT}); "
+                               "refit it with python -m core.body_fit")
         return cls(params)
 
     def save(self, path) -> None:
@@ -152,14 +177,30 @@ class BodyModel:
             value = value[key]
         return np.asarray(value, dtype=np.float64)
 
+    def smooth_residual(self, part: dict, drive: np.ndarray, rng) -> np.ndarray:
+        """(T, channels): smooth noise along the fitted residual axes, its power following `drive`
+        as fitted (core.body_fit._smooth_residual)."""
+        noise = smooth_noise(rng, len(drive), np.asarray(part["noise_sigmas"]))
+        gain = np.sqrt(np.maximum(np.asarray(part["gain"]) @ np.stack([np.ones(len(drive)), drive]), 0.05))
+        return gain[:, None] * (noise @ np.asarray(part["noise_basis"]).T)
+
     def head_deviation(self, chest_q, level, rng) -> np.ndarray:
         """(T, 9): Neck, Neck1, Head deviations from their relaxed means."""
         x = with_bias(np.concatenate([chest_motion(chest_q), speech_features(level)], axis=1))
-        predicted = x @ self._array("head", "weights")
-        frames = len(level)
-        noise = smooth_noise(rng, frames, self._array("head", "noise_sigmas"))
-        gain = np.sqrt(np.maximum(self._array("head", "gain") @ np.stack([np.ones(frames), level]), 0.05))
-        return predicted + gain[:, None] * (noise @ self._array("head", "noise_basis").T)
+        return x @ self._array("head", "weights") + self.smooth_residual(self.params["head"], level, rng)
+
+    def finger_deviation(self, side: str, wrist_q, rng) -> np.ndarray:
+        """(T, 3 * len(FINGERS)): one hand's finger deviations from the relaxed hand."""
+        hand = self.params["fingers"][side]
+        follow = with_bias(wrist_motion(wrist_q, np.asarray(hand["wrist_mean"]))) @ np.asarray(hand["weights"])
+        speed = wrist_speed(wrist_q, self.fps)
+        # generated wrists turn faster than the real one (diffusion: about twice on average): the
+        # clock runs, on average, no faster than the real take's, and the wrist says when
+        clock = wrist_clock(speed, max(hand["mean_wrist_speed"], float(speed.mean())), hand["max_wrist_speed"])
+        ticks = int(np.ceil(clock[-1])) + 2
+        noise = smooth_noise(rng, ticks, np.asarray(hand["noise_sigmas"])) @ np.asarray(hand["noise_basis"]).T
+        own = np.stack([np.interp(clock, np.arange(ticks), column) for column in noise.T], axis=1)
+        return follow + own
 
     def whole_body(self, upper: Motion, audio16k: np.ndarray | None = None, *, seed: int = 0) -> Motion:
         """The generated 9-joint motion (model skeleton, model fps) -> full ZEGGS-skeleton Motion."""
@@ -183,7 +224,8 @@ class BodyModel:
         chest = g[:, up.index("Spine3")]
 
         level = loudness(audio16k, frames, self.fps) if audio16k is not None else np.zeros(frames)
-        head = self.head_deviation(chest, level, np.random.default_rng(seed))
+        rng = np.random.default_rng(seed)
+        head = self.head_deviation(chest, level, rng)
         for k, name in enumerate(HEAD_JOINTS):
             put(name, rot.quat_mul(self._array("head", "means")[k][None], rot.expmap_to_quat(head[:, 3 * k:3 * k + 3])))
 
@@ -196,12 +238,9 @@ class BodyModel:
             put(f"{side}Arm", rot.quat_mul(rot.quat_inv(rot.quat_mul(chest, q_shoulder)), g[:, up.index(f"{side}Arm")]))
             put(f"{side}ForeArm", q_up[:, up.index(f"{side}ForeArm")])
             put(f"{side}Hand", q_up[:, up.index(f"{side}Hand")])
-            hands = self.params["fingers"][side]
-            wrist = deviation(q_up[:, up.index(f"{side}Hand")], np.asarray(hands["wrist_mean"]))
-            wrist = gaussian_filter1d(wrist, 1.0, axis=0, mode="nearest")
-            follow = with_bias(wrist) @ np.asarray(hands["weights"])   # (T, 3 * fingers)
+            fingers = self.finger_deviation(side, q_up[:, up.index(f"{side}Hand")], rng)
             for k, finger in enumerate(FINGERS):
-                mean = np.asarray(hands["means"][k])
-                put(f"{side}Hand{finger}", rot.quat_mul(mean[None], rot.expmap_to_quat(follow[:, 3 * k:3 * k + 3])))
+                mean = np.asarray(self.params["fingers"][side]["means"][k])
+                put(f"{side}Hand{finger}", rot.quat_mul(mean[None], rot.expmap_to_quat(fingers[:, 3 * k:3 * k + 3])))
         rotations = rot.quat_to_expmap_continuous(local, axis=0)
         return Motion(self.skeleton, rotations, upper.root_positions.copy(), upper.fps)

@@ -16,7 +16,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
 from . import body as bd
 from . import rotations as rot
@@ -36,6 +35,33 @@ def _ridge(x, y, strength=RIDGE):
     return np.linalg.solve(x.T @ x + penalty, x.T @ y)
 
 
+def _smooth_residual(residual, drive) -> dict:
+    """What a linear prediction leaves, as smooth noise whose power follows `drive`: gain^2 =
+    c0 + c1 drive (mean 1 over the take), independent components along the residual's principal
+    axes, each with the residual's own smoothness (core.body.BodyModel.smooth_residual)."""
+    energy = np.sum(residual ** 2, axis=1)
+    c = np.linalg.lstsq(np.stack([np.ones_like(drive), drive], axis=1), energy, rcond=None)[0]
+    c = np.maximum(c, [1e-3 * energy.mean(), 0.0])
+    c = c / np.mean(c[0] + c[1] * drive)
+    whitened = residual / np.sqrt(np.maximum(c[0] + c[1] * drive, 0.05))[:, None]
+    variances, axes = np.linalg.eigh(np.cov(whitened.T))
+    components = (whitened - whitened.mean(axis=0)) @ axes
+    return {"gain": c.tolist(), "noise_basis": (axes * np.sqrt(np.maximum(variances, 0.0))[None]).tolist(),
+            "noise_sigmas": bd.smoothness(components).tolist()}
+
+
+def _residual_on_clock(residual, clock) -> dict:
+    """What the fingers' linear part leaves, as smooth noise on the wrist's clock (core.body.
+    wrist_clock): resampled at whole clock ticks, its principal axes with their amplitude and
+    their smoothness in ticks (core.body.BodyModel.finger_deviation)."""
+    ticks = np.arange(0.0, clock[-1])
+    resampled = np.stack([np.interp(ticks, clock, column) for column in residual.T], axis=1)
+    variances, axes = np.linalg.eigh(np.cov(resampled.T))
+    components = (resampled - resampled.mean(axis=0)) @ axes
+    return {"noise_basis": (axes * np.sqrt(np.maximum(variances, 0.0))[None]).tolist(),
+            "noise_sigmas": bd.smoothness(components).tolist()}
+
+
 def _local_q(motion, name):
     return rot.quat_continuity(rot.expmap_to_quat(motion.rotations[:, motion.skeleton.index(name)]), axis=0)
 
@@ -52,17 +78,7 @@ def fit(full, audio16k) -> dict:
     y = np.concatenate([bd.deviation(_local_q(full, n), m) for n, m in zip(bd.HEAD_JOINTS, means)], axis=1)
     x = bd.with_bias(np.concatenate([bd.chest_motion(chest), bd.speech_features(level)], axis=1))
     weights = _ridge(x, y)
-    residual = y - x @ weights
-    energy = np.sum(residual ** 2, axis=1)
-    c = np.linalg.lstsq(np.stack([np.ones_like(level), level], axis=1), energy, rcond=None)[0]
-    c = np.maximum(c, [1e-3 * energy.mean(), 0.0])
-    c = c / np.mean(c[0] + c[1] * level)     # mean gain^2 = 1 over the take
-    whitened = residual / np.sqrt(np.maximum(c[0] + c[1] * level, 0.05))[:, None]
-    # residual as independent smooth components (principal axes, each with its own smoothness)
-    variances, axes = np.linalg.eigh(np.cov(whitened.T))
-    components = (whitened - whitened.mean(axis=0)) @ axes
-    noise_basis = axes * np.sqrt(np.maximum(variances, 0.0))[None]
-    noise_sigmas = bd.smoothness(components)
+    head = {"means": [m.tolist() for m in means], "weights": weights.tolist(), **_smooth_residual(y - x @ weights, level)}
 
     clavicle, fingers = {}, {}
     for side in bd.SIDES:
@@ -72,16 +88,20 @@ def fit(full, audio16k) -> dict:
         clavicle[side] = {"mean": mean.tolist(), "weights": _ridge(bd.with_bias(direction), target, 1e-3).tolist()}
 
         wrist_mean = bd.mean_rotation(_local_q(full, f"{side}Hand"))
-        wrist = bd.deviation(_local_q(full, f"{side}Hand"), wrist_mean)
         finger_means = [bd.mean_rotation(_local_q(full, f"{side}Hand{f}")) for f in bd.FINGERS]
         target = np.concatenate([bd.deviation(_local_q(full, f"{side}Hand{f}"), m)
                                  for f, m in zip(bd.FINGERS, finger_means)], axis=1)
-        wrist = gaussian_filter1d(wrist, 1.0, axis=0, mode="nearest")
+        wrist_q = _local_q(full, f"{side}Hand")
+        x = bd.with_bias(bd.wrist_motion(wrist_q, wrist_mean))
+        weights = _ridge(x, target, 1e-3)
+        speed = bd.wrist_speed(wrist_q, full.fps)
         fingers[side] = {"wrist_mean": wrist_mean.tolist(), "means": [m.tolist() for m in finger_means],
-                         "weights": _ridge(bd.with_bias(wrist), target, 1e-3).tolist()}
+                         "weights": weights.tolist(), "mean_wrist_speed": float(speed.mean()),
+                         "max_wrist_speed": float(speed.max()),
+                         **_residual_on_clock(target - x @ weights, bd.wrist_clock(speed, speed.mean(), speed.max()))}
 
     return {
-        "format": "gesture-body-model-1",
+        "format": bd.MODEL_FORMAT,
         "fps": full.fps,
         "licence": "fitted on ZEGGS take 067 (c) 2022 Ubisoft, CC BY-NC-ND 4.0: non-commercial use only",
         "fitted_by": "python -m core.body_fit",
@@ -89,8 +109,7 @@ def fit(full, audio16k) -> dict:
         "skeleton": {"names": list(skeleton.names), "parents": [int(p) for p in skeleton.parents],
                      "offsets": skeleton.offsets.tolist(),
                      "end_sites": {str(k): np.asarray(v).tolist() for k, v in skeleton.end_sites.items()}},
-        "head": {"means": [m.tolist() for m in means], "weights": weights.tolist(), "gain": c.tolist(),
-                 "noise_basis": noise_basis.tolist(), "noise_sigmas": noise_sigmas.tolist()},
+        "head": head,
         "clavicle": clavicle,
         "fingers": fingers,
     }
@@ -113,6 +132,26 @@ def head_speed(motion) -> np.ndarray:
     relative = rot.quat_mul(rot.quat_inv(g[:, s.index("Spine3")]), g[:, s.index("Head")])
     step = rot.angle_between_quats(relative[1:], relative[:-1])
     return np.degrees(np.concatenate([step[:1], step])) * motion.fps
+
+
+def finger_following(motion) -> dict:
+    """Per hand: the correlation of the fingers' angular speed (mean over the hand's finger
+    joints, local rotations) with the wrist's (local rotation), the fingers' mean speed (deg/s)
+    and their mean angular acceleration (deg/s^2, jitter shows here)."""
+    def speed(q):
+        q = rot.quat_continuity(q, axis=0)
+        step = np.degrees(rot.angle_between_quats(q[1:], q[:-1])) * motion.fps
+        return np.concatenate([step[:1], step])
+
+    out = {}
+    for side in bd.SIDES:
+        joints = [_local_q(motion, f"{side}Hand{f}") for f in bd.FINGERS]
+        fingers = np.mean([speed(q) for q in joints], axis=0)
+        wrist = speed(_local_q(motion, f"{side}Hand"))
+        accel = np.mean([np.degrees(np.linalg.norm(np.diff(rot.quat_to_expmap(q), 2, axis=0), axis=1)).mean()
+                         for q in joints]) * motion.fps ** 2
+        out[side] = (float(np.corrcoef(fingers, wrist)[0, 1]), float(fingers.mean()), float(accel))
+    return out
 
 
 def measures(motion, level) -> dict:
@@ -181,6 +220,20 @@ def evaluate(data: Path) -> tuple[dict, str]:
         axis = int(np.argmax(a.std(axis=0)))
         corr = float(np.corrcoef(a[:, axis], b[:, axis])[0, 1]) if b[:, axis].std() > 0 else 0.0
         lines.append(f"| {name} | {corr:.2f} | {b[:, axis].std() / a[:, axis].std():.2f} |")
+    lines += ["", "Fingers following the wrists: correlation of the fingers' angular speed (mean over a "
+              "hand's 20 finger joints) with the wrist's angular speed (local rotations, per frame), the "
+              "fingers' mean angular speed and mean angular acceleration (jitter), right / left hand.", "",
+              "| motion | r(finger speed, wrist speed) | finger speed deg/s | finger acceleration deg/s^2 |",
+              "|---|---|---|---|"]
+    followed = [("real take, last 20 %", real_tail), ("model fitted on the first 80 %, real upper body, last 20 %", pred_full),
+                ("real take, whole", full), ("shipped model, real upper body, whole take", shipped.whole_body(upper, audio, seed=0))]
+    if generated is not None:
+        followed.append(("shipped model on the diffusion generator's output, whole take",
+                         shipped.whole_body(generated, audio, seed=0)))
+    for name, motion in followed:
+        m = finger_following(motion)
+        lines.append(f"| {name} | " + " | ".join(" / ".join(fmt.format(m[side][k]) for side in bd.SIDES)
+                                                  for k, fmt in enumerate(("{:.2f}", "{:.1f}", "{:.0f}"))) + " |")
     return shipped.params, "\n".join(lines) + "\n"
 
 

@@ -71,8 +71,8 @@ def test_relaxed_hands_and_clavicles_that_follow_the_arm(model):
     s = full.skeleton
     for side in ("Right", "Left"):
         bent = [f for f in bd.FINGERS if np.degrees(np.linalg.norm(full.rotations[:, s.index(f"{side}Hand{f}")],
-                                                                   axis=-1)).min() > 5.0]
-        assert len(bent) >= 4, side                            # not the flat rest
+                                                                   axis=-1)).mean() > 5.0]
+        assert len(bent) >= 4, side                            # relaxed on average, not the flat rest
         moving = [f for f in bd.FINGERS if np.degrees(np.ptp(full.rotations[:, s.index(f"{side}Hand{f}")], axis=0)).max() > 0.5]
         assert len(moving) >= 4, side                          # subtle motion with the wrist
         shoulder = full.rotations[:, s.index(f"{side}Shoulder")]

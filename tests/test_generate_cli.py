@@ -132,10 +132,10 @@ def test_the_bvh_has_the_whole_body(speech_wav, tmp_path):
     for side in ("Right", "Left"):
         assert np.ptp(motion.rotations[:, names.index(f"{side}Shoulder")], axis=0).max() > 0.005
         curled = [f for f in FINGERS if np.linalg.norm(motion.rotations[:, names.index(f"{side}Hand{f}")],
-                                                       axis=-1).min() > 0.1]
-        assert len(curled) >= 4
+                                                       axis=-1).mean() > 0.1]
+        assert len(curled) >= 4      # relaxed on average (moving, they pass their rest as the real take's do)
     # the feet stand on the floor (the rest pose's ankle height) under the hips wherever they can
-    # reach it (a 3-step sample of this synthetic signal makes the hips travel a metre)
+    # reach it
     positions, _ = fk(motion)
     rest, _ = motion.skeleton.rest_globals()
     for foot in ("RightFoot", "LeftFoot"):
