@@ -181,6 +181,32 @@ def hold_pelvis(motion: Motion, legs: list[Leg], hips: int) -> Motion:
     return out
 
 
+def hang_legs(motion: Motion, legs: list[Leg], seconds: float = FOLLOW_SECONDS) -> Motion:
+    """Follow Hips: a copy of `motion` whose legs hang under the pelvis (`pelvis`) as at rest
+    where the pelvis has its pose averaged over `seconds` (Gaussian sigma), so that they swing
+    with every turn of the hips and come straight again within a few seconds. The model's
+    standing pelvis pitches about 15 degrees back from the rest pose, as a person's does (real
+    thighs undo it): legs kept at rest under it would stand that much askew all the time, and
+    the hips ease in from the rig's rest where a strip blends (settle_hips)."""
+    if not legs:
+        return motion
+    from scipy.ndimage import gaussian_filter1d
+
+    out = motion.copy()
+    joint = pelvis(out.skeleton, legs)
+    _rest_pos, rest_q = out.skeleton.rest_globals()
+    _positions, g = _fk_of(out, [joint])
+    change = rot.quat_continuity(rot.quat_mul(g[:, joint], rot.quat_inv(rest_q[0, joint])[None]), axis=0)
+    posture = gaussian_filter1d(change, seconds * out.fps, axis=0, mode="nearest")
+    posture /= np.linalg.norm(posture, axis=-1, keepdims=True)
+    hang = rot.quat_mul(change, rot.quat_inv(posture))
+    for leg in legs:
+        path = _path(out.skeleton, joint, leg.foot)[1:]
+        wanted = {j: rot.quat_mul(hang, rest_q[0, j][None]) for j in (leg.thigh, leg.shin, leg.foot)}
+        _set_chain(out, path, g[:, joint], wanted)
+    return out
+
+
 def settle_hips(motion: Motion, hips: int, frames_in: float, frames_out: float) -> Motion:
     """A copy of `motion` whose hips (rotation and displacement from rest) hold the rest pose over
     the first `frames_in` and last `frames_out` frames and ease into the motion over as many

@@ -245,14 +245,72 @@ def _aim_targets(source: Skeleton, target: Skeleton, pairs: dict) -> dict:
     return result
 
 
+def _pelvis_frame(positions, joint, left, right, top):
+    """(3, 3) columns: across the hips (right -> left hip joint), up to the top of the torso
+    (orthogonal to the first), and their cross product."""
+    across = positions[left] - positions[right]
+    across /= np.linalg.norm(across)
+    up = positions[top] - positions[joint]
+    up = up - np.dot(up, across) * across
+    up /= np.linalg.norm(up)
+    return np.stack([across, up, np.cross(across, up)], axis=1)
+
+
+def _pelvis(source: Skeleton, target: Skeleton, pairs: dict):
+    """(source joint, C) when the source's root joint is a pelvis (both legs hang below it)
+    mapped onto a joint both of the target's legs hang below, else None. A pelvis bone's own
+    direction says nothing shared by skeletons (the Rigify meta-rig's points 14 degrees forward
+    along the lumbar curve, the ZEGGS Hips -> Spine offset 13 degrees back), so aiming it, as the
+    other bones are, tipped the pelvis and whatever hangs from it by their difference: the rest
+    poses are aligned by the pelvis's frame instead (across the hip joints, up to the torso's
+    topmost mapped joint)."""
+    from .legs import find_legs, pelvis
+
+    if 0 not in pairs:
+        return None
+    j = pairs[0]
+    thighs = []
+    for skeleton, joint in ((source, 0), (target, j)):
+        legs = [leg for leg in find_legs(skeleton) if _descends_from(skeleton, leg.thigh, joint)]
+        # the joint the thighs hang from (a generated Rigify rig's hips control turns about the
+        # waist above it: its torso's lean depends on that pivot, which the aim gets right)
+        if {leg.side for leg in legs} != {"L", "R"} or pelvis(skeleton, legs) != joint:
+            return None
+        thighs.append({leg.side: leg.thigh for leg in legs})
+    torso = [i for i in pairs if i != 0 and not side_of(source.names[i]) and _descends_from(source, i, 0)]
+    if not torso:
+        return None
+    src_pos, _ = _rest_globals(source)
+    tgt_pos, _ = _rest_globals(target)
+    top = max(torso, key=lambda i: np.linalg.norm(src_pos[i] - src_pos[0]))
+    frame_src = _pelvis_frame(src_pos, 0, thighs[0]["L"], thighs[0]["R"], top)
+    frame_tgt = _pelvis_frame(tgt_pos, j, thighs[1]["L"], thighs[1]["R"], pairs[top])
+    from scipy.spatial.transform import Rotation
+
+    return 0, Rotation.from_matrix(frame_src @ frame_tgt.T).as_quat()
+
+
+def _descends_from(skeleton: Skeleton, joint: int, ancestor: int) -> bool:
+    while joint >= 0:
+        joint = int(skeleton.parents[joint])
+        if joint == ancestor:
+            return True
+    return False
+
+
 def rest_alignment(source: Skeleton, target: Skeleton, pairs: dict) -> dict:
-    """{target_index: C_j (xyzw)} aligning target rest bone directions with the source's."""
+    """{target_index: C_j (xyzw)} aligning target rest bone directions with the source's (a
+    pelvis by its frame, `_pelvis`)."""
     src_pos, _ = _rest_globals(source)
     tgt_pos, _ = _rest_globals(target)
     aims = _aim_targets(source, target, pairs)
+    pelvis = _pelvis(source, target, pairs)
     result = {}
     for i in sorted(pairs):  # parents first
         j = pairs[i]
+        if pelvis is not None and i == pelvis[0]:
+            result[j] = pelvis[1]
+            continue
         kids = aims.get(i)
         if kids:
             u = np.mean([src_pos[k] for k in kids], axis=0) - src_pos[i]
@@ -336,6 +394,8 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
     _, s_tgt = _rest_globals(target)
     align = rest_alignment(source, target, pairs) if align_rest else {}
     aims = _aim_targets(source, target, pairs)
+    if align_rest and _pelvis(source, target, pairs) is not None:
+        del aims[0]     # a pelvis turns as the source's does, aligned by its frame
     aim_rest = {i: np.mean(src_rest_pos[kids], axis=0) - src_rest_pos[i] for i, kids in aims.items()}
     target_from_source = {j: i for i, j in pairs.items()}
 

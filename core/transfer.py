@@ -4,8 +4,8 @@
 rig's joints, used by the add-on (target = `retarget.armature_skeleton`) and usable on any
 core Skeleton. It decides which target joints get keys:
 - upper body, clavicles; neck and head if `head`; fingers if `hands`;
-- legs: "PLANTED" two-bone IK with the ankles held (core.legs), "FOLLOW" at rest under the
-  moving hips, "UNTOUCHED" no keys at all;
+- legs: "PLANTED" two-bone IK with the ankles held (core.legs), "FOLLOW" rigid under the
+  moving hips (straight at their mean pose, core.legs.hang_legs), "UNTOUCHED" no keys at all;
 - the hips' location: the model's own translation ("KEEP") or only its vertical part
   ("IN_PLACE": the pelvis the thighs hang from keeps its rest horizontal position), plus any
   lowering the planted legs need;
@@ -35,7 +35,6 @@ class RigTake:
     motion: Motion     # on the target skeleton
     rotated: list      # target joints whose rotation is keyed
     located: list      # target joints whose location is keyed (the hips)
-    at_rest: list      # target joints keyed at their rest pose (legs that follow the hips)
     legs: list         # the mapped legs (core.legs.Leg); empty = none mapped, legs untouched
 
 
@@ -69,12 +68,12 @@ def body_on_rig(full: Motion, target: Skeleton, mapping: dict, *, legs: str = "P
     found = [leg for leg in found if _below(target, leg.thigh, hips)]
     if found and root == "IN_PLACE":
         out = lg.hold_pelvis(out, found, hips)
-    at_rest = []
     if found and legs == "PLANTED" and not ik_legs:
         out = lg.plant_feet(out, found, hips, follow_seconds=lg.FOLLOW_SECONDS if root == "KEEP" else None)
-        rotated += [j for leg in found for j in (leg.thigh, leg.shin, leg.foot)]
     elif found and legs == "FOLLOW":
-        at_rest = [j for leg in found for j in (leg.thigh, leg.shin, leg.foot)]
+        out = lg.hang_legs(out, found)
+    if found and (legs == "FOLLOW" or not ik_legs):
+        rotated += [j for leg in found for j in (leg.thigh, leg.shin, leg.foot)]
     located = []
     if hips is not None:
         if int(target.parents[hips]) < 0:
@@ -82,7 +81,7 @@ def body_on_rig(full: Motion, target: Skeleton, mapping: dict, *, legs: str = "P
         else:
             moved = out.translations is not None and np.abs(out.translations[:, hips] - target.offsets[hips]).max() > 0
         located = [hips] if moved else []
-    return RigTake(out, sorted(set(rotated)), located, at_rest, found)
+    return RigTake(out, sorted(set(rotated)), located, found)
 
 
 def _mapped_legs(target: Skeleton, mapping: dict) -> list:

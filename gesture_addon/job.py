@@ -244,8 +244,6 @@ def take_channels(job: Job, motion, target=None, audio=None, take: int = 0) -> d
     keyed = {names[j - 1] for j in result.rotated}
     for k in between_bones(job.rig, keyed, ancestors=job.body_parts == "ALL"):
         channels[names[k]] = at_rest(k)
-    for j in result.at_rest:
-        channels[names[j - 1]] = at_rest(j - 1)
     for j in result.rotated:
         mode = job.rotation_modes[j - 1]
         channels[names[j - 1]] = {rotation_path(mode): rt.bone_channels(out.rotations[:, j], mode)}

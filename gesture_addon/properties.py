@@ -14,7 +14,7 @@ BODY_PARTS = [("UPPER", "Upper Body", "Drive the spine, arms and hands; leave th
 ROOT_MOTION = [("IN_PLACE", "In Place", "No horizontal hips motion; the hips still rise and sink a little"),
                ("KEEP", "Keep Hips Translation", "Move the hips bone with the generated root motion")]
 LEGS = [("PLANTED", "Planted", "Two-bone IK keeps each foot where it stands while the hips move"),
-        ("FOLLOW", "Follow Hips", "Legs at rest under the hips: they swing with every hips rotation"),
+        ("FOLLOW", "Follow Hips", "Legs rigid under the hips, straight at their average pose: they swing with every hips rotation"),
         ("UNTOUCHED", "Untouched", "No keys on the legs: they keep their own animation")]
 
 PLACEMENTS = [("LAYER", "Layer", "NLA tracks above the rig's own animation, blending in and out at the strip's "

@@ -65,12 +65,39 @@ def test_switches_choose_the_keyed_joints(full):
     assert {"mixamorig:Head", "mixamorig:RightHandIndex2", "mixamorig:LeftUpLeg"} <= keyed
     keyed = {names[j] for j in bare.rotated}
     assert "mixamorig:Head" not in keyed and "mixamorig:RightHandIndex2" not in keyed
-    assert "mixamorig:LeftUpLeg" not in keyed and not bare.at_rest and not bare.legs
+    assert "mixamorig:LeftUpLeg" not in keyed and not bare.legs
     follow = tr.body_on_rig(full, rig, mapping, legs="FOLLOW")
-    assert {names[j] for j in follow.at_rest} == {f"mixamorig:{s}{p}" for s in ("Left", "Right")
-                                                  for p in ("UpLeg", "Leg", "Foot")}
+    assert {f"mixamorig:{s}{p}" for s in ("Left", "Right") for p in ("UpLeg", "Leg", "Foot")} <= \
+        {names[j] for j in follow.rotated}
     upper = tr.body_on_rig(full, rig, mapping, drive_hips=False)
     assert 0 not in upper.rotated and not upper.legs and not upper.located
+
+
+def test_follow_hips_legs_hang_straight_under_the_hips_posture_and_swing_with_them(full):
+    """The body model's hips stand pitched back (as ZEGGS hips do): legs at rest under them would
+    lean back the whole take; Follow Hips hangs them straight under the hips' posture (their pose
+    over 2 s) and they swing, rigid, with the hips' turns about it."""
+    rig = _rig(full)
+    mapping = {n: f"mixamorig:{n}" for n in full.skeleton.names}
+    take = tr.body_on_rig(full, rig, mapping, legs="FOLLOW")
+    positions, _ = fk(take.motion)
+    rest, _ = rig.rest_globals()
+    for leg in take.legs:
+        thigh = positions[:, leg.shin] - positions[:, leg.thigh]
+        shin = positions[:, leg.foot] - positions[:, leg.shin]
+        rest_thigh = rest[0, leg.shin] - rest[0, leg.thigh]
+        mean = thigh.mean(axis=0)
+        assert np.degrees(np.arccos(mean @ rest_thigh / np.linalg.norm(mean) / np.linalg.norm(rest_thigh))) < 2.0
+        cosine = np.sum(thigh * shin, axis=1) / np.linalg.norm(thigh, axis=1) / np.linalg.norm(shin, axis=1)
+        assert np.ptp(cosine) < 1e-6                   # the knee keeps its rest angle
+        assert np.ptp(thigh, axis=0).max() > 0.01      # and the legs swing
+    hips_pitch = tr.body_on_rig(full, rig, mapping, legs="UNTOUCHED")
+    at_rest, _ = fk(hips_pitch.motion)
+    leaning = at_rest[:, take.legs[0].shin] - at_rest[:, take.legs[0].thigh]
+    rest_thigh = rest[0, take.legs[0].shin] - rest[0, take.legs[0].thigh]
+    angle = np.degrees(np.arccos(leaning.mean(axis=0) @ rest_thigh / np.linalg.norm(leaning.mean(axis=0))
+                                 / np.linalg.norm(rest_thigh)))
+    assert angle > 5.0     # what legs at rest under these hips would do
 
 
 @pytest.mark.parametrize("drive_hips", [True, False])

@@ -11,6 +11,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import rig_builders  # noqa: E402
@@ -106,9 +107,13 @@ def test_torso_lean_and_facing_follow_the_core(scene, addon, zeggs_motion, kind,
     rig_rest = torso_angles(*(np.array(rig.matrix_world @ rig.data.bones[measured[n]].head_local)[None]
                               for n in ("Hips", "Neck", "LeftArm", "RightArm")), up=[0.0, 0.0, 1.0])[1]
     heads = {n: [] for n in ("Hips", "Neck", "LeftArm", "RightArm")}
+    hips_bone = rig.pose.bones[measured["Hips"]]
+    rest_hips = np.array(hips_bone.bone.matrix_local.to_3x3())
+    pelvis_turn = []
     for _t in pose_rig(addon, rig, zeggs_motion, mapping, drive_hips):
         for n in heads:
             heads[n].append(_world_head(rig, measured[n]))
+        pelvis_turn.append(_turn(np.array(hips_bone.matrix.to_3x3()) @ rest_hips.T))
     lean, heading = torso_angles(*(np.array(heads[n]) for n in ("Hips", "Neck", "LeftArm", "RightArm")),
                                  up=[0.0, 0.0, 1.0])
     assert np.ptp(want[0]) > 2.0   # the motion does lean and turn: the comparison can fail
@@ -118,3 +123,19 @@ def test_torso_lean_and_facing_follow_the_core(scene, addon, zeggs_motion, kind,
     print(f"{kind}: lean error max {lean_error.max():.2f} deg, facing error max {facing_error.max():.2f} deg")
     assert lean_error.max() < 3.0, f"{kind}: torso lean differs from the core's by up to {lean_error.max():.1f} deg"
     assert facing_error.max() < 3.0, f"{kind}: facing differs from the core's by up to {facing_error.max():.1f} deg"
+    # (Bandai's rest is not a standing pose; a generated Rigify rig's hips control turns about its
+    # waist, where aiming it keeps the lean: its pelvis differs by 10 degrees, its legs are IK)
+    if drive_hips and kind not in ("bandai", "generated_rigify"):
+        # the pelvis turns from its rest as the model's hips turn from theirs (up to the small
+        # difference of the two rest torsos): aiming a pelvis bone along its own direction had
+        # tipped the meta-rig's 27 degrees further back, and the legs with it
+        model_turn = _turn(Rotation.from_rotvec(zeggs_motion.rotations[:, 0]).as_matrix())
+        pelvis_error = np.abs(np.array(pelvis_turn) - model_turn)
+        print(f"{kind}: pelvis turn from rest differs by up to {pelvis_error.max():.1f} deg")
+        assert pelvis_error.max() < 8.0, f"{kind}: the pelvis turns {pelvis_error.max():.1f} deg unlike the model's"
+
+
+def _turn(matrices):
+    """Rotation angle (degrees) of rotation matrices (..., 3, 3): the same in any frame."""
+    trace = np.trace(matrices, axis1=-2, axis2=-1)
+    return np.degrees(np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)))
