@@ -123,20 +123,28 @@ def _euler_values(q, mode: str) -> np.ndarray:
     return values
 
 
-def _closest_exact(q, mode: str, previous: np.ndarray) -> np.ndarray:
-    """Of the two Euler triples of one rotation and their 2 pi shifts, the one nearest `previous`
-    (both in channel order x, y, z)."""
+def _continuous_exact(rotation, mode: str) -> np.ndarray:
+    """(T, 3) Euler channels (x, y, z): each frame the one of its rotation's two Euler triples,
+    shifted by multiples of 2 pi, nearest the previous frame's (the first frame: the principal
+    triple). Both triples come vectorised; the walk is plain floats (per frame numpy calls on
+    3-vectors cost 10x more: the hundreds of frames of every Euler bone of a take add up)."""
     i, j, k = _euler_order(mode)
-    first = _euler_values(q, mode)[0]
+    first = _euler_values(rotation, mode)
     second = first.copy()
-    second[i], second[j], second[k] = first[i] + np.pi, np.pi - first[j], first[k] + np.pi
-    best = None
-    for candidate in (first, second):
-        candidate = candidate + 2 * np.pi * np.round((previous - candidate) / (2 * np.pi))
-        step = np.abs(candidate - previous).max()
-        if best is None or step < best[0]:
-            best = (step, candidate)
-    return best[1]
+    second[:, i], second[:, j], second[:, k] = first[:, i] + np.pi, np.pi - first[:, j], first[:, k] + np.pi
+    turn = 2 * np.pi
+    previous = first[0].tolist()
+    out = [previous]
+    for a, b in zip(first[1:].tolist(), second[1:].tolist()):
+        best, best_step = None, None
+        for candidate in (a, b):
+            candidate = [c + turn * round((p - c) / turn) for c, p in zip(candidate, previous)]
+            step = max(abs(c - p) for c, p in zip(candidate, previous))
+            if best is None or step < best_step:
+                best, best_step = candidate, step
+        out.append(best)
+        previous = best
+    return np.array(out)
 
 
 def _errors(angles: np.ndarray, target: np.ndarray, mode: str) -> np.ndarray:
@@ -191,12 +199,9 @@ def gimbal_safe_euler(rotation: np.ndarray, mode: str, slack_deg: float = EULER_
     if mode not in EULER_MODES:
         raise ValueError(f"{mode!r} is not an Euler mode ({', '.join(EULER_MODES)})")
     count = len(rotation)
-    out = np.empty((count, 3))
     if count == 0:
-        return out
-    out[0] = _euler_values(rotation[0:1], mode)[0]
-    for t in range(1, count):
-        out[t] = _closest_exact(rotation[t:t + 1], mode, out[t - 1])
+        return np.empty((0, 3))
+    out = _continuous_exact(np.asarray(rotation, dtype=np.float64), mode)
     slack = np.radians(slack_deg)
     if slack <= 0 or count < 3:
         return out

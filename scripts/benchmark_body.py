@@ -79,14 +79,17 @@ def main(argv=None) -> int:
     frames = job.frame_count
     times = np.arange(frames, dtype=np.float64)
 
-    def write(channels):
+    def write(channels, options):
+        """The keys as Generate writes them (its key options: reduced keys, the planted legs'
+        tighter tolerance), without the NLA placement."""
         def once():
-            action, _slot = keyframes.write_action(rig, "bench", times, channels)
+            action, *_counts = keyframes._write_take(rig, "bench", times, channels, options)
             bpy.data.actions.remove(action)
         return _cpu_seconds(once, 5)
 
-    keys_full = write(job_module.take_channels(job, motion, target, job.audio))
-    keys_bare = write(job_module.take_channels(bare_job, motion, target, job.audio))
+    keys_full = write(job_module.take_channels(job, motion, target, job.audio), prepared.options)
+    keys_bare = write(job_module.take_channels(bare_job, motion, target, job.audio),
+                      replace(prepared.options, chain_bones=()))
     layers = body + max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
     rows = [
         f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech -> {frames} frames "
@@ -94,7 +97,7 @@ def main(argv=None) -> int:
         f"| body model (neck, head, clavicles, fingers; core.body) | {body:.3f} s | {100 * body / total:.1f} % |",
         f"| one take's conversion, whole body (planted legs, head, hands) | {full:.3f} s | {100 * full / total:.1f} % |",
         f"| one take's conversion, the 9 model joints only (no legs, head, hands) | {bare:.3f} s | {100 * bare / total:.1f} % |",
-        f"| writing the keys, whole body / 9 joints only | {keys_full:.3f} / {keys_bare:.3f} s | |",
+        f"| writing the keys as Generate does (reduced), whole body / 9 joints only | {keys_full:.3f} / {keys_bare:.3f} s | |",
         f"| **IK and head/hand layers** (body model + both differences) | **{layers:.3f} s** | **{100 * layers / total:.1f} %** |",
     ]
     for row in rows:
