@@ -323,8 +323,10 @@ def reduce_keys(values, kind: str, tolerance: float, reference: np.ndarray | Non
         a, b, span = starts[segment], ends[segment], spans[segment][:, None]
         approx = hermite(values[a], values[b], slopes[a] * span, slopes[b] * span, (frames - a) / spans[segment])
         error = curve_error(approx, values[frames], kind, rotation[frames] if rotation is not None else None)
-        order = np.lexsort((-error, segment))  # by segment, worst first
-        worst = order[np.cumsum(lengths) - lengths]
+        first = np.cumsum(lengths) - lengths
+        # each segment's worst frame (the first of equal ones): its largest error, found again
+        largest = np.repeat(np.maximum.reduceat(error, first), lengths)
+        worst = np.minimum.reduceat(np.where(error == largest, np.arange(len(error)), len(error)), first)
         split = error[worst] > tolerance
         middles = frames[worst[split]]
         keep[middles] = True
