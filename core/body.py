@@ -95,6 +95,8 @@ def wrist_motion(wrist_q: np.ndarray, wrist_mean: np.ndarray) -> np.ndarray:
 def wrist_speed(wrist_q: np.ndarray, fps: float) -> np.ndarray:
     """(T,) rad/s: angular speed of the wrist's local rotation, smoothed over 0.1 s (what the
     fingers' own motion follows)."""
+    if len(wrist_q) < 2:
+        return np.zeros(len(wrist_q))
     q = rot.quat_continuity(wrist_q, axis=0)
     step = rot.angle_between_quats(q[1:], q[:-1]) * fps
     return gaussian_filter1d(np.concatenate([step[:1], step]), 0.1 * fps, mode="nearest")
