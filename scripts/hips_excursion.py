@@ -73,11 +73,14 @@ def voice_clips(data, count=CLIPS, seconds=WINDOW_S):
 
 
 def decoded_without_settling(generator, audio, seed):
-    """The generator's decoded root x/z before core.representation.settle_root."""
+    """The generator's decoded root x/z before core.representation.settle_root (its default
+    smoothing and speech rhythm, core.rhythm, applied as generate does)."""
     import torch
 
     with torch.inference_mode():
-        poses = generator.smooth(generator.generate_normalised(audio, seed=seed))[0]
+        poses = generator.generate_normalised(audio, seed=seed)
+        gain = generator.rhythm_gain(audio, poses.shape[-2])
+        poses = generator.apply_rhythm(generator.smooth(poses), gain)[0]
     motion = generator.encoding.decode(poses.numpy()) if generator.kind == "diffusion" else generator.decode(poses)
     return motion.root_positions[:, [0, 2]], motion.fps
 
