@@ -43,10 +43,14 @@ def test_rotation_modes_give_the_same_pose(scene, addon, monkeypatch, mode):
         bone.rotation_mode = mode
     results = jobs.run_job(h.make_job(addon, rig))
     _replace(keyframes, rig, "other", results)
+    # Euler channels close to gimbal lock are smoothed within core.curves.EULER_SLACK_DEG of the
+    # rotation (by design; the relaxed thumbs of the body model turn 84 degrees about y in XYZ)
+    curves = importlib.import_module(f"{addon.__name__}.core.curves")
+    tolerance = np.radians(curves.EULER_SLACK_DEG) + 1e-4 if mode in curves.EULER_MODES else 1e-4
     for n, f in enumerate((5, 20, 40)):
         got = _world_rotations(rig, names, f)
         err = Rotation.from_matrix(np.einsum("bji,bjk->bik", got, reference[n])).magnitude().max()
-        assert err < 1e-4
+        assert err < tolerance
     assert double.calls
 
 
