@@ -35,6 +35,7 @@ from .audio import SAMPLE_RATE
 from .checkpoint import CheckpointGenerator
 from .errors import Cancelled, GestureError
 from .perceptual import perceptual_loss
+from .representation import settle_root
 
 
 # --------------------------------------------------------------------------------------------
@@ -649,4 +650,4 @@ class FlowGenerator(CheckpointGenerator):
             gain = self.rhythm_gain(audio16k, poses.shape[-2], options["pause_calm"], options["emphasis"])
         if progress is not None:
             progress(1.0, "done")
-        return [self.decode(p) for p in self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)]
+        return [settle_root(self.decode(p)) for p in self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)]
