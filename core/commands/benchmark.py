@@ -110,6 +110,7 @@ def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
     import torch
 
     from ..features import compute_features
+    from ..representation import settle_root
 
     rows = []
     features, t_features, m_features = timed(lambda: generator.speech_features(audio))
@@ -123,7 +124,10 @@ def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
         if best is None or t_sampling < best[1]:
             best = (poses, t_sampling, m_sampling, dict(stats))
     poses, t_sampling, m_sampling, stats = best
-    motion, t_convert, m_convert = timed(lambda: generator.encoding.decode(generator.smooth(poses)[0].numpy()))
+    frames = poses.shape[-2]
+    gain, t_rhythm, m_rhythm = timed(lambda: generator.rhythm_gain(audio, frames, features=features))
+    motion, t_convert, m_convert = timed(lambda: settle_root(generator.encoding.decode(
+        generator.apply_rhythm(generator.smooth(poses), gain)[0].numpy())))
     with tempfile.TemporaryDirectory() as folder:
         _, t_write, m_write = timed(lambda: write_bvh(Path(folder) / "take.bvh", motion))
     label = f"{sampler} {stats['evaluations']} steps"
@@ -133,10 +137,12 @@ def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
     rows.append((seconds, label, "features", t_features, "", "", m_features))
     rows += [(seconds, label, f"&nbsp;&nbsp;features: {stage}", t, "", "", m_features) for stage, t in stages.items()]
     rows.append((seconds, label, "sampling", t_sampling, evals, 1000 * t_sampling / evals, m_sampling))
+    rows.append((seconds, label, "speech rhythm (pauses, loudness: core.rhythm)", t_rhythm, "", "", m_rhythm))
     rows.append((seconds, label, "conversion", t_convert, "", "", m_convert))
     rows.append((seconds, label, "write", t_write, "", "", m_write))
-    total = t_features + t_sampling + t_convert + t_write
-    rows.append((seconds, label, "**total (after load)**", total, evals, "", max(m_features, m_sampling, m_convert, m_write)))
+    total = t_features + t_sampling + t_rhythm + t_convert + t_write
+    rows.append((seconds, label, "**total (after load)**", total, evals, "",
+                 max(m_features, m_sampling, m_rhythm, m_convert, m_write)))
     return rows, stats
 
 
