@@ -38,6 +38,7 @@ from torch import nn
 
 from .checkpoint import CheckpointGenerator
 from .errors import Cancelled, GestureError
+from .representation import settle_root
 from .samplers import NoiseSchedule, make_scheduler
 
 @dataclass
@@ -486,7 +487,7 @@ class DiffusionGenerator(CheckpointGenerator):
 
             def finish(poses):
                 poses = self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)
-                return [self.encoding.decode(p.numpy()) for p in poses]
+                return [settle_root(self.encoding.decode(p.numpy())) for p in poses]
 
             if strength > 0:
                 from .style_guidance import report_plain

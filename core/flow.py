@@ -35,6 +35,7 @@ from .audio import SAMPLE_RATE
 from .checkpoint import CheckpointGenerator
 from .errors import Cancelled, GestureError
 from .perceptual import perceptual_loss
+from .representation import settle_root
 
 
 # --------------------------------------------------------------------------------------------
@@ -536,6 +537,10 @@ class FlowGenerator(CheckpointGenerator):
         full = torch.as_tensor(np.asarray(self.encoding.encode(motion)), dtype=torch.float32)
         return full[:, self.active]
 
+    def channel_names(self) -> list:
+        names = super().channel_names()
+        return [names[i] for i in self.active]
+
     def decode(self, active_poses: torch.Tensor):
         full = self.neutral.repeat(active_poses.shape[0], 1)
         full[:, self.active] = active_poses
@@ -611,8 +616,8 @@ class FlowGenerator(CheckpointGenerator):
             reference = fit_codes(reference, frames)
             codes = blend_codes(reference[None].expand_as(codes), codes, style_strength)
         start = self.neutral[self.active].repeat(takes, c.history, 1)
-        return self.model.sample(audio[None].expand(takes, -1, -1), start, codes,
-                                 progress=progress, should_cancel=should_cancel)
+        return self.calibrate_gestures(self.model.sample(audio[None].expand(takes, -1, -1), start, codes,
+                                                         progress=progress, should_cancel=should_cancel))
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None, threads=None, style_guidance=True,
@@ -650,7 +655,7 @@ class FlowGenerator(CheckpointGenerator):
             progress(1.0, "done")
 
         def finish(poses):
-            return [self.decode(p) for p in self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)]
+            return [settle_root(self.decode(p)) for p in self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)]
 
         if guided:
             from .style_guidance import report_plain
