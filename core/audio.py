@@ -157,3 +157,34 @@ def visible_audio(full: np.ndarray, first: int, count: int) -> np.ndarray:
     if hi > lo:
         audio[lo - first:hi - first] = full[lo:hi]
     return audio
+
+
+class SignalView:
+    """`audio` with `before` and `after` samples of silence around it, times `gain`, read piece by
+    piece: features of padded or gain-normalised speech without a padded or scaled copy of it
+    (0.7 GB per copy at the 3-hour limit). Reads equal slices of the materialised signal bit for
+    bit."""
+
+    def __init__(self, audio: np.ndarray, before: int = 0, after: int = 0, gain: float = 1.0):
+        self.audio = audio
+        self.before, self.after = int(before), int(after)
+        self.gain = np.float32(gain)
+
+    def __len__(self) -> int:
+        return self.before + len(self.audio) + self.after
+
+    def scaled(self, gain: float) -> "SignalView":
+        return SignalView(self.audio, self.before, self.after, gain)
+
+    def read(self, low: int, high: int) -> np.ndarray:
+        """Samples [low, high) as float32, zero outside the signal."""
+        piece = visible_audio(self.audio, int(low) - self.before, int(high) - int(low))
+        if self.gain != 1:
+            piece *= self.gain
+        return piece
+
+    def blocks(self, size: int, end: int | None = None):
+        """Consecutive pieces of `size` samples (the last one shorter) up to `end` (default: all)."""
+        end = len(self) if end is None else end
+        for start in range(0, end, size):
+            yield self.read(start, min(start + size, end))

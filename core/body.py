@@ -38,6 +38,7 @@ SIDES = ("Right", "Left")
 FINGERS = tuple(f"{finger}{k}" for finger in ("Thumb", "Index", "Middle", "Ring", "Pinky") for k in (1, 2, 3, 4))
 ONSET_LAGS = tuple(range(-4, 5))   # frames (20 fps): a nod lands around the syllable's onset
 CHEST_SMOOTHING = 20.0             # frames: chest motion relative to its 1 s running posture
+LOUDNESS_BLOCK = 1200              # frames per block of the loudness sums (1 minute at 20 fps)
 
 
 # --- speech and motion features (shared by fitting and prediction) ---------------------------
@@ -46,10 +47,13 @@ def loudness(audio16k: np.ndarray, frames: int, fps: float) -> np.ndarray:
     """Per motion frame, 0..1: RMS level from 30 dB below the recording's loud frames (95th
     percentile, at least -50 dBFS) up to them, so that recordings at different gains give the
     same curve."""
-    audio = np.asarray(audio16k, dtype=np.float64)
-    edges = np.minimum(np.round(np.arange(frames + 1) * 16000.0 / fps).astype(np.int64), len(audio))
-    energy = np.concatenate([[0.0], np.cumsum(audio ** 2)])
-    power = (energy[edges[1:]] - energy[edges[:-1]]) / np.maximum(np.diff(edges), 1)
+    edges = np.minimum(np.round(np.arange(frames + 1) * 16000.0 / fps).astype(np.int64), len(audio16k))
+    power = np.zeros(frames)
+    for first in range(0, frames, LOUDNESS_BLOCK):  # blocks of frames: no float64 copies of hours of speech
+        block = edges[first:min(first + LOUDNESS_BLOCK, frames) + 1]
+        energy = np.concatenate([[0.0], np.cumsum(np.asarray(audio16k[block[0]:block[-1]], np.float64) ** 2)])
+        power[first:first + len(block) - 1] = (energy[block[1:] - block[0]] - energy[block[:-1] - block[0]]) \
+            / np.maximum(np.diff(block), 1)
     # math.log10 per frame: numpy's vectorised logarithm differs in the last bit with the memory
     # alignment of its input, and a take must repeat bit for bit (core.rotations.quat_log_unsigned)
     db = 10 * np.array([math.log10(p + 1e-12) for p in power])
@@ -161,19 +165,23 @@ class BodyModel:
         gain = np.sqrt(np.maximum(self._array("head", "gain") @ np.stack([np.ones(frames), level]), 0.05))
         return predicted + gain[:, None] * (noise @ self._array("head", "noise_basis").T)
 
-    def whole_body(self, upper: Motion, audio16k: np.ndarray | None = None, *, seed: int = 0) -> Motion:
-        """The generated 9-joint motion (model skeleton, model fps) -> full ZEGGS-skeleton Motion."""
+    def whole_body(self, upper: Motion, audio16k: np.ndarray | None = None, *, seed: int = 0,
+                   level: np.ndarray | None = None) -> Motion:
+        """The generated 9-joint motion (model skeleton, model fps) -> full ZEGGS-skeleton Motion.
+        The head follows the speech's loudness: `audio16k`, or its `loudness` per frame as `level`
+        (computed early, so that hours of speech need not stay in memory)."""
         if abs(upper.fps - self.fps) > 1e-6:
             raise GestureError(f"the body model runs at {self.fps:g} fps; got motion at {upper.fps:g} fps")
         names = self.skeleton.names
         frames = upper.num_frames
         up = upper.skeleton
         positions, g = fk(upper)
-        local = np.tile([0.0, 0.0, 0.0, 1.0], (frames, len(names), 1))
+        rotations = np.zeros((frames, len(names), 3))   # joints not put stay at rest (the legs)
         q_up = rot.expmap_to_quat(upper.rotations)
 
         def put(name, q):
-            local[:, names.index(name)] = q
+            # joint by joint: no (T, 75, 4) array of local quaternions (0.5 GB for 3 hours)
+            rotations[:, names.index(name)] = rot.quat_to_expmap_continuous(q, axis=0)
 
         put("Hips", q_up[:, up.index("Hips")])
         third = rot.expmap_to_quat(upper.rotations[:, up.index("Spine2")] / 3.0)
@@ -182,7 +190,10 @@ class BodyModel:
         put("Spine3", q_up[:, up.index("Spine3")])
         chest = g[:, up.index("Spine3")]
 
-        level = loudness(audio16k, frames, self.fps) if audio16k is not None else np.zeros(frames)
+        if level is None:
+            level = loudness(audio16k, frames, self.fps) if audio16k is not None else np.zeros(frames)
+        elif len(level) != frames:
+            raise GestureError(f"the loudness curve has {len(level)} frames; the motion has {frames}")
         head = self.head_deviation(chest, level, np.random.default_rng(seed))
         for k, name in enumerate(HEAD_JOINTS):
             put(name, rot.quat_mul(self._array("head", "means")[k][None], rot.expmap_to_quat(head[:, 3 * k:3 * k + 3])))
@@ -199,9 +210,10 @@ class BodyModel:
             hands = self.params["fingers"][side]
             wrist = deviation(q_up[:, up.index(f"{side}Hand")], np.asarray(hands["wrist_mean"]))
             wrist = gaussian_filter1d(wrist, 1.0, axis=0, mode="nearest")
-            follow = with_bias(wrist) @ np.asarray(hands["weights"])   # (T, 3 * fingers)
+            wrist = with_bias(wrist)
+            weights = np.asarray(hands["weights"])   # (4, 3 * fingers)
             for k, finger in enumerate(FINGERS):
+                follow = wrist @ weights[:, 3 * k:3 * k + 3]   # finger by finger: no (T, 60) array
                 mean = np.asarray(hands["means"][k])
-                put(f"{side}Hand{finger}", rot.quat_mul(mean[None], rot.expmap_to_quat(follow[:, 3 * k:3 * k + 3])))
-        rotations = rot.quat_to_expmap_continuous(local, axis=0)
+                put(f"{side}Hand{finger}", rot.quat_mul(mean[None], rot.expmap_to_quat(follow)))
         return Motion(self.skeleton, rotations, upper.root_positions.copy(), upper.fps)

@@ -17,6 +17,7 @@ from .skeleton import Skeleton, fk_arrays
 
 # Frame Times at or above this are not capture rates (hand-keyed poses, trajectories with 1.0).
 MAX_FRAME_TIME = 0.25
+WRITE_BLOCK_FRAMES = 8192   # frames converted and written at a time
 _UNIT_SCALES = (("m", 1.0), ("cm", 0.01), ("mm", 0.001))
 # span (hand to foot along the bones) of a human skeleton in metres for the unit guess;
 # outside it for m, cm and mm -> unknown units, normalised to a standing height of 1.7 m
@@ -385,8 +386,6 @@ def write_bvh_to(handle, motion: Motion, order="ZYX", unit_scale=100.0, decimals
         raise ValueError(f"order must be one of {rot.EULER_ORDERS}")
     skeleton = motion.skeleton
     joints = skeleton.num_joints
-    local = rot.quat_mul(skeleton.rest_rotations[None], rot.expmap_to_quat(motion.rotations))
-    angles = rot.quat_to_euler(local, order, degrees=True)  # (T, J, 3)
     with_position = np.zeros(joints, dtype=bool)
     with_position[0] = True
     if motion.translations is not None:
@@ -424,7 +423,6 @@ def write_bvh_to(handle, motion: Motion, order="ZYX", unit_scale=100.0, decimals
     lines.append("MOTION")
     lines.append(f"Frames: {motion.num_frames}")
     lines.append(f"Frame Time: {1.0 / motion.fps:.10f}")
-    columns = []
     # channel columns follow the hierarchy's depth-first order (= index order for skeletons read
     # from BVH files; a reader lists joints in this order)
     order_in_file = []
@@ -435,12 +433,17 @@ def write_bvh_to(handle, motion: Motion, order="ZYX", unit_scale=100.0, decimals
             dfs(c)
 
     dfs(0)
-    for j in order_in_file:
-        if with_position[j]:
-            position = motion.root_positions if j == 0 else motion.translations[:, j]
-            columns.append(position * unit_scale)
-        columns.append(angles[:, j])
-    table = np.concatenate(columns, axis=1)
-    table[np.abs(table) < 0.5 * 10.0 ** -decimals] = 0.0  # no "-0.000000"
     handle.write("\n".join(lines) + "\n")
-    np.savetxt(handle, table, fmt=f"%.{decimals}f", delimiter=" ")
+    for begin in range(0, motion.num_frames, WRITE_BLOCK_FRAMES):  # blocks: bounded memory for hours
+        frames = slice(begin, begin + WRITE_BLOCK_FRAMES)
+        local = rot.quat_mul(skeleton.rest_rotations[None], rot.expmap_to_quat(motion.rotations[frames]))
+        angles = rot.quat_to_euler(local, order, degrees=True)  # (frames, J, 3)
+        columns = []
+        for j in order_in_file:
+            if with_position[j]:
+                position = motion.root_positions[frames] if j == 0 else motion.translations[frames, j]
+                columns.append(position * unit_scale)
+            columns.append(angles[:, j])
+        table = np.concatenate(columns, axis=1)
+        table[np.abs(table) < 0.5 * 10.0 ** -decimals] = 0.0  # no "-0.000000"
+        np.savetxt(handle, table, fmt=f"%.{decimals}f", delimiter=" ")

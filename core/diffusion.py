@@ -423,7 +423,7 @@ class DiffusionGenerator(CheckpointGenerator):
         if takes < 1:
             raise GestureError(f"takes must be at least 1, got {takes}")
         self._check_length(len(audio16k))
-        return self._sample(self.speech_features(audio16k), seed=seed, takes=takes, steps=steps,
+        return self.sample_features(self.speech_features(audio16k), seed=seed, takes=takes, steps=steps,
                             temperature=temperature, sampler=sampler, progress=progress,
                             should_cancel=should_cancel, stats=stats, guidance=guidance,
                             speech_adherence=speech_adherence)
@@ -433,8 +433,9 @@ class DiffusionGenerator(CheckpointGenerator):
         if n_frames(samples, self.fps) < 1:
             raise GestureError("the speech is shorter than one motion frame; use a longer clip")
 
-    def _sample(self, features, *, seed, takes, steps, temperature, sampler, progress, should_cancel, stats=None,
-                guidance=None, speech_adherence=None):
+    def sample_features(self, features, *, seed, takes, steps, temperature, sampler, progress, should_cancel,
+                        stats=None, guidance=None, speech_adherence=None):
+        """generate_normalised from speech_features(audio16k)."""
         return sample(self.model, features, takes=takes, seed=seed, sampler=sampler or self.default_sampler,
                       steps=self.default_steps if steps is None else steps,
                       temperature=1.0 if temperature is None else float(temperature),
@@ -466,15 +467,15 @@ class DiffusionGenerator(CheckpointGenerator):
                         temperature=options["temperature"], sampler=sampler, progress=progress,
                         should_cancel=should_cancel, speech_adherence=speech_adherence)
         with torch_threads(options["threads"]), torch.inference_mode():
+            features = self.speech_features(audio16k)
+            # a caller that handed over its only reference (the CLI does) gets the speech's memory
+            # back before sampling: 0.7 GB for the 3-hour limit
+            del audio16k
             if strength > 0:
                 from .style_guidance import diffusion_styled
-                poses = diffusion_styled(self, audio16k, style, strength, **sampling)
+                poses = diffusion_styled(self, features, style, strength, **sampling)
             else:
-                features = self.speech_features(audio16k)
-                # a caller that handed over its only reference (the CLI does) gets the speech's memory
-                # back before sampling: 0.7 GB for the 3-hour limit
-                del audio16k
-                poses = self._sample(features, **sampling)
+                poses = self.sample_features(features, **sampling)
             if smoothing_frames is None and (sampler or self.default_sampler) == "ddpm":
                 smoothing_frames = 0.0   # tuned for the fast samplers; over-smooths DDPM-500 (measured)
             poses = self.smooth(poses, smoothing_frames)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .audio import SAMPLE_RATE, load_audio, n_frames
+from .audio import SAMPLE_RATE, SignalView, load_audio, n_frames
 from .errors import AudioError
 from .prosody import PROSODY_COLUMNS, normalise_per_utterance, prosody_columns, speech_rows
 
@@ -100,15 +100,15 @@ def _mel_filterbank(config: FeatureConfig, n_fft: int) -> np.ndarray:
     return bank.T.astype(np.float32)
 
 
-def _loudness_gain(audio: np.ndarray) -> float:
+def _loudness_gain(signal: SignalView) -> float:
     """Gain bringing the RMS of the non-silent 50 ms frames to -20 dBFS (1.0 for silence)."""
     frame = 800
-    usable = len(audio) // frame * frame
+    usable = len(signal) // frame * frame
     if usable == 0:
         return 1.0
-    framed = audio[:usable].reshape(-1, frame)
-    rms = np.concatenate([np.sqrt(np.mean(framed[i:i + 4096].astype(np.float64) ** 2, axis=1))
-                          for i in range(0, len(framed), 4096)])  # blocks: bounded memory
+    # blocks of 4096 frames: bounded memory
+    rms = np.concatenate([np.sqrt(np.mean(block.reshape(-1, frame).astype(np.float64) ** 2, axis=1))
+                          for block in signal.blocks(4096 * frame, usable)])
     active = rms[rms > 10 ** (-50 / 20)]
     if active.size == 0:
         return 1.0
@@ -116,13 +116,14 @@ def _loudness_gain(audio: np.ndarray) -> float:
     return float(np.clip(0.1 / level, 10 ** (-40 / 20), 10 ** (40 / 20)))
 
 
-def _logmel_features(audio: np.ndarray, fps: float, config: FeatureConfig, timings=None) -> np.ndarray:
+def _logmel_features(signal: SignalView, fps: float, config: FeatureConfig, timings=None) -> np.ndarray:
     started = time.perf_counter()
-    rows = n_frames(len(audio), fps) * config.subframes
+    rows = n_frames(len(signal), fps) * config.subframes
     dim = config.dim
     if rows == 0:
         return np.zeros((0, dim), dtype=np.float32)
-    gain = _loudness_gain(audio) if config.loudness_normalise else 1.0
+    if config.loudness_normalise:
+        signal = signal.scaled(_loudness_gain(signal))
     # the window always covers its whole row interval, so no audio falls between rows
     win = max(int(config.win_length), int(np.ceil(SAMPLE_RATE / (fps * config.subframes))))
     n_fft = max(int(config.n_fft), 1 << int(np.ceil(np.log2(win))))
@@ -134,11 +135,9 @@ def _logmel_features(audio: np.ndarray, fps: float, config: FeatureConfig, timin
     offsets = np.arange(win)
     for begin in range(0, rows, _BLOCK_ROWS):
         block_starts = starts[begin:begin + _BLOCK_ROWS]
-        # this block's stretch of audio, zero-padded only where it runs past either end
-        low, high = int(block_starts[0]), int(block_starts[-1]) + win
-        piece = np.zeros(high - low, dtype=np.float32)
-        inside = audio[max(low, 0):min(high, len(audio))]
-        piece[max(low, 0) - low:max(low, 0) - low + len(inside)] = inside * np.float32(gain)
+        # this block's stretch of audio, zero where it runs past either end
+        low = int(block_starts[0])
+        piece = signal.read(low, int(block_starts[-1]) + win)
         frames = piece[(block_starts - low)[:, None] + offsets[None]]
         spectrum = np.abs(np.fft.rfft(frames * window, n=n_fft, axis=1)) ** 2
         mel = np.log(spectrum.astype(np.float32) @ bank + 1e-6)
@@ -162,7 +161,7 @@ def _logmel_features(audio: np.ndarray, fps: float, config: FeatureConfig, timin
         out[:, config.base_dim - 1] = flux
     _lap(timings, "log-mel, energy, flux", started)
     if config.vad or config.prosody or config.utterance_normalise:
-        _utterance_columns(out, audio * np.float32(gain), power, flux, fps, config, timings)
+        _utterance_columns(out, signal, power, flux, fps, config, timings)
     return out
 
 
@@ -174,8 +173,9 @@ def _lap(timings, stage, started):
     return now
 
 
-def _utterance_columns(out, audio, power, flux, fps, config, timings=None):
-    """Fill the per-utterance parts of `out` (see core.prosody) in place."""
+def _utterance_columns(out, signal: SignalView, power, flux, fps, config, timings=None):
+    """Fill the per-utterance parts of `out` (see core.prosody) in place; `signal` is the speech
+    as the log-mel features saw it (padded, gain applied)."""
     started = time.perf_counter()
     rows = out.shape[0]
     times = frame_centres(rows, fps, config.subframes)
@@ -183,13 +183,15 @@ def _utterance_columns(out, audio, power, flux, fps, config, timings=None):
     probability = None
     if config.vad:
         from .vad import speech_activity
-        probability = speech_activity(audio, times)[0]
+        probability = speech_activity(signal, times)[0]
         started = _lap(timings, "voice activity (Silero)", started)
     speech = speech_rows(probability, energy_db)
     if config.utterance_normalise:
         spectral = list(range(config.n_mels)) + ([config.n_mels] if config.energy else []) \
             + ([config.base_dim - 1] if config.flux else [])
-        out[:, spectral] = normalise_per_utterance(out[:, spectral], speech)
+        for first in range(0, len(spectral), 8):  # 8 columns at a time: no (rows, 66) temporaries
+            columns = spectral[first:first + 8]
+            out[:, columns] = normalise_per_utterance(out[:, columns], speech)
         started = _lap(timings, "per-utterance normalisation", started)
     column = config.base_dim
     if config.vad:
@@ -197,7 +199,7 @@ def _utterance_columns(out, audio, power, flux, fps, config, timings=None):
         column += 1
     if config.prosody:
         out[:, column:column + len(PROSODY_COLUMNS)] = prosody_columns(
-            audio, times, energy_db, flux, speech, fps * config.subframes, timings)
+            signal, times, energy_db, flux, speech, fps * config.subframes, timings)
 
 
 PITCH_RANGE_HZ = (60.0, 400.0)
@@ -316,18 +318,21 @@ def _wavlm_features(audio: np.ndarray, fps: float, config: FeatureConfig) -> np.
 
 
 def compute_features(audio16k: np.ndarray, fps: float, config: FeatureConfig | None = None,
-                     timings: dict | None = None) -> np.ndarray:
-    """(n_frames(len(audio16k), fps) * config.subframes, config.dim) float32. `timings` (a dict)
-    receives the seconds spent per stage (log-mel features only)."""
+                     timings: dict | None = None, pad: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """(n_frames(len(audio16k) + sum(pad), fps) * config.subframes, config.dim) float32: the
+    features of the speech with pad[0] samples of silence before it and pad[1] after (as if
+    concatenated, without the copy). `timings` (a dict) receives the seconds spent per stage
+    (log-mel features only)."""
     config = config or FeatureConfig()
     audio16k = np.asarray(audio16k, dtype=np.float32)
     if audio16k.ndim != 1:
         raise AudioError(f"audio must be mono 1-D at 16 kHz, got shape {audio16k.shape}; use load_audio()")
     if not all(np.isfinite(audio16k[i:i + (1 << 20)]).all() for i in range(0, len(audio16k), 1 << 20)):
         raise AudioError("audio contains NaN or infinite samples")
+    signal = SignalView(audio16k, *pad)
     if config.kind == "wavlm":
-        return _wavlm_features(audio16k, fps, config)
-    return _logmel_features(audio16k, fps, config, timings)
+        return _wavlm_features(signal.read(0, len(signal)) if any(pad) else audio16k, fps, config)
+    return _logmel_features(signal, fps, config, timings)
 
 
 # --- cache ---------------------------------------------------------------------------------------

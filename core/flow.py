@@ -498,9 +498,10 @@ class FlowGenerator(CheckpointGenerator):
         self.config = config
 
     # ---- audio -------------------------------------------------------------------------------
-    def padded_audio(self, audio16k: np.ndarray) -> tuple[torch.Tensor, int]:
-        """Normalised per-frame audio for N output frames, with `history` frames of silence before
-        and `lookahead` after: (N + history + lookahead, A), and N."""
+    def speech_features(self, audio16k: np.ndarray) -> torch.Tensor:
+        """Normalised per-frame audio for N = n_frames(len(audio16k)) output frames, with `history`
+        frames of silence before and `lookahead` after: (N + history + lookahead, A). The silence
+        is added inside the feature computation: no padded copy of hours of speech."""
         from .audio import n_frames
         from .features import compute_features
 
@@ -510,17 +511,16 @@ class FlowGenerator(CheckpointGenerator):
         if frames < 1:
             raise GestureError("the speech is shorter than one motion frame; use a longer clip")
         per_frame = int(round(SAMPLE_RATE / self.fps))
-        padded = np.concatenate([np.zeros(c.history * per_frame, np.float32), audio16k,
-                                 np.zeros((c.lookahead + 2) * per_frame, np.float32)])
-        features = _frames_of(compute_features(padded, self.fps, self.feature_config),
-                              self.feature_config.subframes)[:frames + c.history + c.lookahead]
+        features = compute_features(audio16k, self.fps, self.feature_config,
+                                    pad=(c.history * per_frame, (c.lookahead + 2) * per_frame))
+        features = _frames_of(features, self.feature_config.subframes)[:frames + c.history + c.lookahead]
         features = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
-        return (features - self.audio_mean) / self.audio_std, frames
+        return (features - self.audio_mean) / self.audio_std
 
     def silence(self, frames: int) -> torch.Tensor:
-        """Normalised audio features of `frames` frames of silence, shaped like padded_audio."""
+        """Normalised audio features of `frames` frames of silence, shaped like speech_features."""
         c = self.model.config
-        audio, _ = self.padded_audio(np.zeros(int(round(frames * SAMPLE_RATE / self.fps)), np.float32))
+        audio = self.speech_features(np.zeros(int(round(frames * SAMPLE_RATE / self.fps)), np.float32))
         return audio[:frames + c.history + c.lookahead]
 
     # ---- poses -------------------------------------------------------------------------------
@@ -579,6 +579,13 @@ class FlowGenerator(CheckpointGenerator):
     def generate_normalised(self, audio16k, *, seed=0, takes=1, temperature=None, style=None,
                             style_strength=1.0, progress=None, should_cancel=None):
         """(takes, N, C_active) normalised poses."""
+        return self.sample_features(self.speech_features(audio16k), seed=seed, takes=takes,
+                                    temperature=temperature, style=style, style_strength=style_strength,
+                                    progress=progress, should_cancel=should_cancel)
+
+    def sample_features(self, features, *, seed=0, takes=1, temperature=None, style=None, style_strength=1.0,
+                        progress=None, should_cancel=None):
+        """generate_normalised from speech_features(audio16k)."""
         if takes < 1:
             raise GestureError(f"takes must be at least 1, got {takes}")
         from .style import check_strength
@@ -588,7 +595,7 @@ class FlowGenerator(CheckpointGenerator):
         if temperature < 0:
             raise GestureError(f"temperature must be >= 0, got {temperature}")
         c = self.model.config
-        audio, frames = self.padded_audio(audio16k)
+        frames = features.shape[0] - c.history - c.lookahead
         # one random generator per take, seeded seed + k - 1: take k equals a single run with that seed
         codes = torch.cat([self.model.latent.sample((1, frames, c.pose_dim), temperature,
                                                     torch.Generator().manual_seed(int(seed) + k))
@@ -596,7 +603,7 @@ class FlowGenerator(CheckpointGenerator):
         if self.latent_clip > 0:
             codes = codes.clamp(-self.latent_clip * temperature, self.latent_clip * temperature)
         if style is not None:
-            reference = self.style_codes(style, audio)
+            reference = self.style_codes(style, features)
             # an overconfident flow maps unseen motion far into the tails of the latent (measured
             # RMS 3 for held-out ZEGGS, 40+ for retargeted Bandai), which decodes to jitter: codes
             # are scaled down, as a whole sequence, toward the typical size of a sample at this
@@ -611,7 +618,7 @@ class FlowGenerator(CheckpointGenerator):
             reference = fit_codes(reference, frames)
             codes = blend_codes(reference[None].expand_as(codes), codes, style_strength)
         start = self.neutral[self.active].repeat(takes, c.history, 1)
-        return self.model.sample(audio[None].expand(takes, -1, -1), start, codes,
+        return self.model.sample(features[None].expand(takes, -1, -1), start, codes,
                                  progress=progress, should_cancel=should_cancel)
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
@@ -634,12 +641,14 @@ class FlowGenerator(CheckpointGenerator):
         sampling = dict(seed=options["seed"], takes=options["takes"], temperature=options["temperature"],
                         progress=progress, should_cancel=should_cancel)
         with torch_threads(options["threads"]), torch.inference_mode():
+            features = self.speech_features(audio16k)
+            del audio16k   # the speech's memory back before sampling, as in DiffusionGenerator.generate
             if guided:
                 from .style_guidance import flow_styled
-                poses = flow_styled(self, audio16k, style, float(options["style_strength"]), **sampling)
+                poses = flow_styled(self, features, style, float(options["style_strength"]), **sampling)
             else:
-                poses = self.generate_normalised(audio16k, style=style, style_strength=options["style_strength"],
-                                                 **sampling)
+                poses = self.sample_features(features, style=style, style_strength=options["style_strength"],
+                                             **sampling)
         if progress is not None:
             progress(1.0, "done")
         return [self.decode(p) for p in self.smooth(poses, smoothing_frames)]

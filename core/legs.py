@@ -95,26 +95,25 @@ def _forward(rest_pos, legs):
 
 
 def _fk_of(motion, joints):
-    """Global positions (T, J, 3) and rotations (T, J, 4) of `joints` and their ancestors only (the
-    rest stay zero): a rig's hundreds of other bones need no FK here."""
+    """Global positions {joint: (T, 3)} and rotations {joint: (T, 4)} of `joints` and their
+    ancestors only: a rig's hundreds of other bones need no FK here (and a (T, J) array of them
+    would be 0.9 GB for the ZEGGS skeleton at the 3-hour limit)."""
     skeleton = motion.skeleton
     needed = set()
     for j in joints:
         while j >= 0 and j not in needed:
             needed.add(j)
             j = int(skeleton.parents[j])
-    frames = motion.num_frames
-    positions = np.zeros((frames, skeleton.num_joints, 3))
-    globals_ = np.zeros((frames, skeleton.num_joints, 4))
+    positions, globals_ = {}, {}
     for j in sorted(needed):   # parents first
         local = rot.quat_mul(skeleton.rest_rotations[j][None], rot.expmap_to_quat(motion.rotations[:, j]))
         p = int(skeleton.parents[j])
         if p < 0:
-            positions[:, j], globals_[:, j] = motion.root_positions, local
+            positions[j], globals_[j] = motion.root_positions, local
             continue
         offset = skeleton.offsets[j][None] if motion.translations is None else motion.translations[:, j]
-        positions[:, j] = positions[:, p] + rot.quat_apply(globals_[:, p], offset)
-        globals_[:, j] = rot.quat_mul(globals_[:, p], local)
+        positions[j] = positions[p] + rot.quat_apply(globals_[p], offset)
+        globals_[j] = rot.quat_mul(globals_[p], local)
     return positions, globals_
 
 
@@ -150,7 +149,7 @@ def _move_hips(motion, hips, g, delta):
         return
     if motion.translations is None:
         motion.translations = np.repeat(motion.skeleton.offsets[None], motion.num_frames, axis=0)
-    motion.translations[:, hips] += rot.quat_apply(rot.quat_inv(g[:, p]), delta)
+    motion.translations[:, hips] += rot.quat_apply(rot.quat_inv(g[p]), delta)
 
 
 def pelvis(skeleton: Skeleton, legs: list[Leg]) -> int:
@@ -176,7 +175,7 @@ def hold_pelvis(motion: Motion, legs: list[Leg], hips: int) -> Motion:
     out = motion.copy()
     rest_pos, _rest_q = out.skeleton.rest_globals()
     positions, g = _fk_of(out, [joint])
-    shift = positions[:, joint] - rest_pos[0, joint]
+    shift = positions[joint] - rest_pos[0, joint]
     _move_hips(out, hips, g, -(shift - (shift @ UP)[:, None] * UP))
     return out
 
@@ -208,8 +207,10 @@ def settle_hips(motion: Motion, hips: int, frames_in: float, frames_out: float) 
     return out
 
 
-def plant_feet(motion: Motion, legs: list[Leg], hips: int, follow_seconds: float | None = None) -> Motion:
-    """A copy of `motion` whose legs keep the ankles where they stood at frame 0 (height of the
+def plant_feet(motion: Motion, legs: list[Leg], hips: int, follow_seconds: float | None = None,
+               in_place: bool = False) -> Motion:
+    """A copy of `motion` (or `motion` itself, changed, with in_place: no second copy of hours of
+    rotations) whose legs keep the ankles where they stood at frame 0 (height of the
     rest pose). `hips` is the joint that carries the body (the mapped hips); it is lowered in
     the frames where a stretched leg could not reach otherwise. follow_seconds: for hips that
     travel (kept root translation), the ankles follow the hips' horizontal path smoothed over
@@ -217,8 +218,8 @@ def plant_feet(motion: Motion, legs: list[Leg], hips: int, follow_seconds: float
     if not legs:
         return motion
     skeleton = motion.skeleton
-    out = Motion(skeleton, motion.rotations.copy(), motion.root_positions.copy(), motion.fps,
-                 None if motion.translations is None else motion.translations.copy())
+    out = motion if in_place else Motion(skeleton, motion.rotations.copy(), motion.root_positions.copy(), motion.fps,
+                                         None if motion.translations is None else motion.translations.copy())
     frames = out.num_frames
     rest_pos, rest_q = skeleton.rest_globals()
     rest_pos, rest_q = rest_pos[0], rest_q[0]
@@ -226,11 +227,11 @@ def plant_feet(motion: Motion, legs: list[Leg], hips: int, follow_seconds: float
     forward = _forward(rest_pos, legs)
 
     # ankle anchors: rest height, horizontally where the hips put the leg at the first frame
-    shift = positions[:1, hips] - rest_pos[hips]
+    shift = positions[hips][:1] - rest_pos[hips]
     if follow_seconds:
         from scipy.ndimage import gaussian_filter1d
 
-        shift = gaussian_filter1d(positions[:, hips] - rest_pos[hips], follow_seconds * motion.fps,
+        shift = gaussian_filter1d(positions[hips] - rest_pos[hips], follow_seconds * motion.fps,
                                   axis=0, mode="nearest")
     shift = shift - (shift @ UP)[:, None] * UP
     anchors = {leg: rest_pos[leg.foot][None] + shift for leg in legs}
@@ -241,23 +242,24 @@ def plant_feet(motion: Motion, legs: list[Leg], hips: int, follow_seconds: float
     drop = np.zeros(frames)
     for leg in legs:
         reach = MAX_REACH * sum(lengths[leg])
-        r = positions[:, leg.thigh] - anchors[leg]
+        r = positions[leg.thigh] - anchors[leg]
         vertical = r @ UP
         horizontal = np.linalg.norm(r - vertical[:, None] * UP, axis=-1)
         allowed = np.sqrt(np.maximum(reach ** 2 - horizontal ** 2, 0.0))
         drop = np.maximum(drop, vertical - allowed)
     if drop.max() > 0:
         _move_hips(out, hips, g, -drop[:, None] * UP)
-        positions = positions - drop[:, None, None] * UP   # the legs hang from the hips: all lowered
+        # the legs hang from the hips: all lowered
+        positions = {j: p - drop[:, None] * UP for j, p in positions.items()}
 
     for leg in legs:
         thigh_len, shin_len = lengths[leg]
         pelvis = int(skeleton.parents[leg.thigh])
-        pelvis_delta = rot.quat_mul(g[:, pelvis], rot.quat_inv(rest_q[pelvis])[None])
+        pelvis_delta = rot.quat_mul(g[pelvis], rot.quat_inv(rest_q[pelvis])[None])
         bend_rest = _rest_bend(rest_pos, leg, forward)
         bend = rot.quat_apply(pelvis_delta, bend_rest[None])   # the knee turns with the hips
 
-        hip = positions[:, leg.thigh]
+        hip = positions[leg.thigh]
         to_ankle = anchors[leg] - hip
         d = np.clip(np.linalg.norm(to_ankle, axis=-1), abs(thigh_len - shin_len) + 1e-6,
                     thigh_len + shin_len - 1e-6)
@@ -276,5 +278,5 @@ def plant_feet(motion: Motion, legs: list[Leg], hips: int, follow_seconds: float
             rest_frame = _frame(rest_tail - rest_head, bend_rest)
             frame = _frame(tail - head, bend)
             wanted[joint] = rot.quat_mul(rot.matrix_to_quat(frame @ rest_frame.T[None]), rest_q[joint][None])
-        _set_chain(out, _path(skeleton, leg.thigh, leg.foot), g[:, pelvis], wanted)
+        _set_chain(out, _path(skeleton, leg.thigh, leg.foot), g[pelvis], wanted)
     return out

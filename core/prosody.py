@@ -22,7 +22,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.signal import find_peaks
 
-from .audio import SAMPLE_RATE
+from .audio import SAMPLE_RATE, SignalView
 from .errors import AudioError
 
 PROSODY_COLUMNS = ("relative energy", "F0 z (semitones)", "voicing", "onset strength", "speaking rate")
@@ -32,6 +32,8 @@ SYLLABLE_PROMINENCE_DB = 3.0                # an energy peak this far above its 
 RATE_SMOOTH_S = 1.0
 RATE_SCALE = 4.0                            # syllables per second of ordinary speech
 SPEECH_LEVEL_RANGE_DB = 40.0                # without VAD: rows within 40 dB of the loudest are speech
+PITCH_BLOCK_SECONDS = 60.0                  # longer speech is pitch-tracked in blocks (bounded memory)
+PITCH_CONTEXT_SECONDS = 5.0                 # overlap each side: Praat's path search settles within it
 
 
 def speech_rows(vad_probability: np.ndarray | None, energy_db: np.ndarray) -> np.ndarray:
@@ -51,25 +53,54 @@ def normalise_per_utterance(columns: np.ndarray, speech: np.ndarray) -> np.ndarr
     return ((columns - mean) / np.maximum(std, 1e-3)).astype(np.float32)
 
 
-def pitch_track(audio16k: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pitch_track(audio16k, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(F0 in Hz, 0 where unvoiced; voicing strength in [0, 1]) at `times` (evenly spaced), from
-    Praat's autocorrelation method with one analysis frame per row (its cost grows with the rate)."""
+    Praat's autocorrelation method with one analysis frame per row (its cost grows with the rate).
+    audio16k: a 1-D array or a core.audio.SignalView. Speech longer than PITCH_BLOCK_SECONDS is
+    tracked in blocks with PITCH_CONTEXT_SECONDS of overlap each side (Praat holds a float64 copy
+    of what it tracks: 1.4 GB for the 3-hour limit at once); shorter speech in one piece."""
     try:
         import parselmouth
     except ImportError as error:
         raise AudioError("prosody features need praat-parselmouth==0.4.7 (pip install it)") from error
-    if len(audio16k) < int(3 / PITCH_FLOOR * SAMPLE_RATE) or not np.any(audio16k):
-        return np.zeros(len(times)), np.zeros(len(times))
-    sound = parselmouth.Sound(np.asarray(audio16k, np.float64), SAMPLE_RATE)
+    signal = audio16k if isinstance(audio16k, SignalView) else SignalView(np.asarray(audio16k, np.float32).ravel())
+    times = np.asarray(times, dtype=np.float64)
+    f0, strength = np.zeros(len(times)), np.zeros(len(times))
     step = float(times[1] - times[0]) if len(times) > 1 else 0.01
-    pitch = sound.to_pitch_ac(time_step=step, pitch_floor=PITCH_FLOOR, pitch_ceiling=PITCH_CEILING)
-    frames = pitch.selected_array
-    centres = pitch.xs()
-    index = np.clip(np.round((times - centres[0]) / step).astype(np.int64), 0, len(centres) - 1)
-    return frames["frequency"][index], np.clip(frames["strength"][index], 0.0, 1.0)
+    for first, stop, low, high in _pitch_blocks(len(signal), step):
+        lower = first / SAMPLE_RATE if first else -np.inf
+        upper = stop / SAMPLE_RATE if stop < len(signal) else np.inf
+        rows = np.nonzero((times >= lower) & (times < upper))[0]
+        piece = signal.read(low, high)
+        if rows.size == 0 or len(piece) < int(3 / PITCH_FLOOR * SAMPLE_RATE) or not np.any(piece):
+            continue
+        sound = parselmouth.Sound(piece.astype(np.float64), SAMPLE_RATE, start_time=low / SAMPLE_RATE)
+        pitch = sound.to_pitch_ac(time_step=step, pitch_floor=PITCH_FLOOR, pitch_ceiling=PITCH_CEILING)
+        frames = pitch.selected_array
+        centres = pitch.xs()
+        index = np.clip(np.round((times[rows] - centres[0]) / step).astype(np.int64), 0, len(centres) - 1)
+        f0[rows] = frames["frequency"][index]
+        strength[rows] = np.clip(frames["strength"][index], 0.0, 1.0)
+    return f0, strength
 
 
-def prosody_columns(audio16k: np.ndarray, times: np.ndarray, energy_db: np.ndarray, flux: np.ndarray,
+def _pitch_blocks(length: int, step: float):
+    """(first, stop, low, high) in samples: the rows timed in [first, stop) are read from Praat's
+    analysis of samples [low, high). Each [low, high) starts on a whole number of time steps and
+    is a whole number of steps shorter than the signal, so Praat's frames (centred in what it
+    analyses) fall on the same times as in an analysis of the whole signal."""
+    if length <= PITCH_BLOCK_SECONDS * SAMPLE_RATE:
+        yield 0, length, 0, length
+        return
+    hop = step * SAMPLE_RATE
+    block, context = max(1, round(PITCH_BLOCK_SECONDS / step)), round(PITCH_CONTEXT_SECONDS / step)
+    for first_step in range(0, int(np.ceil(length / hop)), block):
+        first, stop = round(first_step * hop), min(length, round((first_step + block) * hop))
+        spare = max(0, int((length - stop) / hop) - context)   # whole steps left out at the end
+        yield first, stop, round(max(0, first_step - context) * hop), length - round(spare * hop)
+
+
+def prosody_columns(audio16k, times: np.ndarray, energy_db: np.ndarray, flux: np.ndarray,
                     speech: np.ndarray, row_rate: float, timings: dict | None = None) -> np.ndarray:
     """(rows, 5) float32, see the module docstring. energy_db and flux are per row; `timings`
     receives the seconds of the pitch tracker and of the rest."""

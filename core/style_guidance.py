@@ -63,21 +63,23 @@ class DenoiserGuidance:
         return eps - a.sqrt() / (1 - a).sqrt() * self.correction.delta(x0)
 
 
-def diffusion_styled(generator, audio16k, style, strength: float, **options) -> torch.Tensor:
-    """Guided DiffusionGenerator sampling: (takes, T, C) normalised poses before smoothing."""
+def diffusion_styled(generator, features, style, strength: float, **options) -> torch.Tensor:
+    """Guided DiffusionGenerator sampling from its speech_features: (takes, T, C) normalised poses
+    before smoothing."""
     reference = reference_statistics(style, generator.skeleton, generator.fps)
-    plain = generator.generate_normalised(audio16k, **options)
+    plain = generator.sample_features(features, **options)
     decoder = decoder_of(generator)
     target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
     guidance = DenoiserGuidance(generator.model.schedule.alpha_bars,
                                 StyleCorrection(decoder, target, basis="gradient"))
-    return generator.generate_normalised(audio16k, guidance=guidance, **options)
+    return generator.sample_features(features, guidance=guidance, **options)
 
 
-def flow_styled(generator, audio16k, style, strength: float, **options) -> torch.Tensor:
-    """FlowGenerator sampling with the statistics correction: (takes, N, C) normalised poses."""
+def flow_styled(generator, features, style, strength: float, **options) -> torch.Tensor:
+    """FlowGenerator sampling from its speech_features with the statistics correction: (takes, N, C)
+    normalised poses."""
     reference = reference_statistics(style, generator.skeleton, generator.fps)
-    plain = generator.generate_normalised(audio16k, **options)
+    plain = generator.sample_features(features, **options)
     decoder = decoder_of(generator)
     target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
     return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS)

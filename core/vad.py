@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .audio import SAMPLE_RATE
+from .audio import SAMPLE_RATE, SignalView
 from .errors import AudioError
 
 CHUNK = 512          # samples per VAD decision at 16 kHz (32 ms)
 CONTEXT = 64         # samples of the previous chunk the model sees
-BLOCK = 4096         # chunks per batch (131 s of audio)
+BLOCK = 1024         # chunks per batch (33 s of audio)
 SPEECH_THRESHOLD = 0.5   # Silero's defaults: enter speech above 0.5, leave below 0.35
 EXIT_THRESHOLD = 0.35
 PACKAGE = "silero-vad==6.2.3"
@@ -87,22 +87,24 @@ def _model():
     return _MODEL
 
 
-def speech_probability(audio16k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(probabilities (N,), chunk centre times in s (N,)): one Silero decision per 32 ms chunk."""
+def speech_probability(audio16k) -> tuple[np.ndarray, np.ndarray]:
+    """(probabilities (N,), chunk centre times in s (N,)): one Silero decision per 32 ms chunk.
+    audio16k: a 1-D array or a core.audio.SignalView (read block by block, never copied whole)."""
     import torch
 
-    audio = np.asarray(audio16k, dtype=np.float32).ravel()
-    n = int(np.ceil(len(audio) / CHUNK))
+    signal = audio16k if isinstance(audio16k, SignalView) else \
+        SignalView(np.asarray(audio16k, dtype=np.float32).ravel())
+    n = int(np.ceil(len(signal) / CHUNK))
     if n == 0:
         return np.zeros(0, np.float32), np.zeros(0)
-    padded = np.zeros(CONTEXT + n * CHUNK, dtype=np.float32)
-    padded[CONTEXT:CONTEXT + len(audio)] = audio
     model, probs, state = _model(), np.zeros(n, np.float32), None
+    window = np.arange(CONTEXT + CHUNK)[None]
     with torch.no_grad():
         for begin in range(0, n, BLOCK):  # blocks bound the memory; the LSTM state runs on
             chunks = np.arange(begin, min(n, begin + BLOCK))
-            index = chunks[:, None] * CHUNK + np.arange(CONTEXT + CHUNK)[None]
-            block, state = model(torch.from_numpy(padded[index]), state)
+            # each chunk with the CONTEXT samples before it (silence before the first)
+            piece = signal.read(begin * CHUNK - CONTEXT, (chunks[-1] + 1) * CHUNK)
+            block, state = model(torch.from_numpy(piece[(chunks - begin)[:, None] * CHUNK + window]), state)
             probs[chunks] = block.numpy()
     return probs, (np.arange(n) + 0.5) * CHUNK / SAMPLE_RATE
 
@@ -117,7 +119,7 @@ def speech_mask(probabilities: np.ndarray) -> np.ndarray:
     return mask
 
 
-def speech_activity(audio16k: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def speech_activity(audio16k, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(speech probability, speech mask) sampled at `times` (s): nearest VAD chunk."""
     probs, centres = speech_probability(audio16k)
     if len(probs) == 0:

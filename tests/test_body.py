@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from core import body as bd
+from core.errors import GestureError
 from core import rotations as rot
 from core.motion import Motion
 from core.skeleton import fk
@@ -63,6 +64,11 @@ def test_seeded(model):
     c = model.whole_body(upper, audio, seed=6)
     assert np.array_equal(a.rotations, b.rotations)
     assert not np.allclose(a.rotations, c.rotations)
+    # the loudness measured early (the CLI frees hours of speech before generating) is the same
+    level = bd.loudness(audio, upper.num_frames, model.fps)
+    assert np.array_equal(model.whole_body(upper, level=level, seed=5).rotations, a.rotations)
+    with pytest.raises(GestureError, match="loudness curve"):
+        model.whole_body(upper, level=level[:-1])
 
 
 def test_relaxed_hands_and_clavicles_that_follow_the_arm(model):

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
+from core import bvh as bvh_module
 from core import rotations as rot
 from core.bvh import read_bvh, read_bvh_with_info, write_bvh
 from core.errors import MotionFileError
@@ -55,13 +56,16 @@ def test_tiny_file_conventions(tmp_path):
 
 
 @pytest.mark.parametrize("order", rot.EULER_ORDERS)
-def test_write_read_round_trip_all_orders(tmp_path, order):
+def test_write_read_round_trip_all_orders(tmp_path, monkeypatch, order):
     rng = np.random.default_rng(5)
     skeleton = Skeleton(["Hips", "Spine", "Head"], [-1, 0, 1], [[0, 1, 0], [0, 0.2, 0.01], [0.01, 0.3, 0]])
     rotations = rng.uniform(-2.5, 2.5, size=(12, 3, 3))
     motion = Motion(skeleton, rot.expmap_continuity(rotations), rng.normal(size=(12, 3)), 60.0)
     path = tmp_path / f"{order}.bvh"
     write_bvh(path, motion, order=order)
+    monkeypatch.setattr(bvh_module, "WRITE_BLOCK_FRAMES", 5)   # written in blocks: the same file
+    write_bvh(tmp_path / "blocks.bvh", motion, order=order)
+    assert (tmp_path / "blocks.bvh").read_text() == path.read_text()
     back, info = read_bvh_with_info(path, scale=0.01)
     assert info.rotation_orders == [order] * 3
     assert rotation_error_degrees(motion, back) < 1e-4

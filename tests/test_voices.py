@@ -101,6 +101,33 @@ def test_prosody_columns_measure_what_they_say():
     assert 3.3 < rate < 4.7
 
 
+def test_padding_inside_the_features_equals_padded_speech_bit_for_bit(speech):
+    """The flow's silence before and after the speech is added inside compute_features, without
+    a padded copy of the speech: the same bits as features of the padded array."""
+    config = FeatureConfig(vad=True, prosody=True, utterance_normalise=True)
+    clip = speech[:8 * SAMPLE_RATE]
+    before, after = 3 * 800, 22 * 800
+    padded = np.concatenate([np.zeros(before, np.float32), clip, np.zeros(after, np.float32)])
+    assert np.array_equal(compute_features(clip, 20, config, pad=(before, after)),
+                          compute_features(padded, 20, config))
+
+
+def test_long_speech_is_pitch_tracked_in_blocks_covering_every_row(monkeypatch):
+    audio = np.concatenate([vowel(3.0, 110.0 + 15 * k, seed=k) for k in range(20)])  # 60 s
+    times = (np.arange(len(audio) // 400) + 0.5) / 40
+    whole_f0, whole_strength = prosody.pitch_track(audio, times)
+    monkeypatch.setattr(prosody, "PITCH_BLOCK_SECONDS", 16.0)   # 4 blocks with 5 s overlap
+    blocks = list(prosody._pitch_blocks(len(audio), 0.025))
+    assert len(blocks) == 4 and blocks[0][0] == 0 and blocks[-1][1] == len(audio)
+    assert all(a[1] == b[0] for a, b in zip(blocks, blocks[1:]))          # every row in one block
+    assert all(low <= first and stop <= high for first, stop, low, high in blocks)
+    f0, strength = prosody.pitch_track(audio, times)
+    assert np.mean((f0 > 0) == (whole_f0 > 0)) > 0.97
+    voiced = (f0 > 0) & (whole_f0 > 0)
+    assert np.median(np.abs(12 * np.log2(f0[voiced] / whole_f0[voiced]))) < 0.1   # semitones
+    assert np.abs(strength - whole_strength).mean() < 0.02
+
+
 # ------------------------------------------------------------------------------ augmentation
 
 def test_pitch_and_formant_shifts_do_what_they_say():

@@ -85,7 +85,7 @@ def check_options(args):
 def run(args) -> int:
     from ..audio import SAMPLE_RATE, load_audio, n_frames
     from ..bvh import read_bvh, write_bvh_takes
-    from ..body import BodyModel
+    from ..body import BodyModel, loudness
     from ..generator import load_generator
     from ..legs import FOLLOW_SECONDS, find_legs, plant_feet
 
@@ -124,7 +124,8 @@ def run(args) -> int:
     # *args or **kwargs would hold it in the packed arguments until it returns)
     speech = {"audio": audio}
     body = None if args.upper_body else BodyModel.load()
-    body_audio = audio if body is not None else None  # the head follows the speech's loudness
+    # the head follows the speech's loudness: measured now, so that the speech can go
+    level = None if body is None else loudness(audio, n_frames(samples, body.fps), body.fps)
     del audio
     strength = 1.0 if args.style_strength is None else args.style_strength
     if args.generator == "diffusion":
@@ -143,13 +144,14 @@ def run(args) -> int:
     whole = []
     for take, motion in enumerate(motions):
         if body is not None:
-            motion = body.whole_body(motion.resample(body.fps) if motion.fps != body.fps else motion,
-                                     body_audio, seed=args.seed + take)  # take k = a run with seed + k - 1
+            motion = body.whole_body(motion.resample(body.fps, len(level)) if motion.fps != body.fps else motion,
+                                     level=level, seed=args.seed + take)  # take k = a run with seed + k - 1
         if fps != motion.fps:
             motion = motion.resample(fps, frames)
         if body is not None:
             # the model's own root translation: the feet follow the hips slowly (core.legs)
-            motion = plant_feet(motion, find_legs(motion.skeleton), hips=0, follow_seconds=FOLLOW_SECONDS)
+            motion = plant_feet(motion, find_legs(motion.skeleton), hips=0, follow_seconds=FOLLOW_SECONDS,
+                                in_place=True)
         whole.append(motion)
     write_bvh_takes(paths, whole)
     for path, motion in zip(paths, whole):
