@@ -423,6 +423,13 @@ class GestureFlow(nn.Module):
         return z
 
 
+def _take_progress(progress, take: int, takes: int):
+    """progress(fraction, text) of one take among `takes` sampled one after the other."""
+    if progress is None:
+        return None
+    return lambda fraction, text: progress((take + fraction) / takes, text)
+
+
 def _frames_of(features: np.ndarray, subframes: int) -> np.ndarray:
     """(T * k, D) sub-frame features -> (T, k * D): one audio vector per motion frame."""
     frames = features.shape[0] // subframes
@@ -617,9 +624,13 @@ class FlowGenerator(CheckpointGenerator):
                 reference = reference * (typical / rms) ** (1.0 - self.reference_code_exponent)
             reference = fit_codes(reference, frames)
             codes = blend_codes(reference[None].expand_as(codes), codes, style_strength)
-        start = self.neutral[self.active].repeat(takes, c.history, 1)
-        return self.model.sample(features[None].expand(takes, -1, -1), start, codes,
-                                 progress=progress, should_cancel=should_cancel)
+        start = self.neutral[self.active].repeat(1, c.history, 1)
+        # take by take: a batch of takes rounds differently from a single run, and the
+        # autoregression carries that on (0.1 degrees after 15 s of speech, measured), so take k
+        # would not equal the single run with its seed
+        return torch.cat([self.model.sample(features[None], start, codes[k:k + 1],
+                                            progress=_take_progress(progress, k, takes),
+                                            should_cancel=should_cancel) for k in range(takes)])
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None, threads=None, style_guidance=True,

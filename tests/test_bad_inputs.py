@@ -138,15 +138,19 @@ def test_takes_replace_existing_files_as_a_set(files, tmp_path, capsys):
     assert "replac" in err   # the overwrite is announced
 
 
-@pytest.mark.parametrize("generator, extra", [("diffusion", ["--steps", "3"]), ("flow", [])])
-def test_take_k_equals_a_single_run_with_seed_plus_k_minus_1(files, tmp_path, generator, extra):
+@pytest.mark.parametrize("generator, extra, takes", [("diffusion", ["--steps", "3"], 3), ("flow", [], 2)])
+def test_take_k_equals_a_single_run_with_seed_plus_k_minus_1(files, long_speech, tmp_path, generator, extra, takes):
+    # 20 s of speech: a batch of flow takes used to drift from single runs as the autoregression
+    # carried its different rounding on (0.1 degrees after 15 s)
+    def generate(out, *options):
+        assert main([str(a) for a in ["generate", "--audio", long_speech, "--out", out, "--quiet",
+                                      "--generator", generator, *extra, *options]]) == 0
+
     together = tmp_path / "together.bvh"
-    assert main([str(a) for a in generate_args(files, together, "--generator", generator, "--takes", "3",
-                                               "--seed", "7", *extra)]) == 0
-    for k in (1, 2, 3):
+    generate(together, "--takes", str(takes), "--seed", "7")
+    for k in range(1, takes + 1):
         alone = tmp_path / f"alone{k}.bvh"
-        assert main([str(a) for a in generate_args(files, alone, "--generator", generator,
-                                                   "--seed", str(7 + k - 1), *extra)]) == 0
+        generate(alone, "--seed", str(7 + k - 1))
         take = together if k == 1 else tmp_path / f"together_take{k}.bvh"
         np.testing.assert_allclose(parse_bvh(take).data, parse_bvh(alone).data, atol=0.01)
 
