@@ -424,9 +424,9 @@ class DiffusionGenerator(CheckpointGenerator):
             raise GestureError(f"takes must be at least 1, got {takes}")
         self._check_length(len(audio16k))
         return self.sample_features(self.speech_features(audio16k), seed=seed, takes=takes, steps=steps,
-                            temperature=temperature, sampler=sampler, progress=progress,
-                            should_cancel=should_cancel, stats=stats, guidance=guidance,
-                            speech_adherence=speech_adherence)
+                                    temperature=temperature, sampler=sampler, progress=progress,
+                                    should_cancel=should_cancel, stats=stats, guidance=guidance,
+                                    speech_adherence=speech_adherence)
 
     def _check_length(self, samples):
         from .audio import n_frames
