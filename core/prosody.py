@@ -58,7 +58,10 @@ def pitch_track(audio16k, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Praat's autocorrelation method with one analysis frame per row (its cost grows with the rate).
     audio16k: a 1-D array or a core.audio.SignalView. Speech longer than PITCH_BLOCK_SECONDS is
     tracked in blocks with PITCH_CONTEXT_SECONDS of overlap each side (Praat holds a float64 copy
-    of what it tracks: 1.4 GB for the 3-hour limit at once); shorter speech in one piece."""
+    of what it tracks: 1.4 GB for the 3-hour limit at once); shorter speech in one piece. Praat's
+    frames lie halfway between rows, so a row takes one of its two neighbouring frames by
+    rounding, which can fall differently in a block than in a whole-file analysis
+    (docs/BENCHMARK.md, "Memory on long input")."""
     try:
         import parselmouth
     except ImportError as error:
