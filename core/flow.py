@@ -522,7 +522,7 @@ class FlowGenerator(CheckpointGenerator):
                                     pad=(c.history * per_frame, (c.lookahead + 2) * per_frame))
         features = _frames_of(features, self.feature_config.subframes)[:frames + c.history + c.lookahead]
         features = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
-        return (features - self.audio_mean) / self.audio_std
+        return features.sub_(self.audio_mean).div_(self.audio_std)   # in place: no copies of hours of it
 
     def silence(self, frames: int) -> torch.Tensor:
         """Normalised audio features of `frames` frames of silence, shaped like speech_features."""
