@@ -31,7 +31,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from .audio import SAMPLE_RATE
+from .audio import SAMPLE_RATE, n_frames
 from .checkpoint import CheckpointGenerator
 from .errors import Cancelled, GestureError
 from .perceptual import perceptual_loss
@@ -424,6 +424,13 @@ class GestureFlow(nn.Module):
         return z
 
 
+def _take_progress(progress, take: int, takes: int):
+    """progress(fraction, text) of one take among `takes` sampled one after the other."""
+    if progress is None:
+        return None
+    return lambda fraction, text: progress((take + fraction) / takes, text)
+
+
 def _frames_of(features: np.ndarray, subframes: int) -> np.ndarray:
     """(T * k, D) sub-frame features -> (T, k * D): one audio vector per motion frame."""
     frames = features.shape[0] // subframes
@@ -499,10 +506,10 @@ class FlowGenerator(CheckpointGenerator):
         self.config = config
 
     # ---- audio -------------------------------------------------------------------------------
-    def padded_audio(self, audio16k: np.ndarray) -> tuple[torch.Tensor, int]:
-        """Normalised per-frame audio for N output frames, with `history` frames of silence before
-        and `lookahead` after: (N + history + lookahead, A), and N."""
-        from .audio import n_frames
+    def speech_features(self, audio16k: np.ndarray) -> torch.Tensor:
+        """Normalised per-frame audio for N = n_frames(len(audio16k)) output frames, with `history`
+        frames of silence before and `lookahead` after: (N + history + lookahead, A). The silence
+        is added inside the feature computation: no padded copy of hours of speech."""
         from .features import compute_features
 
         c = self.model.config
@@ -511,17 +518,16 @@ class FlowGenerator(CheckpointGenerator):
         if frames < 1:
             raise GestureError("the speech is shorter than one motion frame; use a longer clip")
         per_frame = int(round(SAMPLE_RATE / self.fps))
-        padded = np.concatenate([np.zeros(c.history * per_frame, np.float32), audio16k,
-                                 np.zeros((c.lookahead + 2) * per_frame, np.float32)])
-        features = _frames_of(compute_features(padded, self.fps, self.feature_config),
-                              self.feature_config.subframes)[:frames + c.history + c.lookahead]
+        features = compute_features(audio16k, self.fps, self.feature_config,
+                                    pad=(c.history * per_frame, (c.lookahead + 2) * per_frame))
+        features = _frames_of(features, self.feature_config.subframes)[:frames + c.history + c.lookahead]
         features = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
-        return (features - self.audio_mean) / self.audio_std, frames
+        return features.sub_(self.audio_mean).div_(self.audio_std)   # in place: no copies of hours of it
 
     def silence(self, frames: int) -> torch.Tensor:
-        """Normalised audio features of `frames` frames of silence, shaped like padded_audio."""
+        """Normalised audio features of `frames` frames of silence, shaped like speech_features."""
         c = self.model.config
-        audio, _ = self.padded_audio(np.zeros(int(round(frames * SAMPLE_RATE / self.fps)), np.float32))
+        audio = self.speech_features(np.zeros(int(round(frames * SAMPLE_RATE / self.fps)), np.float32))
         return audio[:frames + c.history + c.lookahead]
 
     # ---- poses -------------------------------------------------------------------------------
@@ -584,6 +590,13 @@ class FlowGenerator(CheckpointGenerator):
     def generate_normalised(self, audio16k, *, seed=0, takes=1, temperature=None, style=None,
                             style_strength=1.0, progress=None, should_cancel=None):
         """(takes, N, C_active) normalised poses."""
+        return self.sample_features(self.speech_features(audio16k), seed=seed, takes=takes,
+                                    temperature=temperature, style=style, style_strength=style_strength,
+                                    progress=progress, should_cancel=should_cancel)
+
+    def sample_features(self, features, *, seed=0, takes=1, temperature=None, style=None, style_strength=1.0,
+                        progress=None, should_cancel=None):
+        """generate_normalised from speech_features(audio16k)."""
         if takes < 1:
             raise GestureError(f"takes must be at least 1, got {takes}")
         from .style import check_strength
@@ -593,7 +606,7 @@ class FlowGenerator(CheckpointGenerator):
         if temperature < 0:
             raise GestureError(f"temperature must be >= 0, got {temperature}")
         c = self.model.config
-        audio, frames = self.padded_audio(audio16k)
+        frames = features.shape[0] - c.history - c.lookahead
         # one random generator per take, seeded seed + k - 1: take k equals a single run with that seed
         codes = torch.cat([self.model.latent.sample((1, frames, c.pose_dim), temperature,
                                                     torch.Generator().manual_seed(int(seed) + k))
@@ -601,7 +614,7 @@ class FlowGenerator(CheckpointGenerator):
         if self.latent_clip > 0:
             codes = codes.clamp(-self.latent_clip * temperature, self.latent_clip * temperature)
         if style is not None:
-            reference = self.style_codes(style, audio)
+            reference = self.style_codes(style, features)
             # an overconfident flow maps unseen motion far into the tails of the latent (measured
             # RMS 3 for held-out ZEGGS, 40+ for retargeted Bandai), which decodes to jitter: codes
             # are scaled down, as a whole sequence, toward the typical size of a sample at this
@@ -615,9 +628,13 @@ class FlowGenerator(CheckpointGenerator):
                 reference = reference * (typical / rms) ** (1.0 - self.reference_code_exponent)
             reference = fit_codes(reference, frames)
             codes = blend_codes(reference[None].expand_as(codes), codes, style_strength)
-        start = self.neutral[self.active].repeat(takes, c.history, 1)
-        return self.calibrate_gestures(self.model.sample(audio[None].expand(takes, -1, -1), start, codes,
-                                                         progress=progress, should_cancel=should_cancel))
+        start = self.neutral[self.active].repeat(1, c.history, 1)
+        # take by take: a batch of takes rounds differently from a single run, and the
+        # autoregression carries that on (0.1 degrees after 15 s of speech, measured), so take k
+        # would not equal the single run with its seed
+        return self.calibrate_gestures(torch.cat([
+            self.model.sample(features[None], start, codes[k:k + 1], progress=_take_progress(progress, k, takes),
+                              should_cancel=should_cancel) for k in range(takes)]))
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None, threads=None, style_guidance=True,
@@ -643,14 +660,16 @@ class FlowGenerator(CheckpointGenerator):
         sampling = dict(seed=options["seed"], takes=options["takes"], temperature=options["temperature"],
                         progress=progress, should_cancel=should_cancel)
         with torch_threads(options["threads"]), torch.inference_mode():
+            features = self.speech_features(audio16k)
+            gain = self.rhythm_gain(audio16k, n_frames(len(audio16k), self.fps), **rhythm)
+            del audio16k   # the speech's memory back before sampling, as in DiffusionGenerator.generate
             if guided:
                 from .style_guidance import flow_styled
-                poses, gain = flow_styled(self, audio16k, style, float(options["style_strength"]), style_report,
-                                          rhythm, **sampling)
+                poses = flow_styled(self, features, gain, style, float(options["style_strength"]), style_report,
+                                    **sampling)
             else:
-                poses = self.generate_normalised(audio16k, style=style, style_strength=options["style_strength"],
-                                                 **sampling)
-                gain = self.rhythm_gain(audio16k, poses.shape[-2], **rhythm)
+                poses = self.sample_features(features, style=style, style_strength=options["style_strength"],
+                                             **sampling)
         if progress is not None:
             progress(1.0, "done")
 

@@ -66,28 +66,26 @@ def report_plain(report, finish) -> None:
         report["plain"] = [style_statistics(m) for m in finish(report.pop("plain_poses"))]
 
 
-def plain_and_target(generator, audio16k, style, strength: float, report, rhythm, options):
-    """Step 1 and 2 for either generator: (plain poses, rhythm gain, decoder, target)."""
+def plain_and_target(generator, features, gain, style, strength: float, report, options):
+    """Step 1 and 2 for either generator, from its speech_features and the rhythm gain that
+    generate() applies after sampling: (plain poses, decoder, target)."""
     reference = reference_statistics(style, generator.skeleton, generator.fps)
-    plain = generator.generate_normalised(audio16k, **options)
-    gain = generator.rhythm_gain(audio16k, plain.shape[-2], **(rhythm or {}))
+    plain = generator.sample_features(features, **options)
     decoder = decoder_of(generator, gain)
     target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
     keep_plain(report, plain)
-    return plain, gain, decoder, target
+    return plain, decoder, target
 
 
-def diffusion_styled(generator, audio16k, style, strength: float, report=None, rhythm=None, **options):
-    """Guided DiffusionGenerator sampling: ((takes, T, C) normalised poses before smoothing, the
-    rhythm gain that generate() applies after it)."""
-    _, gain, decoder, target = plain_and_target(generator, audio16k, style, strength, report, rhythm, options)
+def diffusion_styled(generator, features, gain, style, strength: float, report=None, **options):
+    """Guided DiffusionGenerator sampling: (takes, T, C) normalised poses before smoothing."""
+    _, decoder, target = plain_and_target(generator, features, gain, style, strength, report, options)
     guidance = DenoiserGuidance(generator.model.schedule.alpha_bars,
                                 StyleCorrection(decoder, target, basis="gradient"))
-    return generator.generate_normalised(audio16k, guidance=guidance, **options), gain
+    return generator.sample_features(features, guidance=guidance, **options)
 
 
-def flow_styled(generator, audio16k, style, strength: float, report=None, rhythm=None, **options):
-    """FlowGenerator sampling with the statistics correction: ((takes, N, C) normalised poses,
-    the rhythm gain)."""
-    plain, gain, decoder, target = plain_and_target(generator, audio16k, style, strength, report, rhythm, options)
-    return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS), gain
+def flow_styled(generator, features, gain, style, strength: float, report=None, **options):
+    """FlowGenerator sampling with the statistics correction: (takes, N, C) normalised poses."""
+    plain, decoder, target = plain_and_target(generator, features, gain, style, strength, report, options)
+    return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS)
