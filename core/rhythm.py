@@ -69,17 +69,33 @@ def _smoothed_loudness(relative: np.ndarray, fps: float) -> np.ndarray:
     return gaussian_filter1d(relative, LOUDNESS_S * fps, mode="nearest") if len(relative) else relative
 
 
+def _window_energy(audio16k: np.ndarray, times: np.ndarray, block: int = 8192) -> np.ndarray:
+    """Mean square of the LOUDNESS_WINDOW_S window around each time (silence outside the speech),
+    block by block: no float64 copy of hours of speech."""
+    half = int(round(LOUDNESS_WINDOW_S * SAMPLE_RATE / 2))
+    audio = np.asarray(audio16k).reshape(-1)
+    centres = np.round(np.asarray(times) * SAMPLE_RATE).astype(np.int64)
+    out = np.zeros(len(centres))
+    for begin in range(0, len(centres), block):
+        c = centres[begin:begin + block]
+        start, stop = int(c[0]) - half, int(c[-1]) + half
+        segment = np.zeros(stop - start)
+        lo, hi = max(start, 0), min(stop, len(audio))
+        if hi > lo:
+            segment[lo - start:hi - start] = audio[lo:hi]
+        cumulative = np.concatenate([[0.0], np.cumsum(segment ** 2)])
+        first = c - half - start          # each window's first sample within the segment
+        out[begin:begin + len(c)] = (cumulative[first + 2 * half] - cumulative[first]) / (2 * half)
+    return out
+
+
 def rhythm_from_audio(audio16k: np.ndarray, fps: float, frames: int) -> SpeechRhythm:
     from .prosody import ENERGY_FLOOR
     from .vad import speech_activity
 
     times = (np.arange(frames) + 0.5) / fps
     _, speech = speech_activity(audio16k, times)
-    half = int(round(LOUDNESS_WINDOW_S * SAMPLE_RATE / 2))
-    padded = np.pad(np.asarray(audio16k, np.float64).ravel(), (half, half + 1))
-    cumulative = np.concatenate([[0.0], np.cumsum(padded ** 2)])
-    centres = np.clip(np.round(times * SAMPLE_RATE).astype(np.int64), 0, len(padded) - 2 * half - 1)
-    db = 10 * np.log10((cumulative[centres + 2 * half] - cumulative[centres]) / (2 * half) + 1e-10)
+    db = 10 * np.log10(_window_energy(audio16k, times) + 1e-10)
     level = np.median(db[speech]) if speech.any() else (db.max() if frames else 0.0)
     relative = np.maximum((db - level) / 10.0, ENERGY_FLOOR)
     return SpeechRhythm(pause_weights(speech, fps), _smoothed_loudness(relative, fps))
