@@ -195,14 +195,14 @@ def hang_legs(motion: Motion, legs: list[Leg], seconds: float = FOLLOW_SECONDS) 
     joint = pelvis(out.skeleton, legs)
     _rest_pos, rest_q = out.skeleton.rest_globals()
     _positions, g = _fk_of(out, [joint])
-    change = rot.quat_continuity(rot.quat_mul(g[:, joint], rot.quat_inv(rest_q[0, joint])[None]), axis=0)
+    change = rot.quat_continuity(rot.quat_mul(g[joint], rot.quat_inv(rest_q[0, joint])[None]), axis=0)
     posture = gaussian_filter1d(change, seconds * out.fps, axis=0, mode="nearest")
     posture /= np.linalg.norm(posture, axis=-1, keepdims=True)
     hang = rot.quat_mul(change, rot.quat_inv(posture))
     for leg in legs:
         path = _path(out.skeleton, joint, leg.foot)[1:]
         wanted = {j: rot.quat_mul(hang, rest_q[0, j][None]) for j in (leg.thigh, leg.shin, leg.foot)}
-        _set_chain(out, path, g[:, joint], wanted)
+        _set_chain(out, path, g[joint], wanted)
     return out
 
 

@@ -113,7 +113,9 @@ def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
     from ..representation import settle_root
 
     rows = []
-    features, t_features, m_features = timed(lambda: generator.speech_features(audio))
+    # best of `repeats`, as the sampling: the first call also loads the VAD's weights
+    features, t_features, m_features = min((timed(lambda: generator.speech_features(audio)) for _ in range(repeats)),
+                                           key=lambda run: run[1])
     stages = {}  # a second, instrumented run: the cost of each feature stage
     compute_features(audio, generator.fps, generator.feature_config, timings=stages)
     best = None
