@@ -33,9 +33,12 @@ _EULER_WINDOW = 8
 # stay put (the hips and legs of planted feet): the ankle moves by up to the sum of each bone's
 # error times its distance to the ankle, 0.1 degree on hips, thigh and shin of a 0.9 m leg <= 4 mm.
 CHAIN_TOLERANCE_DEG = 0.1
+FINGER_TOLERANCE_DEG = 1.0
 # Tolerance for curves that are not rotations: lengths (armature units) and plain values.
 LOCATION_TOLERANCE = 1e-3
 SCALAR_TOLERANCE = 1e-6
+# Key reduction judges a long segment on about this many of its frames first (core.curves.reduce_key_groups).
+_SAMPLES = 16
 
 
 # --- quaternions (x, y, z, w), numpy only --------------------------------------------------------
@@ -126,25 +129,26 @@ def _euler_values(q, mode: str) -> np.ndarray:
 def _continuous_exact(rotation, mode: str) -> np.ndarray:
     """(T, 3) Euler channels (x, y, z): each frame the one of its rotation's two Euler triples,
     shifted by multiples of 2 pi, nearest the previous frame's (the first frame: the principal
-    triple). Both triples come vectorised; the walk is plain floats (per frame numpy calls on
-    3-vectors cost 10x more: the hundreds of frames of every Euler bone of a take add up)."""
+    triple). The step to a triple does not depend on the 2 pi shifts (angles are compared modulo
+    2 pi), so the choice is a walk over two states with the steps computed vectorised beforehand,
+    and the shifts are an unwrap of the chosen triples."""
     i, j, k = _euler_order(mode)
     first = _euler_values(rotation, mode)
     second = first.copy()
     second[:, i], second[:, j], second[:, k] = first[:, i] + np.pi, np.pi - first[:, j], first[:, k] + np.pi
-    turn = 2 * np.pi
-    previous = first[0].tolist()
-    out = [previous]
-    for a, b in zip(first[1:].tolist(), second[1:].tolist()):
-        best, best_step = None, None
-        for candidate in (a, b):
-            candidate = [c + turn * round((p - c) / turn) for c, p in zip(candidate, previous)]
-            step = max(abs(c - p) for c, p in zip(candidate, previous))
-            if best is None or step < best_step:
-                best, best_step = candidate, step
-        out.append(best)
-        previous = best
-    return np.array(out)
+    triples = (first, second)
+
+    def step(previous, current):   # largest channel change between consecutive frames, modulo 2 pi
+        change = current[1:] - previous[:-1]
+        return np.abs((change + np.pi) % (2 * np.pi) - np.pi).max(axis=1)
+
+    # after frame t-1 chose triple s, frame t takes the second triple where it is strictly nearer
+    takes_second = [(step(triples[s], second) < step(triples[s], first)).tolist() for s in (0, 1)]
+    state, chosen = False, [False]
+    for after_first, after_second in zip(*takes_second):
+        state = after_second if state else after_first
+        chosen.append(state)
+    return np.unwrap(np.where(np.array(chosen)[:, None], second, first), axis=0)
 
 
 def _errors(angles: np.ndarray, target: np.ndarray, mode: str) -> np.ndarray:
@@ -292,45 +296,85 @@ def evaluate_keys(keys: ReducedKeys, count: int) -> np.ndarray:
     return out
 
 
+def _misfits(approx, exact, kind: str, reference) -> np.ndarray:
+    """Per-frame misfit of `approx` (n, k) channel values, ordered as curve_error is: for rotation
+    kinds minus the cosine of half the rotation angle to `reference` (n, 4) (unit quaternions,
+    w x y z for 'QUATERNION' as its channels are, else x y z w), without an arccos per frame."""
+    if kind == "QUATERNION":
+        return -np.abs(np.einsum("nk,nk->n", approx, reference)) / np.maximum(np.linalg.norm(approx, axis=1), 1e-12)
+    if kind in ROTATION_KINDS:
+        return -np.abs(np.einsum("nk,nk->n", channel_rotations(approx, kind), reference))
+    return curve_error(approx, exact, kind)
+
+
+def _misfit_limit(kind: str, tolerance: float) -> float:
+    """The misfit (`_misfits`) of an error of `tolerance` (curve_error's units)."""
+    return -np.cos(0.5 * np.radians(tolerance)) if kind in ROTATION_KINDS else tolerance
+
+
 def reduce_keys(values, kind: str, tolerance: float, reference: np.ndarray | None = None) -> ReducedKeys:
-    """Fewest keys (Ramer-Douglas-Peucker style: split each segment at its worst frame) such that
+    """Few keys (Ramer-Douglas-Peucker style: split each segment at its worst frame; a long one
+    first at the worst of about _SAMPLES evenly spaced frames) such that
     the Bezier curves through them stay within `tolerance` of `values` (T, k) at every frame:
     degrees of actual rotation for rotation kinds (the components of one rotation share their
     keys), armature units for 'LOCATION', absolute value otherwise. `reference` (rotation kinds):
     the rotations ((T, 4) quaternions) the error is measured against when `values` only
     approximate them (gimbal-safe Euler angles). Handle slopes are the dense curve's own
     derivative at each kept frame."""
-    values = np.asarray(values, dtype=np.float64)
-    count = len(values)
-    if count == 0:
+    return reduce_key_groups([values], kind, [tolerance], [reference])[0]
+
+
+def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[ReducedKeys]:
+    """reduce_keys of several channel groups of one kind and width at once (each with its own
+    tolerance and reference), the same keys as one call each: the groups' segments are split in
+    the same vectorised passes (a take's many bones would otherwise each pay for a dozen passes)."""
+    groups = [np.asarray(v, dtype=np.float64) for v in groups]
+    references = list(references) if references is not None else [None] * len(groups)
+    lengths = np.array([len(v) for v in groups])
+    if len(groups) == 0 or lengths.min() == 0:
         raise ValueError("no values to key")
-    slopes = np.gradient(values, axis=0) if count > 1 else np.zeros_like(values)
+    values = np.concatenate(groups)
+    slopes = np.concatenate([np.gradient(v, axis=0) if len(v) > 1 else np.zeros_like(v) for v in groups])
     rotation = None
     if kind in ROTATION_KINDS:
-        rotation = reference if reference is not None else channel_rotations(values, kind)
-    keep = np.zeros(count, dtype=bool)
-    keep[[0, -1]] = True
-    starts, ends = np.array([0]), np.array([count - 1])
+        rotation = np.concatenate([r if r is not None else channel_rotations(v, kind)
+                                   for v, r in zip(groups, references)])
+        if kind == "QUATERNION":   # in the channels' order (w, x, y, z): compared without reordering
+            rotation = rotation[:, [3, 0, 1, 2]]
+    limit = np.repeat([_misfit_limit(kind, t) for t in tolerances], lengths)
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    keep = np.zeros(len(values), dtype=bool)
+    starts, ends = offsets[:-1], offsets[1:] - 1
+    keep[starts] = keep[ends] = True
+    # long segments are first judged on every stride-th frame only (about _SAMPLES of them: early
+    # passes then cost little; a long segment nearly always fails there); one that passes on its
+    # samples is checked at every frame before it is kept
+    checked = np.zeros(len(starts), dtype=bool)
     while True:  # every open segment at once: a few passes of vectorised work
         open_ = ends - starts >= 2
-        starts, ends = starts[open_], ends[open_]
+        starts, ends, checked = starts[open_], ends[open_], checked[open_]
         if len(starts) == 0:
             break
         spans = ends - starts
-        lengths = spans - 1
-        segment = np.repeat(np.arange(len(starts)), lengths)
-        frames = np.arange(lengths.sum()) - np.repeat(np.cumsum(lengths) - lengths, lengths) + starts[segment] + 1
-        a, b, span = starts[segment], ends[segment], spans[segment][:, None]
-        approx = hermite(values[a], values[b], slopes[a] * span, slopes[b] * span, (frames - a) / spans[segment])
-        error = curve_error(approx, values[frames], kind, rotation[frames] if rotation is not None else None)
-        first = np.cumsum(lengths) - lengths
+        strides = np.where(checked, 1, np.maximum(spans // _SAMPLES, 1))
+        counts = (spans - 1) // strides
+        first = np.cumsum(counts) - counts   # each segment's first frame among the evaluated ones
+        a, b, span = np.repeat(starts, counts), np.repeat(ends, counts), np.repeat(spans, counts)
+        frames = a + np.repeat(strides, counts) * (np.arange(len(a)) - np.repeat(first, counts) + 1)
+        approx = hermite(values[a], values[b], slopes[a] * span[:, None], slopes[b] * span[:, None], (frames - a) / span)
+        error = _misfits(approx, values[frames], kind, rotation[frames] if rotation is not None else None)
         # each segment's worst frame (the first of equal ones): its largest error, found again
-        largest = np.repeat(np.maximum.reduceat(error, first), lengths)
+        largest = np.repeat(np.maximum.reduceat(error, first), counts)
         worst = np.minimum.reduceat(np.where(error == largest, np.arange(len(error)), len(error)), first)
-        split = error[worst] > tolerance
+        split = error[worst] > limit[frames[worst]]
+        unchecked = ~split & (strides > 1)
         middles = frames[worst[split]]
         keep[middles] = True
-        starts = np.concatenate([starts[split], middles])
-        ends = np.concatenate([middles, ends[split]])
-    indices = np.flatnonzero(keep)
-    return ReducedKeys(indices, values[indices], slopes[indices])
+        starts = np.concatenate([starts[split], middles, starts[unchecked]])
+        ends = np.concatenate([middles, ends[split], ends[unchecked]])
+        checked = np.concatenate([np.zeros(2 * len(middles), dtype=bool), np.ones(unchecked.sum(), dtype=bool)])
+    reduced = []
+    for start, end in zip(offsets[:-1], offsets[1:]):
+        indices = np.flatnonzero(keep[start:end])
+        reduced.append(ReducedKeys(indices, values[start + indices], slopes[start + indices]))
+    return reduced

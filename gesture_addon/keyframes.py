@@ -60,6 +60,7 @@ class WriteOptions:
     blend_out: float = 0.5     # seconds
     keep_previous: bool = False
     chain_bones: tuple = ()    # bones keyed within core.curves.CHAIN_TOLERANCE_DEG (planted legs, hips)
+    finger_bones: tuple = ()   # bones keyed within core.curves.FINGER_TOLERANCE_DEG (short, end of the arm)
 
 
 @dataclass
@@ -98,24 +99,38 @@ def _curve_kind(obj, bone, path):
 def write_curve(curve, frames: np.ndarray, values: np.ndarray, slopes: np.ndarray | None = None) -> None:
     """Keys (frames, values) on an empty F-curve: linear, or Bezier with aligned handles of
     `slopes` (value per frame) at 1/3 of each neighbouring interval (core.curves' model)."""
+    write_curves([curve], frames, np.asarray(values)[:, None], None if slopes is None else np.asarray(slopes)[:, None])
+
+
+def write_curves(curves, frames: np.ndarray, values: np.ndarray, slopes: np.ndarray | None = None) -> None:
+    """write_curve on the k empty F-curves of one channel group: shared key `frames` (K,), `values`
+    and `slopes` (K, k). The arrays of all k curves are made at once, one add() per curve."""
     count = len(frames)
-    points = curve.keyframe_points
-    points.add(count)
     frames = np.asarray(frames, dtype=np.float64)
-    values = np.asarray(values, dtype=np.float64)
-    if slopes is None:
-        points.foreach_set("interpolation", np.full(count, INTERPOLATION_LINEAR, dtype=np.int32))
-    else:
-        points.foreach_set("interpolation", np.full(count, INTERPOLATION_BEZIER, dtype=np.int32))
-        for side in ("handle_left_type", "handle_right_type"):
-            points.foreach_set(side, np.full(count, HANDLE_ALIGNED, dtype=np.int32))
+    values = np.asarray(values, dtype=np.float64).T        # (k, K)
+    co = np.empty((len(curves), count, 2), dtype=np.float32)
+    co[:, :, 0], co[:, :, 1] = frames, values
+    interpolation = np.full(count, INTERPOLATION_LINEAR if slopes is None else INTERPOLATION_BEZIER, dtype=np.int32)
+    if slopes is not None:
         gaps = np.diff(frames) / 3.0 if count > 1 else np.full(1, 1 / 3)
         left = np.concatenate([gaps[:1], gaps])[:count]
         right = np.concatenate([gaps, gaps[-1:]])[-count:]
-        points.foreach_set("handle_left", np.stack([frames - left, values - slopes * left], 1).ravel().astype(np.float32))
-        points.foreach_set("handle_right", np.stack([frames + right, values + slopes * right], 1).ravel().astype(np.float32))
-    points.foreach_set("co", np.stack([frames, values], 1).ravel().astype(np.float32))
-    curve.update()
+        slopes = np.asarray(slopes, dtype=np.float64).T
+        handles = np.empty((2, len(curves), count, 2), dtype=np.float32)
+        handles[0, :, :, 0], handles[0, :, :, 1] = frames - left, values - slopes * left
+        handles[1, :, :, 0], handles[1, :, :, 1] = frames + right, values + slopes * right
+        aligned = np.full(count, HANDLE_ALIGNED, dtype=np.int32)
+    for index, curve in enumerate(curves):
+        points = curve.keyframe_points
+        points.add(count)
+        points.foreach_set("interpolation", interpolation)
+        if slopes is not None:
+            for side in ("handle_left_type", "handle_right_type"):
+                points.foreach_set(side, aligned)
+            points.foreach_set("handle_left", handles[0, index].ravel())
+            points.foreach_set("handle_right", handles[1, index].ravel())
+        points.foreach_set("co", co[index].ravel())
+        curve.update()
 
 
 def _bone_path(bone, path):
@@ -143,11 +158,13 @@ def _write_take(obj, name, frames, channels, options):
 
 def _fill(obj, action, frames, channels, options):
     writer = compat.ChannelWriter(action, obj)
-    keys = curve_count = 0
+    entries = []   # (bone, path, kind, values, reference, tolerance), in bone order
     for bone in sorted(channels, key=lambda b: obj.data.bones.find(b)):
         tolerance_deg = options.tolerance_deg
         if bone in options.chain_bones:
             tolerance_deg = min(tolerance_deg, cv.CHAIN_TOLERANCE_DEG)
+        elif bone in options.finger_bones:
+            tolerance_deg = max(tolerance_deg, cv.FINGER_TOLERANCE_DEG)
         for path, values in channels[bone].items():
             values = np.asarray(values, dtype=np.float64)
             kind = _curve_kind(obj, bone, path)
@@ -155,17 +172,35 @@ def _fill(obj, action, frames, channels, options):
             if kind in cv.EULER_MODES:
                 reference = cv.channel_rotations(values, kind)
                 values = cv.gimbal_safe_euler(reference, kind, slack_deg=_euler_slack(options.keys, tolerance_deg))
-            if options.keys == "EVERY_FRAME":
-                key_frames, key_values, slopes = frames, values, None
-            else:
-                reduced = cv.reduce_keys(values, kind, cv.default_tolerance(kind, tolerance_deg), reference)
-                key_frames, key_values, slopes = frames[reduced.indices], reduced.values, reduced.slopes
-            for index in range(values.shape[1]):
-                curve = writer.fcurve(_bone_path(bone, path), index, bone)
-                write_curve(curve, key_frames, key_values[:, index], None if slopes is None else slopes[:, index])
-                keys += len(key_frames)
-                curve_count += 1
+            entries.append((bone, path, kind, values, reference, cv.default_tolerance(kind, tolerance_deg)))
+    keys = curve_count = 0
+    for (bone, path, _kind, values, _reference, _tolerance), reduced in zip(entries, _reduce(entries, options)):
+        if reduced is None:
+            key_frames, key_values, slopes = frames, values, None
+        else:
+            key_frames, key_values, slopes = frames[reduced.indices], reduced.values, reduced.slopes
+        curves = [writer.fcurve(_bone_path(bone, path), index, bone) for index in range(values.shape[1])]
+        write_curves(curves, key_frames, key_values, slopes)
+        keys += len(key_frames) * len(curves)
+        curve_count += len(curves)
     return writer.slot, keys, curve_count
+
+
+def _reduce(entries, options):
+    """The reduced keys of each entry (None for every entry with keys on every frame): the
+    channels of one kind and width are reduced together (core.curves.reduce_key_groups)."""
+    reduced = [None] * len(entries)
+    if options.keys == "EVERY_FRAME":
+        return reduced
+    batches = {}
+    for number, (_bone, _path, kind, values, _reference, _tolerance) in enumerate(entries):
+        batches.setdefault((kind, values.shape[1]), []).append(number)
+    for (kind, _width), numbers in batches.items():
+        groups = cv.reduce_key_groups([entries[n][3] for n in numbers], kind, [entries[n][5] for n in numbers],
+                                      [entries[n][4] for n in numbers])
+        for number, keys in zip(numbers, groups):
+            reduced[number] = keys
+    return reduced
 
 
 def _euler_slack(keys, tolerance_deg):

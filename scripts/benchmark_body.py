@@ -28,6 +28,45 @@ def _cpu_seconds(fn, repeats=1):
     return best_time(fn, repeats, time.process_time)
 
 
+def _fingertip_error(bpy, rig, scene, keyframes, compat, times, channels, options):
+    """What the fingers' own tolerance costs in the evaluated pose: the fingertips (tails of the
+    last finger bones) in the frame of their hand, keys as written against keys on every frame
+    (every 3rd frame compared); mm at the median, 99th percentile and largest. Also the finger
+    keys at the general tolerance and as written."""
+    import numpy as np
+    from dataclasses import replace
+
+    tips = [b for b in options.finger_bones if b in channels and not any(
+        c.name in options.finger_bones for c in rig.pose.bones[b].children)]
+
+    def pose(options_):
+        action, slot, *_ = keyframes._write_take(rig, "bench", times, channels, options_)
+        compat.assign_action(rig, action, slot)
+        out = []
+        for frame in times[::3]:
+            scene.frame_set(int(frame))
+            out.append([np.array(_hand(rig, b).matrix.inverted() @ rig.pose.bones[b].tail) for b in tips])
+        count = sum(len(c.keyframe_points) for c in compat.slot_fcurves(action, slot)
+                    if c.data_path.split('"')[1] in options.finger_bones)
+        rig.animation_data.action = None
+        bpy.data.actions.remove(action)
+        return np.array(out), count
+
+    exact, _ = pose(replace(options, keys="EVERY_FRAME"))
+    written, count = pose(options)
+    _, general = pose(replace(options, finger_bones=()))
+    error = 1000 * np.linalg.norm(written - exact, axis=2) * rig.matrix_world.to_scale()[0]
+    return (float(np.median(error)), float(np.percentile(error, 99)), float(error.max())), (general, count)
+
+
+def _hand(rig, bone):
+    """The finger's hand: the first ancestor that is not a finger or palm bone."""
+    pose_bone = rig.pose.bones[bone].parent
+    while pose_bone.parent is not None and pose_bone.name.lower().startswith(("f_", "thumb", "palm")):
+        pose_bone = pose_bone.parent
+    return pose_bone
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
@@ -76,6 +115,7 @@ def main(argv=None) -> int:
     bare_job = replace(job, mapping=upper, legs="UNTOUCHED", head=False, hands=False, ik_controls=[])
     bare = _cpu_seconds(lambda: job_module.take_channels(bare_job, motion, target, job.audio), 5)
     keyframes = importlib.import_module(f"{package}.gesture_addon.keyframes")
+    curves = importlib.import_module(f"{package}.core.curves")
     frames = job.frame_count
     times = np.arange(frames, dtype=np.float64)
 
@@ -89,8 +129,11 @@ def main(argv=None) -> int:
 
     keys_full = write(job_module.take_channels(job, motion, target, job.audio), prepared.options)
     keys_bare = write(job_module.take_channels(bare_job, motion, target, job.audio),
-                      replace(prepared.options, chain_bones=()))
+                      replace(prepared.options, chain_bones=(), finger_bones=()))
     layers = body + max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
+    tip_error, finger_keys = _fingertip_error(bpy, rig, scene, keyframes, compat, times,
+                                              job_module.take_channels(job, motion, target, job.audio),
+                                              prepared.options)
     rows = [
         f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech -> {frames} frames "
         f"({wall:.2f} s wall clock) | {total:.2f} s | 100 % |",
@@ -99,6 +142,10 @@ def main(argv=None) -> int:
         f"| one take's conversion, the 9 model joints only (no legs, head, hands) | {bare:.3f} s | {100 * bare / total:.1f} % |",
         f"| writing the keys as Generate does (reduced), whole body / 9 joints only | {keys_full:.3f} / {keys_bare:.3f} s | |",
         f"| **IK and head/hand layers** (body model + both differences) | **{layers:.3f} s** | **{100 * layers / total:.1f} %** |",
+        f"| finger keys as written (tolerance {curves.FINGER_TOLERANCE_DEG:g} deg): {finger_keys[1]:,} keys "
+        f"({finger_keys[0]:,} at the general {prepared.options.tolerance_deg:g} deg); fingertips in the hand's frame "
+        f"against keys on every frame, median / 99th percentile / largest | "
+        f"{tip_error[0]:.2f} / {tip_error[1]:.2f} / {tip_error[2]:.2f} mm | |",
     ]
     for row in rows:
         print(row)

@@ -105,15 +105,15 @@ def test_failure_while_writing_removes_everything(keyed_rig, monkeypatch, addon,
     h.add_sound_strip(bpy.context.scene, h.write_wav(tmp_path / "s.wav", 1.0))
     keyframes = importlib.import_module(f"{addon.__name__}.gesture_addon.keyframes")
     calls = {"n": 0}
-    original = keyframes.write_curve
+    original = keyframes.write_curves
 
-    def flaky(*args):
+    def flaky(*args):   # the third bone's channel
         calls["n"] += 1
-        if calls["n"] == 9:
+        if calls["n"] == 3:
             raise RuntimeError("disk full")
         original(*args)
 
-    monkeypatch.setattr(keyframes, "write_curve", flaky)
+    monkeypatch.setattr(keyframes, "write_curves", flaky)
     before = h.scene_state(bpy.context.scene)
     with pytest.raises(RuntimeError, match="disk full"):
         bpy.ops.anim.gesture_generate(armature=keyed_rig.name)
