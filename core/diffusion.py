@@ -450,11 +450,13 @@ class DiffusionGenerator(CheckpointGenerator):
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None, sampler=None,
-                 smoothing_frames=None, threads=None, speech_adherence=None, pause_calm=None, emphasis=None):
+                 smoothing_frames=None, threads=None, speech_adherence=None, pause_calm=None, emphasis=None,
+                 style_report=None):
         """core.generator.Generator.generate; threads: torch threads (None: core.threads' default).
         A style reference steers the sampling toward its statistics (core.style_guidance).
         speech_adherence: classifier-free guidance scale (None = the checkpoint's default).
-        pause_calm, emphasis: the speech rhythm on the motion (core.rhythm; None = defaults)."""
+        pause_calm, emphasis: the speech rhythm on the motion (core.rhythm; None = defaults).
+        style_report: a dict that a styled generation fills with the plain output's statistics."""
         from .style import check_strength
         from .threads import torch_threads
         from .validation import generation_options
@@ -471,8 +473,7 @@ class DiffusionGenerator(CheckpointGenerator):
         with torch_threads(options["threads"]), torch.inference_mode():
             if strength > 0:
                 from .style_guidance import diffusion_styled
-                poses = diffusion_styled(self, audio16k, style, strength, **sampling)
-                gain = self.rhythm_gain(audio16k, poses.shape[-2], **rhythm)
+                poses, gain = diffusion_styled(self, audio16k, style, strength, style_report, rhythm, **sampling)
             else:
                 features = self.speech_features(audio16k)
                 gain = self.rhythm_gain(audio16k, len(features) // self.feature_config.subframes,
@@ -483,8 +484,15 @@ class DiffusionGenerator(CheckpointGenerator):
                 poses = self._sample(features, **sampling)
             if smoothing_frames is None and (sampler or self.default_sampler) == "ddpm":
                 smoothing_frames = 0.0   # tuned for the fast samplers; over-smooths DDPM-500 (measured)
-            poses = self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)
-        return [settle_root(self.encoding.decode(p.numpy())) for p in poses]
+
+            def finish(poses):
+                poses = self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)
+                return [settle_root(self.encoding.decode(p.numpy())) for p in poses]
+
+            if strength > 0:
+                from .style_guidance import report_plain
+                report_plain(style_report, finish)
+            return finish(poses)
 
     def config_dict(self) -> dict:
         return asdict(self.model.cfg)

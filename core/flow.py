@@ -621,13 +621,14 @@ class FlowGenerator(CheckpointGenerator):
 
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None, threads=None, style_guidance=True,
-                 smoothing_frames=None, pause_calm=None, emphasis=None):
+                 smoothing_frames=None, pause_calm=None, emphasis=None, style_report=None):
         """core.generator.Generator.generate. A flow has no sampling steps: `steps` is accepted
         for the protocol and ignored with a warning. threads: torch threads (None: core.threads'
         default; frame-by-frame sampling is thousands of tiny ops, see docs/BENCHMARK.md).
         With a style: the statistics correction of core.style_guidance (style_guidance=True), or
         the paper's latent-code swap alone (False; kept as the measured baseline).
-        pause_calm, emphasis: the speech rhythm on the motion (core.rhythm; None = defaults)."""
+        pause_calm, emphasis: the speech rhythm on the motion (core.rhythm; None = defaults).
+        style_report: a dict that a guided generation fills with the plain output's statistics."""
         from .style import check_strength
         from .threads import torch_threads
         from .validation import generation_options
@@ -638,16 +639,25 @@ class FlowGenerator(CheckpointGenerator):
                                                 style_strength=style_strength, threads=threads,
                                                 pause_calm=pause_calm, emphasis=emphasis)
         guided = style is not None and style_guidance and check_strength(options["style_strength"]) > 0
+        rhythm = dict(pause_calm=options["pause_calm"], emphasis=options["emphasis"])
         sampling = dict(seed=options["seed"], takes=options["takes"], temperature=options["temperature"],
                         progress=progress, should_cancel=should_cancel)
         with torch_threads(options["threads"]), torch.inference_mode():
             if guided:
                 from .style_guidance import flow_styled
-                poses = flow_styled(self, audio16k, style, float(options["style_strength"]), **sampling)
+                poses, gain = flow_styled(self, audio16k, style, float(options["style_strength"]), style_report,
+                                          rhythm, **sampling)
             else:
                 poses = self.generate_normalised(audio16k, style=style, style_strength=options["style_strength"],
                                                  **sampling)
-            gain = self.rhythm_gain(audio16k, poses.shape[-2], options["pause_calm"], options["emphasis"])
+                gain = self.rhythm_gain(audio16k, poses.shape[-2], **rhythm)
         if progress is not None:
             progress(1.0, "done")
-        return [settle_root(self.decode(p)) for p in self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)]
+
+        def finish(poses):
+            return [settle_root(self.decode(p)) for p in self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)]
+
+        if guided:
+            from .style_guidance import report_plain
+            report_plain(style_report, finish)
+        return finish(poses)

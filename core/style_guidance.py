@@ -1,7 +1,8 @@
 """Style from a reference at sampling time: both generators move toward its statistics.
 
 The same recipe for any checkpoint, nothing retrained:
-  1. sample the plain output (same seed) and measure its statistics (core.style);
+  1. sample the plain output (same seed) and measure its statistics as generate() returns it
+     (decoder_of: the checkpoint's output smoothing and the speech rhythm included);
   2. target = plain + strength * (reference - plain)  (core.style.style_targets);
   3. steer toward the target with core.style.StyleCorrection:
        diffusion  the denoiser is guided: at every denoising step the clean-motion prediction x0
@@ -23,31 +24,20 @@ from __future__ import annotations
 
 import torch
 
-from .style import (PoseDecoder, StyleCorrection, check_reference, display_rows, statistic_vector,
-                    style_statistics, style_targets)
+from .style import (PoseDecoder, StyleCorrection, reference_statistics, statistic_vector, style_statistics,
+                    style_targets)
 
 FLOW_ITERATIONS = 8
 
 
-def reference_statistics(style, skeleton, fps: float) -> dict:
-    """Statistics of a reference Motion on any skeleton core.retarget knows (mapped onto the
-    model skeleton first, with the automatic mapping) at the model rate."""
-    from .retarget import retarget_motion
-
-    if list(style.skeleton.names) != list(skeleton.names):
-        style = retarget_motion(style, skeleton)
-    if abs(style.fps - fps) > 1e-6:
-        style = style.resample(fps)
-    check_reference(style)
-    return style_statistics(style)
-
-
-def decoder_of(generator) -> PoseDecoder:
+def decoder_of(generator, gain=None) -> PoseDecoder:
     """Normalised pose vectors of `generator` -> joint positions, as its generate() decodes them
-    (the diffusion's smoothing included)."""
+    (the checkpoint's output smoothing and the speech rhythm's `gain` included: the statistics
+    are those of the output)."""
     if generator.kind == "diffusion":
-        return PoseDecoder(generator.encoding, generator.fps, smoothing_frames=generator.smoothing_frames)
-    return PoseDecoder(generator.encoding, generator.fps, channels=generator.active, fill=generator.neutral)
+        return PoseDecoder(generator.encoding, generator.fps, smoothing_frames=generator.smoothing_frames, gain=gain)
+    return PoseDecoder(generator.encoding, generator.fps, channels=generator.active, fill=generator.neutral,
+                       smoothing_frames=generator.smoothing_frames, gain=gain)
 
 
 class DenoiserGuidance:
@@ -63,38 +53,41 @@ class DenoiserGuidance:
         return eps - a.sqrt() / (1 - a).sqrt() * self.correction.delta(x0)
 
 
-def diffusion_styled(generator, audio16k, style, strength: float, **options) -> torch.Tensor:
-    """Guided DiffusionGenerator sampling: (takes, T, C) normalised poses before smoothing."""
+def keep_plain(report, plain) -> None:
+    """A styled generation's plain poses go into `report` (a dict or None) for report_plain."""
+    if report is not None:
+        report["plain_poses"] = plain
+
+
+def report_plain(report, finish) -> None:
+    """report["plain"]: the statistics of the plain takes as generate() returns them;
+    finish(normalised poses) -> Motions is the generator's own smoothing, rhythm and decoding."""
+    if report is not None and "plain_poses" in report:
+        report["plain"] = [style_statistics(m) for m in finish(report.pop("plain_poses"))]
+
+
+def plain_and_target(generator, audio16k, style, strength: float, report, rhythm, options):
+    """Step 1 and 2 for either generator: (plain poses, rhythm gain, decoder, target)."""
     reference = reference_statistics(style, generator.skeleton, generator.fps)
     plain = generator.generate_normalised(audio16k, **options)
-    decoder = decoder_of(generator)
+    gain = generator.rhythm_gain(audio16k, plain.shape[-2], **(rhythm or {}))
+    decoder = decoder_of(generator, gain)
     target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
+    keep_plain(report, plain)
+    return plain, gain, decoder, target
+
+
+def diffusion_styled(generator, audio16k, style, strength: float, report=None, rhythm=None, **options):
+    """Guided DiffusionGenerator sampling: ((takes, T, C) normalised poses before smoothing, the
+    rhythm gain that generate() applies after it)."""
+    _, gain, decoder, target = plain_and_target(generator, audio16k, style, strength, report, rhythm, options)
     guidance = DenoiserGuidance(generator.model.schedule.alpha_bars,
                                 StyleCorrection(decoder, target, basis="gradient"))
-    return generator.generate_normalised(audio16k, guidance=guidance, **options)
+    return generator.generate_normalised(audio16k, guidance=guidance, **options), gain
 
 
-def flow_styled(generator, audio16k, style, strength: float, **options) -> torch.Tensor:
-    """FlowGenerator sampling with the statistics correction: (takes, N, C) normalised poses."""
-    reference = reference_statistics(style, generator.skeleton, generator.fps)
-    plain = generator.generate_normalised(audio16k, **options)
-    decoder = decoder_of(generator)
-    target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
-    return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS)
-
-
-def style_preview(generator, audio16k, style, strength: float, *, seed: int = 0,
-                  arm_length_m: float | None = None) -> dict:
-    """What the panel shows next to a style reference: {"reference", "plain", "styled"}, each a
-    list of (label, value, unit) rows (core.style.display_rows) for the reference's statistics,
-    the output without style and the output at `strength`. Speeds and ranges are in metres on an
-    arm of `arm_length_m` (the rig's; default the model skeleton's)."""
-    from .style import BodyParts
-
-    parts = BodyParts(generator.skeleton)
-    arm = arm_length_m or sum(length for _s, _w, length in parts.arms.values()) / 2
-    reference = reference_statistics(style, generator.skeleton, generator.fps)
-    plain = style_statistics(generator.generate(audio16k, seed=seed)[0])
-    styled = style_statistics(generator.generate(audio16k, seed=seed, style=style, style_strength=strength)[0])
-    return {"reference": display_rows(reference, arm), "plain": display_rows(plain, arm),
-            "styled": display_rows(styled, arm)}
+def flow_styled(generator, audio16k, style, strength: float, report=None, rhythm=None, **options):
+    """FlowGenerator sampling with the statistics correction: ((takes, N, C) normalised poses,
+    the rhythm gain)."""
+    plain, gain, decoder, target = plain_and_target(generator, audio16k, style, strength, report, rhythm, options)
+    return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS), gain
