@@ -33,7 +33,11 @@ _EULER_WINDOW = 8
 # stay put (the hips and legs of planted feet): the ankle moves by up to the sum of each bone's
 # error times its distance to the ankle, 0.1 degree on hips, thigh and shin of a 0.9 m leg <= 4 mm.
 CHAIN_TOLERANCE_DEG = 0.1
-FINGER_TOLERANCE_DEG = 1.0
+# Fingers are keyed within this many times the general rotation tolerance: their bones are short
+# (a 10 cm finger against a 60 cm arm), so the same angle moves the fingertip far less than the
+# wrist; at the default 0.5 degree the fingertips stay within 1.7 mm (99th percentile, 2.8 mm at
+# most) of keys on every frame, in the hand's frame (scripts/benchmark_body.py).
+FINGER_TOLERANCE_SCALE = 2.0
 # Tolerance for curves that are not rotations: lengths (armature units) and plain values.
 LOCATION_TOLERANCE = 1e-3
 SCALAR_TOLERANCE = 1e-6

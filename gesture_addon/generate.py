@@ -10,9 +10,9 @@ from . import keyframes, rig, sound, style_preview
 from .job import Job
 from ..core.errors import GestureError
 from ..core.joints import BODY_JOINTS, BODY_PARENTS
-from ..core.transfer import FINGER_JOINTS
 
 LEG_BONES = ("UpLeg", "Leg", "Foot")
+FINGER_JOINTS = tuple(j for j in BODY_JOINTS if "Hand" in j and not j.endswith("Hand"))   # LeftHandIndex1 ...
 
 
 @dataclass
@@ -211,8 +211,8 @@ def prepare(context, request: Request) -> Prepared:
     if planted:  # the feet stay put only if the hips and legs are keyed close to the solved ones
         options.chain_bones = tuple(mapping[j] for j in ["Hips"] + [f"{side}{part}" for side in mapped_legs(mapping)
                                                                     for part in LEG_BONES] if j in mapping)
-    # short bones at the end of the arm: a looser tolerance moves the fingertips by a few tenths of a mm
-    options.finger_bones = tuple(bone for joint, bone in mapping.items() if joint.startswith(FINGER_JOINTS))
+    # short bones: a looser tolerance (core.curves.FINGER_TOLERANCE_SCALE) moves the fingertips by tenths of a mm
+    options.finger_bones = tuple(bone for joint, bone in mapping.items() if joint in FINGER_JOINTS)
     if options.placement == "LAYER":
         job.settle_frames = keyframes.blend_frames(options, job.scene_fps, job.frame_count - 1)
     return Prepared(job, obj, strip.name, options, scene, _strip_timing(scene, strip),

@@ -60,7 +60,7 @@ class WriteOptions:
     blend_out: float = 0.5     # seconds
     keep_previous: bool = False
     chain_bones: tuple = ()    # bones keyed within core.curves.CHAIN_TOLERANCE_DEG (planted legs, hips)
-    finger_bones: tuple = ()   # bones keyed within core.curves.FINGER_TOLERANCE_DEG (short, end of the arm)
+    finger_bones: tuple = ()   # bones keyed within core.curves.FINGER_TOLERANCE_SCALE x tolerance_deg
 
 
 @dataclass
@@ -164,7 +164,7 @@ def _fill(obj, action, frames, channels, options):
         if bone in options.chain_bones:
             tolerance_deg = min(tolerance_deg, cv.CHAIN_TOLERANCE_DEG)
         elif bone in options.finger_bones:
-            tolerance_deg = max(tolerance_deg, cv.FINGER_TOLERANCE_DEG)
+            tolerance_deg = tolerance_deg * cv.FINGER_TOLERANCE_SCALE
         for path, values in channels[bone].items():
             values = np.asarray(values, dtype=np.float64)
             kind = _curve_kind(obj, bone, path)

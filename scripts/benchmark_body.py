@@ -17,6 +17,10 @@ from dataclasses import replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+# one thread for numpy's BLAS too (set before numpy loads): its idle threads spin after each call,
+# and that CPU time counted against whatever ran last
+for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
 sys.path.insert(0, str(REPO / "scripts"))
 
 
@@ -70,6 +74,8 @@ def _hand(rig, bone):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="repeat the whole measurement (the first Generate also loads the model)")
     parser.add_argument("--report", default=str(REPO / "docs" / "BENCHMARK_ADDON.md"))
     args = parser.parse_args(argv)
     os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-bench-user-"))
@@ -99,38 +105,41 @@ def main(argv=None) -> int:
     sf.write(str(wav), audio, rate)
     strip = compat.new_sound_strip(scene, "speech", str(wav), 1, 1)
 
-    wall = time.perf_counter()
-    total = _cpu_seconds(lambda: bpy.ops.anim.gesture_generate(armature=rig.name))
-    wall = time.perf_counter() - wall
-
-    prepared = generate.prepare(bpy.context, generate.Request(armature=rig.name, strip=strip.name))
-    job = prepared.job
-    generator = job_module.load_generator_hook(job.generator, job.checkpoint)
-    motion = generator.generate(job.audio, seed=0)[0]
-    target = retarget.armature_skeleton(job.rig)
-    body = _cpu_seconds(lambda: job_module.whole_body(motion, job.audio, 0), 5)
-    full = _cpu_seconds(lambda: job_module.take_channels(job, motion, target, job.audio), 5)
-    # the upper body alone, as before the whole-body layers: the 9 model joints mapped, no legs
-    upper = {j: b for j, b in job.mapping.items() if j in joints.UPPER9_NAMES}
-    bare_job = replace(job, mapping=upper, legs="UNTOUCHED", head=False, hands=False, ik_controls=[])
-    bare = _cpu_seconds(lambda: job_module.take_channels(bare_job, motion, target, job.audio), 5)
     keyframes = importlib.import_module(f"{package}.gesture_addon.keyframes")
     curves = importlib.import_module(f"{package}.core.curves")
-    frames = job.frame_count
-    times = np.arange(frames, dtype=np.float64)
+    shares = []
+    for _round in range(max(1, args.rounds)):
+        wall = time.perf_counter()
+        total = _cpu_seconds(lambda: bpy.ops.anim.gesture_generate(armature=rig.name))
+        wall = time.perf_counter() - wall
 
-    def write(channels, options):
-        """The keys as Generate writes them (its key options: reduced keys, the planted legs'
-        tighter tolerance), without the NLA placement."""
-        def once():
-            action, *_counts = keyframes._write_take(rig, "bench", times, channels, options)
-            bpy.data.actions.remove(action)
-        return _cpu_seconds(once, 5)
+        prepared = generate.prepare(bpy.context, generate.Request(armature=rig.name, strip=strip.name))
+        job = prepared.job
+        generator = job_module.load_generator_hook(job.generator, job.checkpoint)
+        motion = generator.generate(job.audio, seed=0)[0]
+        target = retarget.armature_skeleton(job.rig)
+        body = _cpu_seconds(lambda: job_module.whole_body(motion, job.audio, 0), 5)
+        full = _cpu_seconds(lambda: job_module.take_channels(job, motion, target, job.audio), 5)
+        # the upper body alone, as before the whole-body layers: the 9 model joints mapped, no legs
+        upper = {j: b for j, b in job.mapping.items() if j in joints.UPPER9_NAMES}
+        bare_job = replace(job, mapping=upper, legs="UNTOUCHED", head=False, hands=False, ik_controls=[])
+        bare = _cpu_seconds(lambda: job_module.take_channels(bare_job, motion, target, job.audio), 5)
+        frames = job.frame_count
+        times = np.arange(frames, dtype=np.float64)
 
-    keys_full = write(job_module.take_channels(job, motion, target, job.audio), prepared.options)
-    keys_bare = write(job_module.take_channels(bare_job, motion, target, job.audio),
-                      replace(prepared.options, chain_bones=(), finger_bones=()))
-    layers = body + max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
+        def write(channels, options):
+            """The keys as Generate writes them (its key options: reduced keys, the planted legs'
+            tighter tolerance), without the NLA placement."""
+            def once():
+                action, *_counts = keyframes._write_take(rig, "bench", times, channels, options)
+                bpy.data.actions.remove(action)
+            return _cpu_seconds(once, 5)
+
+        keys_full = write(job_module.take_channels(job, motion, target, job.audio), prepared.options)
+        keys_bare = write(job_module.take_channels(bare_job, motion, target, job.audio),
+                          replace(prepared.options, chain_bones=(), finger_bones=()))
+        layers = body + max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
+        shares.append(100 * layers / total)
     tip_error, finger_keys = _fingertip_error(bpy, rig, scene, keyframes, compat, times,
                                               job_module.take_channels(job, motion, target, job.audio),
                                               prepared.options)
@@ -142,10 +151,12 @@ def main(argv=None) -> int:
         f"| one take's conversion, the 9 model joints only (no legs, head, hands) | {bare:.3f} s | {100 * bare / total:.1f} % |",
         f"| writing the keys as Generate does (reduced), whole body / 9 joints only | {keys_full:.3f} / {keys_bare:.3f} s | |",
         f"| **IK and head/hand layers** (body model + both differences) | **{layers:.3f} s** | **{100 * layers / total:.1f} %** |",
-        f"| finger keys as written (tolerance {curves.FINGER_TOLERANCE_DEG:g} deg): {finger_keys[1]:,} keys "
+        f"| finger keys as written (tolerance {curves.FINGER_TOLERANCE_SCALE * prepared.options.tolerance_deg:g} deg): {finger_keys[1]:,} keys "
         f"({finger_keys[0]:,} at the general {prepared.options.tolerance_deg:g} deg); fingertips in the hand's frame "
         f"against keys on every frame, median / 99th percentile / largest | "
         f"{tip_error[0]:.2f} / {tip_error[1]:.2f} / {tip_error[2]:.2f} mm | |",
+        f"| IK and head/hand layers' share in each of {len(shares)} rounds (the table: the last) | | "
+        f"{', '.join(f'{x:.1f}' for x in shares)} % |",
     ]
     for row in rows:
         print(row)
@@ -154,8 +165,8 @@ def main(argv=None) -> int:
               f"threads, torch {torch.__version__} ({torch.get_num_threads()} threads), CPU only, load average "
               f"{os.getloadavg()[0]:.1f} (other jobs share the CPU)\n\n"
               "`.venv/bin/python scripts/benchmark_body.py`: the Rigify meta-rig at 30 fps, 1 torch thread; CPU "
-              "seconds of the process (the machine is shared); Generate is one run (model loading, features, "
-              "sampling, conversion, keys), the parts are the least of 5.\n\n"
+              "seconds of the process (the machine is shared); in each round Generate is one run (features, sampling, "
+              "conversion, keys; the first round also loads the model), the parts are the least of 5.\n\n"
               "| what | CPU time | share of Generate |\n|---|---|---|\n")
     with Path(args.report).open("a") as handle:
         handle.write(header + "\n".join(rows) + "\n")

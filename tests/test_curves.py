@@ -46,6 +46,18 @@ def test_tighter_tolerance_keeps_more_keys():
     assert counts == sorted(counts) and counts[0] < counts[-1]
 
 
+def test_groups_reduced_together_get_the_keys_of_one_call_each():
+    """A take's bones are reduced in one batch (each its own tolerance, lengths may differ)."""
+    groups = [_channels(_gesture_like(frames, seed), "QUATERNION") for frames, seed in ((240, 0), (600, 1), (90, 2))]
+    tolerances = [0.5, 0.1, 1.0]
+    together = curves.reduce_key_groups(groups, "QUATERNION", tolerances)
+    for values, tolerance, keys in zip(groups, tolerances, together):
+        alone = curves.reduce_keys(values, "QUATERNION", tolerance)
+        assert np.array_equal(keys.indices, alone.indices) and np.array_equal(keys.slopes, alone.slopes)
+        played = curves.evaluate_keys(keys, len(values))
+        assert curves.curve_error(played, values, "QUATERNION").max() <= tolerance
+
+
 def test_reference_rotation_bounds_the_error_of_approximate_values():
     rotation = _gesture_like()
     truth = rotation.as_quat()
