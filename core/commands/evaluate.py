@@ -216,14 +216,16 @@ def _load_requested(kind, path, args, collected: _Collected):
 
 
 def _score_diffusion(diffusion, scorer, segments, seeds, args, collected: _Collected) -> None:
-    for steps in list(args.diffusion_steps):
-        label = f"Diffusion, DPM-Solver++ {steps} steps"
+    default = getattr(diffusion, "default_steps", 20)
+    # the shipped default is always among the rows (it is what users get)
+    for steps in sorted(set(args.diffusion_steps) | {default}):
+        label = f"Diffusion, DPM-Solver++ {steps} steps" + (" (default)" if steps == default else "")
         progress(label)
         samples, sps = _generate(diffusion, segments, seeds, label, steps=steps, sampler="dpmpp")
         r = scorer.score(label, samples, seconds_per_second=sps, group="diffusion", param=steps)
         collected.results.append(r)
         collected.sweep["diffusion"].append(r)
-        if steps == getattr(diffusion, "default_steps", 20) or "diffusion" not in collected.speed_curves:
+        if steps == default or "diffusion" not in collected.speed_curves:
             collected.speed_curves["diffusion"] = samples[0][0]
             collected.hist_sources[f"diffusion ({steps} steps)"] = samples[0]
     if not (args.ddpm_seconds and args.ddpm_seconds > 0):
