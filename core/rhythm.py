@@ -109,12 +109,12 @@ def rhythm_from_features(features: np.ndarray, feature_config, fps: float, frame
     if not (feature_config.kind == "logmel" and feature_config.vad and feature_config.prosody):
         return None
     k = feature_config.subframes
-    rows = np.asarray(features[:frames * k], dtype=np.float64)
-    if len(rows) < frames * k:
+    if len(features) < frames * k:
         return None
-    column = feature_config.base_dim
-    speech = speech_mask(rows[:, column]).reshape(frames, k).any(axis=1)
-    relative = rows[:, column + 1].reshape(frames, k).mean(axis=1)   # prosody's "relative energy"
+    column = feature_config.base_dim   # the VAD's probability, then prosody's "relative energy"
+    probability, relative = (np.asarray(features[:frames * k, c], dtype=np.float64) for c in (column, column + 1))
+    speech = speech_mask(probability).reshape(frames, k).any(axis=1)
+    relative = relative.reshape(frames, k).mean(axis=1)
     return SpeechRhythm(pause_weights(speech, fps), _smoothed_loudness(relative, fps))
 
 
