@@ -9,7 +9,7 @@ time) and the gesture around it; the gesture is scaled by a per-frame gain:
 
     gain = (1 - pause_calm * in_pause) * clip(exp(emphasis * relative_loudness), 0.5, 1.6)
 
-so a gesture settles into a hold during a pause (its preparation for the next phrase starting
+(the loudness factor normalised to a mean of 1 over the speech), so a gesture settles into a hold during a pause (its preparation for the next phrase starting
 ANTICIPATION_S before speech resumes) and strokes grow on stressed, loud syllables. Works on
 normalised pose vectors, the same for both generators. pause_calm = emphasis = 0 is the plain
 output, unchanged.
