@@ -195,18 +195,26 @@ class BodyModel:
         x = with_bias(np.concatenate([chest_motion(chest_q), speech_features(level)], axis=1))
         return x @ self._array("head", "weights") + self.smooth_residual(self.params["head"], level, rng)
 
-    def finger_deviation(self, side: str, wrist_q, rng) -> np.ndarray:
-        """(T, 3 * len(FINGERS)): one hand's finger deviations from the relaxed hand."""
+    def finger_deviations(self, side: str, wrist_q, rng):
+        """One hand's finger deviations from the relaxed hand: a (T, 3) array per finger of
+        FINGERS, in order (finger by finger: no (T, 60) arrays, 100 MB each at the 3-hour limit).
+        The hand's noise is drawn from `rng` before the first finger is returned."""
         hand = self.params["fingers"][side]
-        follow = with_bias(wrist_motion(wrist_q, np.asarray(hand["wrist_mean"]))) @ np.asarray(hand["weights"])
+        wrist = with_bias(wrist_motion(wrist_q, np.asarray(hand["wrist_mean"])))
+        weights, basis = np.asarray(hand["weights"]), np.asarray(hand["noise_basis"])
         speed = wrist_speed(wrist_q, self.fps)
         # generated wrists turn faster than the real one (diffusion: about twice on average): the
         # clock runs, on average, no faster than the real take's, and the wrist says when
         clock = wrist_clock(speed, max(hand["mean_wrist_speed"], float(speed.mean())), hand["max_wrist_speed"])
         ticks = int(np.ceil(clock[-1])) + 2
-        noise = smooth_noise(rng, ticks, np.asarray(hand["noise_sigmas"])) @ np.asarray(hand["noise_basis"]).T
-        own = np.stack([np.interp(clock, np.arange(ticks), column) for column in noise.T], axis=1)
-        return follow + own
+        noise = smooth_noise(rng, ticks, np.asarray(hand["noise_sigmas"]))
+
+        def finger(k):
+            own = noise @ basis[3 * k:3 * k + 3].T
+            return wrist @ weights[:, 3 * k:3 * k + 3] + np.stack(
+                [np.interp(clock, np.arange(ticks), column) for column in own.T], axis=1)
+
+        return (finger(k) for k in range(len(FINGERS)))
 
     def whole_body(self, upper: Motion, audio16k: np.ndarray | None = None, *, seed: int = 0,
                    level: np.ndarray | None = None) -> Motion:
@@ -251,8 +259,8 @@ class BodyModel:
             put(f"{side}Arm", rot.quat_mul(rot.quat_inv(rot.quat_mul(chest, q_shoulder)), g[:, up.index(f"{side}Arm")]))
             put(f"{side}ForeArm", q_up[:, up.index(f"{side}ForeArm")])
             put(f"{side}Hand", q_up[:, up.index(f"{side}Hand")])
-            fingers = self.finger_deviation(side, q_up[:, up.index(f"{side}Hand")], rng)
-            for k, finger in enumerate(FINGERS):
+            fingers = self.finger_deviations(side, q_up[:, up.index(f"{side}Hand")], rng)
+            for k, (finger, deviation_k) in enumerate(zip(FINGERS, fingers)):
                 mean = np.asarray(self.params["fingers"][side]["means"][k])
-                put(f"{side}Hand{finger}", rot.quat_mul(mean[None], rot.expmap_to_quat(fingers[:, 3 * k:3 * k + 3])))
+                put(f"{side}Hand{finger}", rot.quat_mul(mean[None], rot.expmap_to_quat(deviation_k)))
         return Motion(self.skeleton, rotations, upper.root_positions.copy(), upper.fps)

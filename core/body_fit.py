@@ -53,7 +53,7 @@ def _smooth_residual(residual, drive) -> dict:
 def _residual_on_clock(residual, clock) -> dict:
     """What the fingers' linear part leaves, as smooth noise on the wrist's clock (core.body.
     wrist_clock): resampled at whole clock ticks, its principal axes with their amplitude and
-    their smoothness in ticks (core.body.BodyModel.finger_deviation)."""
+    their smoothness in ticks (core.body.BodyModel.finger_deviations)."""
     ticks = np.arange(0.0, clock[-1])
     resampled = np.stack([np.interp(ticks, clock, column) for column in residual.T], axis=1)
     variances, axes = np.linalg.eigh(np.cov(resampled.T))
