@@ -157,3 +157,36 @@ def _shipped_diffusion_is_guidable() -> bool:
     from core.generator import DEFAULT_CHECKPOINTS
 
     return load_checkpoint(DEFAULT_CHECKPOINTS["diffusion"])[1]["model"].get("speech_dropout", 0) > 0
+
+
+@pytest.mark.parametrize("generator,extra", [("diffusion", ["--steps", "2"]), ("flow", [])])
+def test_the_speech_is_freed_before_sampling(speech_wav, tmp_path, monkeypatch, generator, extra):
+    """The CLI hands the generator its only reference to the speech (0.7 GB at the 3-hour limit):
+    by the time the model samples, the samples must be gone (a call through *args/**kwargs, for
+    example, would keep them alive until generate returns)."""
+    import weakref
+
+    import core.audio
+    from core.diffusion import DiffusionGenerator
+    from core.flow import FlowGenerator
+
+    loaded, alive_at_sampling = [], []
+    load_audio = core.audio.load_audio
+
+    def tracked_load(*args, **kwargs):
+        audio = load_audio(*args, **kwargs)
+        loaded.append(weakref.ref(audio))
+        return audio
+
+    cls = DiffusionGenerator if generator == "diffusion" else FlowGenerator
+    sample_features = cls.sample_features
+
+    def checked_sample(self, *args, **kwargs):
+        alive_at_sampling.append(any(ref() is not None for ref in loaded))
+        return sample_features(self, *args, **kwargs)
+
+    monkeypatch.setattr(core.audio, "load_audio", tracked_load)
+    monkeypatch.setattr(cls, "sample_features", checked_sample)
+    assert main(["generate", "--audio", str(speech_wav), "--out", str(tmp_path / "x.bvh"), "--generator",
+                 generator, "--quiet"] + extra) == 0
+    assert loaded and alive_at_sampling == [False]

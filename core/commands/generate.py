@@ -134,16 +134,17 @@ def run(args) -> int:
     level = None if body is None else loudness(audio, n_frames(samples, body.fps), body.fps)
     del audio
     strength = 1.0 if args.style_strength is None else args.style_strength
-    rhythm = dict(pause_calm=args.pause_calm, emphasis=args.emphasis)
     if args.generator == "diffusion":
         motions = generator.generate(speech.pop("audio"), seed=args.seed, takes=args.takes,
                                      temperature=args.temperature, progress=progress, threads=args.threads,
                                      style=style, style_strength=strength, steps=args.steps, sampler=args.sampler,
-                                     speech_adherence=args.speech_adherence, **rhythm)
+                                     speech_adherence=args.speech_adherence, pause_calm=args.pause_calm,
+                                     emphasis=args.emphasis)
     else:
         motions = generator.generate(speech.pop("audio"), seed=args.seed, takes=args.takes,
                                      temperature=args.temperature, progress=progress, threads=args.threads,
-                                     style=style, style_strength=strength, **rhythm)
+                                     style=style, style_strength=strength, pause_calm=args.pause_calm,
+                                     emphasis=args.emphasis)
     if not args.quiet:
         print(file=sys.stderr)
     fps = args.fps or generator.fps
