@@ -285,10 +285,12 @@ class WindowedDenoiser:
     Memory and reproducibility: the network sees at most `batch_windows` windows at a time (its
     activations would otherwise grow with the speech: ~0.4 GB for 20 minutes, several GB for the
     3-hour limit), and each take is evaluated on its own, exactly as a single run would, so take
-    k of a batch equals a single run with its seed. Up to `batch_windows` windows (about 11
-    minutes of speech for the shipped 80-frame window) are one batch, as before."""
+    k of a batch equals a single run with its seed. 32 windows (about 90 s of speech for the
+    shipped 80-frame window) are as fast per window as 256 on a CPU and their activations stay
+    small (30 minutes of speech: 19 MB above the sampler's state against 270 MB for 256;
+    docs/BENCHMARK.md, "Memory on long input")."""
 
-    batch_windows = 256
+    batch_windows = 32
 
     def __init__(self, model: DiffMotionV2, speech: torch.Tensor, takes: int, overlap: int | None = None,
                  guidance: float = 1.0):
@@ -305,12 +307,14 @@ class WindowedDenoiser:
         self.takes = takes
         weights = blend_weights(self.starts, self.window, self.total)
         self.weights = weights.to(torch.float32)[:, :, None]            # (W, L, 1)
-        conditions = []
-        with torch.no_grad():   # the step-independent condition, once per run: (W, L, H)
+        self.condition = None   # the step-independent condition, once per run: (W, L, H)
+        with torch.no_grad():
             for batch in self.batches():
                 windows = torch.stack([speech[s * self.k:(s + self.window) * self.k] for s in self.starts[batch]])
-                conditions.append(model.condition_encoder.speech(windows))
-        self.condition = conditions[0] if len(conditions) == 1 else torch.cat(conditions)
+                condition = model.condition_encoder.speech(windows)
+                if self.condition is None:   # filled batch by batch: no second copy (160 MB at 3 hours)
+                    self.condition = condition.new_empty((len(self.starts),) + condition.shape[1:])
+                self.condition[batch] = condition
         self.evaluations = 0
 
     def batches(self):

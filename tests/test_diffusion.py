@@ -157,6 +157,19 @@ def test_same_seed_same_bits_different_seed_different_take():
     assert torch.allclose(takes[0], a, atol=1e-5) and torch.allclose(takes[1], c, atol=1e-5)
 
 
+def test_windows_in_small_batches_sample_what_one_batch_samples(monkeypatch):
+    """Long speech goes through the network a few windows at a time (bounded memory); how many
+    share a batch must not change the motion."""
+    cfg = tiny_config(diffusion_steps=50)
+    model = randomised(DiffMotionV2(cfg))
+    speech = torch.randn(200 * cfg.subframes, cfg.speech_dim)     # 200 frames: 12 windows of 24
+    monkeypatch.setattr(WindowedDenoiser, "batch_windows", 1000)
+    whole = sample(model, speech, seed=3, steps=4)
+    monkeypatch.setattr(WindowedDenoiser, "batch_windows", 5)
+    assert len(WindowedDenoiser(model, speech, 1).batches()) == 3
+    assert torch.allclose(sample(model, speech, seed=3, steps=4), whole, rtol=1e-5, atol=1e-4)
+
+
 def test_cancel_and_progress():
     from core.errors import Cancelled
     cfg = tiny_config(diffusion_steps=20)
