@@ -69,9 +69,10 @@ def _smoothed_loudness(relative: np.ndarray, fps: float) -> np.ndarray:
     return gaussian_filter1d(relative, LOUDNESS_S * fps, mode="nearest") if len(relative) else relative
 
 
-def _window_energy(audio16k: np.ndarray, times: np.ndarray, block: int = 8192) -> np.ndarray:
+def _window_energy(audio16k: np.ndarray, times: np.ndarray, block: int = 1024) -> np.ndarray:
     """Mean square of the LOUDNESS_WINDOW_S window around each time (silence outside the speech),
-    block by block: no float64 copy of hours of speech."""
+    block by block: no float64 copy of hours of speech (a block of 1024 frames at 20 fps is 51 s
+    of speech, four float64 arrays of 6.5 MB)."""
     half = int(round(LOUDNESS_WINDOW_S * SAMPLE_RATE / 2))
     audio = np.asarray(audio16k).reshape(-1)
     centres = np.round(np.asarray(times) * SAMPLE_RATE).astype(np.int64)

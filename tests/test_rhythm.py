@@ -54,6 +54,15 @@ def test_gain_is_one_when_off_and_redistributes_loudness_over_the_speech():
     assert np.all(np.diff(gain[speaking][:19]) > 0)   # louder -> more motion
 
 
+def test_loudness_windows_block_by_block_equal_one_pass():
+    """Hours of speech are measured a block of frames at a time; blocks must not change the result."""
+    audio = np.random.default_rng(0).normal(0, 0.1, 7 * SAMPLE_RATE).astype(np.float32)
+    times = (np.arange(140) + 0.5) / 20
+    one_pass = rhythm._window_energy(audio, times, block=len(times))
+    np.testing.assert_allclose(rhythm._window_energy(audio, times, block=9), one_pass, rtol=1e-9)
+    np.testing.assert_allclose(one_pass[10:-10], 0.01, rtol=0.2)   # about the noise's mean square
+
+
 def test_features_give_the_same_rhythm_as_the_audio(speech_with_pause):
     generator = load_generator("diffusion")
     features = generator.speech_features(speech_with_pause).numpy()
