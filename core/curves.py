@@ -363,10 +363,17 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
         strides = np.where(checked, 1, np.maximum(spans // _SAMPLES, 1))
         counts = (spans - 1) // strides
         first = np.cumsum(counts) - counts   # each segment's first frame among the evaluated ones
-        a, b, span = np.repeat(starts, counts), np.repeat(ends, counts), np.repeat(spans, counts)
+        a, span = np.repeat(starts, counts), np.repeat(spans, counts)
         frames = a + np.repeat(strides, counts) * (np.arange(len(a)) - np.repeat(first, counts) + 1)
-        approx = hermite(values[a], values[b], slopes[a] * span[:, None], slopes[b] * span[:, None], (frames - a) / span)
-        error = _misfits(approx, values[frames], kind, rotation[frames] if rotation is not None else None)
+
+        def ends_of_segments(per_key, at):   # rows of the segments' ends, repeated for their frames
+            return np.repeat(per_key[at] if per_key.ndim == 1 else np.take(per_key, at, axis=0), counts, axis=0)
+
+        approx = hermite(ends_of_segments(values, starts), ends_of_segments(values, ends),
+                         ends_of_segments(slopes, starts) * span[:, None], ends_of_segments(slopes, ends) * span[:, None],
+                         (frames - a) / span)
+        error = _misfits(approx, np.take(values, frames, axis=0), kind,
+                         np.take(rotation, frames, axis=0) if rotation is not None else None)
         # each segment's worst frame (the first of equal ones): its largest error, found again
         largest = np.repeat(np.maximum.reduceat(error, first), counts)
         worst = np.minimum.reduceat(np.where(error == largest, np.arange(len(error)), len(error)), first)

@@ -135,19 +135,21 @@ def quat_continuity(q, axis=0):
 
 def quat_log_unsigned(q):
     """exp-map of q keeping its sign: angle = 2 atan2(|v|, w) in [0, 2 pi]. Continuous when q is.
-    Through scipy's per-element arithmetic: numpy's vectorised arctan2 gives results that differ
-    in the last bit with the arrays' memory alignment, and generation must repeat bit for bit."""
+    The arctangent in long double: numpy's float64 arctan2 has SIMD and scalar loops that differ
+    in the last bit, and which one runs has varied for the same values (once with their memory
+    alignment, once between the first call in a process and later ones), but generation must
+    repeat bit for bit; long double has only the scalar loop (and takes a quarter of the time of
+    scipy's as_rotvec, which this replaces)."""
     flat, batch = _flat(q, (4,))
-    negative = flat[:, 3] < 0
-    r = Rotation.from_quat(np.where(negative[:, None], -flat, flat)).as_rotvec()  # angle in [0, pi]
-    angle = np.linalg.norm(r, axis=-1)
-    # -q is the rotation by 2 pi - angle about the opposite axis; near 2 pi keep the old limit 2 v / w
-    small = negative & (angle < 1e-8)
-    safe = np.where(angle < 1e-8, 1.0, angle)
-    flipped = -r * ((2 * np.pi - angle) / safe)[:, None]
-    limit = flat[:, :3] * (2.0 / np.where(np.abs(flat[:, 3]) < 1e-12, 1.0, flat[:, 3]))[:, None]
-    out = np.where(negative[:, None], np.where(small[:, None], limit, flipped), r)
-    return out.reshape(*batch, 3)
+    v, w = flat[:, :3], flat[:, 3]
+    s = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+    # the angle of the shorter of q and -q, in [0, pi]; -q turns by 2 pi minus it
+    shorter = 2.0 * np.arctan2(s.astype(np.longdouble), np.abs(w).astype(np.longdouble)).astype(np.float64)
+    angle = np.where(w < 0, 2 * np.pi - shorter, shorter)
+    # near the identity (either sign) angle / |v| has the limit 2 / w
+    near = shorter < 1e-8
+    scale = np.where(near, 2.0 / np.where(np.abs(w) < 1e-12, 1.0, w), angle / np.where(near, 1.0, s))
+    return (v * scale[:, None]).reshape(*batch, 3)
 
 
 # frames per block in the time-series conversions below: their temporaries stay a few MB for

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from core import rotations as rot
 from core.motion import Motion
@@ -167,3 +168,26 @@ def test_resample_exact_frames_and_slerp_between():
     q = motion.local_quaternions()
     expected = rot.quat_slerp(q[1], q[2], np.full(skeleton.num_joints, 0.5))  # frame 1 at source time 1.5
     assert (rot.angle_between_quats(rot.expmap_to_quat(mid.rotations[1]), expected) < 1e-9).all()
+
+
+
+def test_quat_log_unsigned_matches_scipy():
+    q = Rotation.random(5000, random_state=4).as_quat()
+    q[::3] *= -1.0                    # both signs: -q turns by 2 pi minus the angle, about the same axis
+    shortest = Rotation.from_quat(q).as_rotvec()
+    angle = np.linalg.norm(shortest, axis=1)
+    expected = np.where(q[:, 3:] < 0, -shortest * ((2 * np.pi - angle) / angle)[:, None], shortest)
+    np.testing.assert_allclose(rot.quat_log_unsigned(q), expected, rtol=1e-13, atol=1e-15)
+
+
+
+def test_quat_log_unsigned_gives_the_same_bits_in_any_memory_layout():
+    q = Rotation.random(20000, random_state=4).as_quat()
+    q[::3] *= -1.0
+    first = rot.quat_log_unsigned(q)
+    assert np.array_equal(rot.quat_log_unsigned(q), first)
+    for offset in range(1, 4):        # the same values at other addresses, strided or not
+        moved = np.zeros(q.size * 2 + offset)[offset:offset + q.size * 2].reshape(-1, 8)[:, :4]
+        moved[:] = q
+        assert np.array_equal(rot.quat_log_unsigned(moved), first)
+        assert np.array_equal(rot.quat_log_unsigned(np.ascontiguousarray(moved)), first)
