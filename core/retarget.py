@@ -138,21 +138,10 @@ def parents_first_order(parents) -> list:
 
 # --- the transfer -----------------------------------------------------------------------------
 
-_REST_CACHE: dict = {}
-
-
 def _rest_globals(skeleton: Skeleton):
-    """Rest positions and rotations (J, 3), (J, 4); kept for the last few skeletons seen (a transfer
-    asks for them a dozen times, and a generated Rigify rig's FK takes 40 ms)."""
-    key = (tuple(skeleton.names), skeleton.parents.tobytes(), skeleton.offsets.tobytes(),
-           skeleton.rest_rotations.tobytes())
-    if key not in _REST_CACHE:
-        if len(_REST_CACHE) >= 8:
-            _REST_CACHE.pop(next(iter(_REST_CACHE)))
-        positions, quats = skeleton.rest_globals()
-        _REST_CACHE[key] = (positions[0], quats[0])
-    positions, quats = _REST_CACHE[key]
-    return positions.copy(), quats.copy()
+    """Rest positions and rotations (J, 3), (J, 4)."""
+    positions, quats = skeleton.rest_globals()
+    return positions[0], quats[0]
 
 
 def _rotation_between(v, u):
@@ -417,9 +406,9 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
         does (errors do not add up along the spine); the limbs keep the source's bone directions."""
         kids = aims[i]
         if i in midline:
-            goal = tgt_pos[:, j_anchor] + np.mean(
+            goal = tgt_pos[:, slot[j_anchor]] + np.mean(
                 midline[i][None, :, None] * (src_pos_t[:, kids] - src_pos_t[:, i_root, None]), axis=1)
-            want = goal - tgt_pos[:, j]
+            want = goal - tgt_pos[:, slot[j]]
             v = np.mean(tgt_rest_pos[[pairs[k] for k in kids]], axis=0) - tgt_rest_pos[j]
             have = rot.quat_apply(rot.quat_mul(g_j, rot.quat_inv(s_tgt[j])[None]), v[None])
         else:
@@ -434,29 +423,48 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
         while j >= 0 and j not in needed:
             needed.add(j)
             j = int(target.parents[j])
-    local = np.tile([0.0, 0.0, 0.0, 1.0], (frames, target.num_joints, 1))
-    g_tgt = np.zeros((frames, target.num_joints, 4))
-    tgt_pos = np.zeros((frames, target.num_joints, 3))
-    for j in sorted(needed):
-        p = int(target.parents[j])
-        tgt_pos[:, j] = (tgt_pos[:, p] + rot.quat_apply(g_tgt[:, p], target.offsets[j][None])) if p >= 0 \
-            else target.offsets[j]
-        if j in target_from_source:
-            i = target_from_source[j]
-            delta = rot.quat_mul(g_src[:, i], rot.quat_inv(s_src[i])[None])
-            c = align.get(j, np.array([0.0, 0.0, 0.0, 1.0]))
-            g_tgt[:, j] = rot.quat_mul(delta, rot.quat_mul(c, s_tgt[j])[None])
-            if i in aims and align_rest and (i in midline or not rigid.get(i)):
-                g_tgt[:, j] = rot.quat_mul(_aim_correction(i, j, delta, g_tgt[:, j]), g_tgt[:, j])
-            parent_global = g_tgt[:, p] if p >= 0 else np.tile([0.0, 0.0, 0.0, 1.0], (frames, 1))
-            local[:, j] = rot.quat_mul(rot.quat_inv(target.rest_rotations[j])[None],
-                                       rot.quat_mul(rot.quat_inv(parent_global), g_tgt[:, j]))
-        else:
-            parent_global = g_tgt[:, p] if p >= 0 else np.tile([0.0, 0.0, 0.0, 1.0], (frames, 1))
-            g_tgt[:, j] = rot.quat_mul(parent_global, target.rest_rotations[j][None])
-    rotations = np.zeros((frames, target.num_joints, 3))   # unmapped joints keep their rest
+    # arrays over the needed joints only (slot[j]: joint j's column), filled a hierarchy level at
+    # a time: the joints of one depth (the fingers of both hands, say) in one batch of the same
+    # per-element arithmetic as joint by joint
+    order = sorted(needed)
+    slot = {j: k for k, j in enumerate(order)}
+    depth = {}
+    for j in order:
+        depth[j] = depth[int(target.parents[j])] + 1 if target.parents[j] >= 0 else 0
+    identity = np.array([0.0, 0.0, 0.0, 1.0])
+    g_tgt = np.zeros((frames, len(order), 4))
+    tgt_pos = np.zeros((frames, len(order), 3))
     moved = sorted(target_from_source)
-    rotations[:, moved] = rot.quat_to_expmap_continuous(local[:, moved], axis=0)
+    local = np.zeros((frames, len(moved), 4))
+    for level in sorted(set(depth.values())):
+        js = [j for j in order if depth[j] == level]
+        cols = [slot[j] for j in js]
+        parents = [int(target.parents[j]) for j in js]
+        if parents[0] < 0:   # the root level: the joints have no parent (level 0 only)
+            tgt_pos[:, cols] = target.offsets[js]
+            parent_global = np.broadcast_to(identity, (frames, len(js), 4))
+        else:
+            parent_global = g_tgt[:, [slot[p] for p in parents]]
+            tgt_pos[:, cols] = tgt_pos[:, [slot[p] for p in parents]] + rot.quat_apply(parent_global, target.offsets[js][None])
+        mapped = [k for k, j in enumerate(js) if j in target_from_source]
+        rest = [k for k, j in enumerate(js) if j not in target_from_source]
+        if mapped:
+            jm = [js[k] for k in mapped]
+            im = [target_from_source[j] for j in jm]
+            delta = rot.quat_mul(g_src[:, im], rot.quat_inv(s_src[im])[None])
+            c = np.array([align.get(j, identity) for j in jm])
+            g = rot.quat_mul(delta, rot.quat_mul(c, s_tgt[jm])[None])
+            for k, (i, j) in enumerate(zip(im, jm)):
+                if i in aims and align_rest and (i in midline or not rigid.get(i)):
+                    g[:, k] = rot.quat_mul(_aim_correction(i, j, delta[:, k], g[:, k]), g[:, k])
+            g_tgt[:, [slot[j] for j in jm]] = g
+            local[:, [moved.index(j) for j in jm]] = rot.quat_mul(
+                rot.quat_inv(target.rest_rotations[jm])[None], rot.quat_mul(rot.quat_inv(parent_global[:, mapped]), g))
+        if rest:
+            ju = [js[k] for k in rest]
+            g_tgt[:, [slot[j] for j in ju]] = rot.quat_mul(parent_global[:, rest], target.rest_rotations[ju][None])
+    rotations = np.zeros((frames, target.num_joints, 3))   # unmapped joints keep their rest
+    rotations[:, moved] = rot.quat_to_expmap_continuous(local, axis=0)
 
     root_positions = np.repeat(tgt_rest_pos[None, 0], frames, axis=0)
     translations = None
@@ -471,7 +479,7 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
         else:
             p = int(target.parents[j_root])
             translations = np.repeat(target.offsets[None], frames, axis=0)
-            translations[:, j_root] += rot.quat_apply(rot.quat_inv(g_tgt[:, p]), displacement)
+            translations[:, j_root] += rot.quat_apply(rot.quat_inv(g_tgt[:, slot[p]]), displacement)
     return Motion(target, rotations, root_positions, float(source_motion.fps), translations)
 
 

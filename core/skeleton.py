@@ -6,6 +6,8 @@ import numpy as np
 
 from . import rotations as rot
 
+_REST_CACHE: dict = {}   # Skeleton.rest_globals
+
 # Reflection across the x = 0 plane (left <-> right for a character facing +z).
 MIRROR = np.diag([-1.0, 1.0, 1.0])
 
@@ -54,9 +56,17 @@ class Skeleton:
                         self.rest_rotations.copy(), {k: v.copy() for k, v in self.end_sites.items()})
 
     def rest_globals(self):
-        """Global positions (J, 3) and rotations (J, 4) of the rest pose (all rotations zero)."""
-        zero = np.zeros((1, self.num_joints, 3))
-        return fk_arrays(self, zero, self.offsets[None, 0])  # arrays keep a frame axis of length 1
+        """Global positions (1, J, 3) and rotations (1, J, 4) of the rest pose (all rotations zero).
+        Kept for the last few skeletons seen: a transfer asks for them a dozen times, and a
+        rig's FK of its hundreds of bones takes 10-40 ms."""
+        key = (tuple(self.names), self.parents.tobytes(), self.offsets.tobytes(), self.rest_rotations.tobytes())
+        if key not in _REST_CACHE:
+            if len(_REST_CACHE) >= 8:
+                _REST_CACHE.pop(next(iter(_REST_CACHE)))
+            zero = np.zeros((1, self.num_joints, 3))
+            _REST_CACHE[key] = fk_arrays(self, zero, self.offsets[None, 0])  # a frame axis of length 1
+        positions, quats = _REST_CACHE[key]
+        return positions.copy(), quats.copy()
 
     def height(self) -> float:
         """Vertical extent of the rest pose (units of the offsets)."""
