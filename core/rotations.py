@@ -103,7 +103,20 @@ def quat_mul(a, b):
     """Hamilton product a * b (apply b first, then a), xyzw, broadcasting."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    return np.stack(_hamilton(np.moveaxis(a, -1, 0), np.moveaxis(b, -1, 0)), axis=-1)
+    return np.stack(_hamilton(_components(a), _components(b)), axis=-1)
+
+
+def _components(x):
+    """The last axis's entries as separate arrays (a view each; faster than np.moveaxis on the
+    small arrays of per-joint work)."""
+    return tuple(x[..., k] for k in range(x.shape[-1]))
+
+
+def _cross(a, b):
+    """np.cross of (..., 3) arrays, the same arithmetic without its axis handling."""
+    ax, ay, az = _components(a)
+    bx, by, bz = _components(b)
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
 
 
 def quat_inv(q):
@@ -117,8 +130,8 @@ def quat_apply(q, v):
     v = np.asarray(v, dtype=np.float64)
     xyz = q[..., :3]
     w = q[..., 3:]
-    t = 2.0 * np.cross(xyz, v)
-    return v + w * t + np.cross(xyz, t)
+    t = 2.0 * _cross(xyz, v)
+    return v + w * t + _cross(xyz, t)
 
 
 def quat_continuity(q, axis=0):
@@ -126,10 +139,11 @@ def quat_continuity(q, axis=0):
     q = np.array(q, dtype=np.float64, copy=True)
     q = np.moveaxis(q, axis, 0)
     if q.shape[0] > 1:
-        dots = np.sum(q[1:] * q[:-1], axis=-1)
+        a, b = _components(q[1:]), _components(q[:-1])
+        dots = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
         # cumulative parity of flips: a flip at step t carries over to every later frame
-        flips = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
-        q[1:] *= flips[..., None]
+        flips = np.cumsum(dots < 0, axis=0) % 2
+        q[1:] *= (1.0 - 2.0 * flips)[..., None]
     return np.moveaxis(q, 0, axis)
 
 
@@ -178,7 +192,8 @@ def _unwrap_quats(q, axis=0):
     jumps = np.zeros((frames - 1, flat.shape[1]), dtype=bool)
     for begin in range(0, frames - 1, _BLOCK_FRAMES):
         stop = min(begin + _BLOCK_FRAMES, frames - 1)
-        jumps[begin:stop] = np.linalg.norm(flat[begin + 1:stop + 1] - flat[begin:stop], axis=-1) > np.pi
+        x, y, z = _components(flat[begin + 1:stop + 1] - flat[begin:stop])
+        jumps[begin:stop] = x * x + y * y + z * z > np.pi ** 2
     ks = np.arange(-3, 4, dtype=np.float64)
     for j in np.nonzero(jumps.any(axis=0))[0]:
         series = flat[:, j]
