@@ -261,10 +261,14 @@ class ReducedKeys:
 def hermite(v0, v1, m0, m1, s):
     """Cubic Hermite between values v0 and v1 ((k,) or (n, k)) with end tangents m0, m1 (per unit
     s), at s (n,)."""
-    s = np.asarray(s, dtype=np.float64)[:, None]
+    h00, h10, h01, h11 = _hermite_basis(np.asarray(s, dtype=np.float64)[:, None])
+    return h00 * v0 + h10 * m0 + h01 * v1 + h11 * m1
+
+
+def _hermite_basis(s):
+    """The cubic Hermite basis functions at s: the weights of v0, m0, v1 and m1."""
     s2, s3 = s * s, s * s * s
-    return ((2 * s3 - 3 * s2 + 1) * v0 + (s3 - 2 * s2 + s) * m0
-            + (-2 * s3 + 3 * s2) * v1 + (s3 - s2) * m1)
+    return 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
 
 
 def curve_error(approx, exact, kind: str, exact_rotation: np.ndarray | None = None) -> np.ndarray:
@@ -301,14 +305,17 @@ def evaluate_keys(keys: ReducedKeys, count: int) -> np.ndarray:
 
 
 def _misfits(approx, exact, kind: str, reference) -> np.ndarray:
-    """Per-frame misfit of `approx` (n, k) channel values, ordered as curve_error is: for rotation
-    kinds minus the cosine of half the rotation angle to `reference` (n, 4) (unit quaternions,
-    w x y z for 'QUATERNION' as its channels are, else x y z w), without an arccos per frame."""
-    if kind == "QUATERNION":
-        return -np.abs(np.einsum("nk,nk->n", approx, reference)) / np.maximum(np.linalg.norm(approx, axis=1), 1e-12)
-    if kind in ROTATION_KINDS:
-        return -np.abs(np.einsum("nk,nk->n", channel_rotations(approx, kind), reference))
-    return curve_error(approx, exact, kind)
+    """Per-frame misfit of `approx` (k, n) channel rows, ordered as curve_error is: for rotation
+    kinds minus the cosine of half the rotation angle to `reference` (4, n) rows of unit
+    quaternions (w x y z for 'QUATERNION' as its channels are, else x y z w), without an arccos
+    per frame; else curve_error against `exact` (k, n)."""
+    if kind not in ROTATION_KINDS:
+        return curve_error(approx.T, exact.T, kind)
+    q = approx if kind == "QUATERNION" else channel_rotations(approx.T, kind).T
+    dot = np.abs(q[0] * reference[0] + q[1] * reference[1] + q[2] * reference[2] + q[3] * reference[3])
+    if kind != "QUATERNION":
+        return -dot
+    return -dot / np.maximum(np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1e-12)
 
 
 def _misfit_limit(kind: str, tolerance: float) -> float:
@@ -345,6 +352,10 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
                                    for v, r in zip(groups, references)])
         if kind == "QUATERNION":   # in the channels' order (w, x, y, z): compared without reordering
             rotation = rotation[:, [3, 0, 1, 2]]
+    # component-major copies: the per-frame work below runs on contiguous rows (with a channel
+    # axis of length 3 or 4 last, numpy's loops cost several times as much)
+    value_rows, slope_rows = values.T.copy(), slopes.T.copy()
+    rotation_rows = rotation.T.copy() if rotation is not None else None
     limit = np.repeat([_misfit_limit(kind, t) for t in tolerances], lengths)
     offsets = np.concatenate([[0], np.cumsum(lengths)])
     keep = np.zeros(len(values), dtype=bool)
@@ -365,15 +376,13 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
         first = np.cumsum(counts) - counts   # each segment's first frame among the evaluated ones
         a, span = np.repeat(starts, counts), np.repeat(spans, counts)
         frames = a + np.repeat(strides, counts) * (np.arange(len(a)) - np.repeat(first, counts) + 1)
-
-        def ends_of_segments(per_key, at):   # rows of the segments' ends, repeated for their frames
-            return np.repeat(per_key[at] if per_key.ndim == 1 else np.take(per_key, at, axis=0), counts, axis=0)
-
-        approx = hermite(ends_of_segments(values, starts), ends_of_segments(values, ends),
-                         ends_of_segments(slopes, starts) * span[:, None], ends_of_segments(slopes, ends) * span[:, None],
-                         (frames - a) / span)
-        error = _misfits(approx, np.take(values, frames, axis=0), kind,
-                         np.take(rotation, frames, axis=0) if rotation is not None else None)
+        h00, h10, h01, h11 = _hermite_basis((frames - a) / span)
+        approx = np.empty((len(value_rows), len(frames)))
+        for c, (v, m) in enumerate(zip(value_rows, slope_rows)):   # hermite, one channel at a time
+            approx[c] = (h00 * np.repeat(v[starts], counts) + h10 * np.repeat(m[starts] * spans, counts)
+                         + h01 * np.repeat(v[ends], counts) + h11 * np.repeat(m[ends] * spans, counts))
+        error = _misfits(approx, np.take(value_rows, frames, axis=1) if rotation is None else None, kind,
+                         np.take(rotation_rows, frames, axis=1) if rotation is not None else None)
         # each segment's worst frame (the first of equal ones): its largest error, found again
         largest = np.repeat(np.maximum.reduceat(error, first), counts)
         worst = np.minimum.reduceat(np.where(error == largest, np.arange(len(error)), len(error)), first)

@@ -58,6 +58,45 @@ def test_groups_reduced_together_get_the_keys_of_one_call_each():
         assert curves.curve_error(played, values, "QUATERNION").max() <= tolerance
 
 
+
+def _reduce_one_segment_at_a_time(values, kind, tolerance):
+    """The reduction reduce_keys describes, written plainly: a segment recursively split at its
+    worst frame (a long one first judged at every stride-th frame), errors by curve_error."""
+    slopes = np.gradient(values, axis=0)
+    keep = {0, len(values) - 1}
+
+    def split(a, b, checked=False):
+        span = b - a
+        if span < 2:
+            return
+        stride = 1 if checked else max(span // curves._SAMPLES, 1)
+        frames = a + stride * np.arange(1, (span - 1) // stride + 1)
+        approx = curves.hermite(values[a], values[b], slopes[a] * span, slopes[b] * span, (frames - a) / span)
+        error = curves.curve_error(approx, values[frames], kind)
+        worst = frames[int(np.argmax(error))]
+        if error.max() > tolerance:
+            keep.add(worst)
+            split(a, worst)
+            split(worst, b)
+        elif stride > 1:
+            split(a, b, checked=True)
+
+    split(0, len(values) - 1)
+    return np.array(sorted(keep))
+
+
+@pytest.mark.parametrize("kind", ["QUATERNION", "YXZ", "AXIS_ANGLE", "LOCATION"])
+def test_vectorised_reduction_keeps_the_keys_of_a_plain_recursive_one(kind):
+    """reduce_key_groups works on every open segment of every group at once, channel rows apart:
+    on a small take it keeps exactly the keys of the plain recursion."""
+    groups, tolerances = [], []
+    for seed, frames in ((0, 300), (1, 170), (2, 45)):
+        rotation = _gesture_like(frames, seed)
+        groups.append(rotation.as_rotvec() * 0.1 if kind == "LOCATION" else _channels(rotation, kind))
+        tolerances.append(curves.LOCATION_TOLERANCE if kind == "LOCATION" else 0.3 + 0.2 * seed)
+    for values, tolerance, keys in zip(groups, tolerances, curves.reduce_key_groups(groups, kind, tolerances)):
+        assert np.array_equal(keys.indices, _reduce_one_segment_at_a_time(values, kind, tolerance))
+
 def test_reference_rotation_bounds_the_error_of_approximate_values():
     rotation = _gesture_like()
     truth = rotation.as_quat()
