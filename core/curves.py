@@ -209,7 +209,10 @@ def gimbal_safe_euler(rotation: np.ndarray, mode: str, slack_deg: float = EULER_
     count = len(rotation)
     if count == 0:
         return np.empty((0, 3))
-    out = _continuous_exact(np.asarray(rotation, dtype=np.float64), mode)
+    rotation = np.asarray(rotation, dtype=np.float64)
+    if count > 1 and (rotation == rotation[0]).all():   # held still (a bone keyed at rest): one triple
+        return np.repeat(_continuous_exact(rotation[:1], mode), count, axis=0)
+    out = _continuous_exact(rotation, mode)
     slack = np.radians(slack_deg)
     if slack <= 0 or count < 3:
         return out
@@ -361,6 +364,10 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
     keep = np.zeros(len(values), dtype=bool)
     starts, ends = offsets[:-1], offsets[1:] - 1
     keep[starts] = keep[ends] = True
+    # a group that does not move at all (a bone keyed at rest) keeps its end keys and nothing
+    # more: the curve between them is its value to the last bit or two, far inside any tolerance
+    moving = np.array([not (v == v[0]).all() for v in groups])
+    starts, ends = starts[moving], ends[moving]
     # long segments are first judged on every stride-th frame only (about _SAMPLES of them: early
     # passes then cost little; a long segment nearly always fails there); one that passes on its
     # samples is checked at every frame before it is kept

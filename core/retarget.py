@@ -428,6 +428,12 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
     # per-element arithmetic as joint by joint
     order = sorted(needed)
     slot = {j: k for k, j in enumerate(order)}
+    # positions only where an aim reads them (the midline joints, the anchor) and above
+    placed = set()
+    for j in [pairs[i] for i in midline] + [j_anchor]:
+        while j >= 0 and j not in placed:
+            placed.add(j)
+            j = int(target.parents[j])
     depth = {}
     for j in order:
         depth[j] = depth[int(target.parents[j])] + 1 if target.parents[j] >= 0 else 0
@@ -440,12 +446,15 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
         js = [j for j in order if depth[j] == level]
         cols = [slot[j] for j in js]
         parents = [int(target.parents[j]) for j in js]
+        placed_here = [k for k, j in enumerate(js) if j in placed]
         if parents[0] < 0:   # the root level: the joints have no parent (level 0 only)
             tgt_pos[:, cols] = target.offsets[js]
             parent_global = np.broadcast_to(identity, (frames, len(js), 4))
         else:
             parent_global = g_tgt[:, [slot[p] for p in parents]]
-            tgt_pos[:, cols] = tgt_pos[:, [slot[p] for p in parents]] + rot.quat_apply(parent_global, target.offsets[js][None])
+            if placed_here:
+                tgt_pos[:, [cols[k] for k in placed_here]] = tgt_pos[:, [slot[parents[k]] for k in placed_here]] + \
+                    rot.quat_apply(parent_global[:, placed_here], target.offsets[[js[k] for k in placed_here]][None])
         mapped = [k for k, j in enumerate(js) if j in target_from_source]
         rest = [k for k, j in enumerate(js) if j not in target_from_source]
         if mapped:
