@@ -230,15 +230,22 @@ def take_statistics(motion) -> dict | None:
         return None
 
 
+_body_model = {}  # {file identity: core.body.BodyModel}, the last loaded
+
+
 def whole_body(motion, audio, seed: int):
     """The generated take with neck, head, clavicles, fingers and legs around it (core.body), at
     the body model's frame rate; a motion on another skeleton passes unchanged."""
-    from ..core.body import BodyModel
+    from ..core.body import DEFAULT_MODEL, BodyModel
     from ..core.joints import UPPER9_NAMES
 
     if not set(UPPER9_NAMES) <= set(motion.skeleton.names):
         return motion
-    model = BodyModel.load()
+    key = _checkpoint_identity(DEFAULT_MODEL)
+    if key not in _body_model:   # kept between takes and Generates while the file stays the same
+        _body_model.clear()
+        _body_model[key] = BodyModel.load()
+    model = _body_model[key]
     if abs(motion.fps - model.fps) > 1e-9:
         motion = motion.resample(model.fps)
     return model.whole_body(motion, audio, seed=seed)
