@@ -460,12 +460,13 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
         if mapped:
             jm = [js[k] for k in mapped]
             im = [target_from_source[j] for j in jm]
-            delta = rot.quat_mul(g_src[:, im], rot.quat_inv(s_src[im])[None])
             c = np.array([align.get(j, identity) for j in jm])
-            g = rot.quat_mul(delta, rot.quat_mul(c, s_tgt[jm])[None])
+            # G_tgt = D C S_tgt with D = G_src S_src^-1: the constants first, one product per frame
+            g = rot.quat_mul(g_src[:, im], rot.quat_mul(rot.quat_inv(s_src[im]), rot.quat_mul(c, s_tgt[jm]))[None])
             for k, (i, j) in enumerate(zip(im, jm)):
                 if i in aims and align_rest and (i in midline or not rigid.get(i)):
-                    g[:, k] = rot.quat_mul(_aim_correction(i, j, delta[:, k], g[:, k]), g[:, k])
+                    delta = rot.quat_mul(g_src[:, i], rot.quat_inv(s_src[i])[None])
+                    g[:, k] = rot.quat_mul(_aim_correction(i, j, delta, g[:, k]), g[:, k])
             g_tgt[:, [slot[j] for j in jm]] = g
             local[:, [moved.index(j) for j in jm]] = rot.quat_mul(
                 rot.quat_inv(target.rest_rotations[jm])[None], rot.quat_mul(rot.quat_inv(parent_global[:, mapped]), g))
