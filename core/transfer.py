@@ -69,7 +69,9 @@ def body_on_rig(full: Motion, target: Skeleton, mapping: dict, *, legs: str = "P
     if found and root == "IN_PLACE":
         out = lg.hold_pelvis(out, found, hips)
     if found and legs == "PLANTED" and not ik_legs:
-        out = lg.plant_feet(out, found, hips, follow_seconds=lg.FOLLOW_SECONDS if root == "KEEP" else None)
+        # in place: `out` is this function's own (the transfer made it), no copy of the whole rig
+        out = lg.plant_feet(out, found, hips, follow_seconds=lg.FOLLOW_SECONDS if root == "KEEP" else None,
+                            in_place=True)
     elif found and legs == "FOLLOW":
         out = lg.hang_legs(out, found)
     if found and (legs == "FOLLOW" or not ik_legs):
