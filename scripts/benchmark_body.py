@@ -74,8 +74,8 @@ def _hand(rig, bone):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
-    parser.add_argument("--rounds", type=int, default=3,
-                        help="repeat the whole measurement (the first Generate also loads the model)")
+    parser.add_argument("--rounds", type=int, default=4,
+                        help="repeat the whole measurement, at least twice (the first Generate also loads the model)")
     parser.add_argument("--report", default=str(REPO / "docs" / "BENCHMARK_ADDON.md"))
     args = parser.parse_args(argv)
     os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-bench-user-"))
@@ -107,8 +107,8 @@ def main(argv=None) -> int:
 
     keyframes = importlib.import_module(f"{package}.gesture_addon.keyframes")
     curves = importlib.import_module(f"{package}.core.curves")
-    shares = []
-    for _round in range(max(1, args.rounds)):
+    rounds = []   # per round: Generate (CPU s, wall s) and the parts (each the least of 5)
+    for _round in range(max(2, args.rounds)):
         wall = time.perf_counter()
         total = _cpu_seconds(lambda: bpy.ops.anim.gesture_generate(armature=rig.name))
         wall = time.perf_counter() - wall
@@ -138,14 +138,27 @@ def main(argv=None) -> int:
         keys_full = write(job_module.take_channels(job, motion, target, job.audio), prepared.options)
         keys_bare = write(job_module.take_channels(bare_job, motion, target, job.audio),
                           replace(prepared.options, chain_bones=(), finger_bones=()))
-        layers = body + max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
-        shares.append(100 * layers / total)
+        rounds.append(dict(total=total, wall=wall, body=body, full=full, bare=bare, keys_full=keys_full,
+                           keys_bare=keys_bare))
+
+    def layers_of(r):
+        return r["body"] + max(r["full"] - r["bare"], 0.0) + max(r["keys_full"] - r["keys_bare"], 0.0)
+
+    # the least over the rounds (Generate: over the warm ones; the first also loads the model): the
+    # machine is shared, and a single Generate's CPU time varied 1.2-1.7 s with the other jobs
+    warm = rounds[1:]
+    least = {k: min(r[k] for r in (warm if k in ("total", "wall") else rounds)) for k in rounds[0]}
+    total, body, full, bare = least["total"], least["body"], least["full"], least["bare"]
+    keys_full, keys_bare = least["keys_full"], least["keys_bare"]
+    layers = body + max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
+    shares = [100 * layers_of(r) / r["total"] for r in rounds]
     tip_error, finger_keys = _fingertip_error(bpy, rig, scene, keyframes, compat, times,
                                               job_module.take_channels(job, motion, target, job.audio),
                                               prepared.options)
     rows = [
-        f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech -> {frames} frames "
-        f"({wall:.2f} s wall clock) | {total:.2f} s | 100 % |",
+        f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech -> {frames} frames: the least "
+        f"of {len(warm)} warm runs ({least['wall']:.2f} s wall clock; the first run, loading the model: "
+        f"{rounds[0]['total']:.2f} s) | {total:.2f} s | 100 % |",
         f"| body model (neck, head, clavicles, fingers; core.body) | {body:.3f} s | {100 * body / total:.1f} % |",
         f"| one take's conversion, whole body (planted legs, head, hands) | {full:.3f} s | {100 * full / total:.1f} % |",
         f"| one take's conversion, the 9 model joints only (no legs, head, hands) | {bare:.3f} s | {100 * bare / total:.1f} % |",
@@ -155,8 +168,8 @@ def main(argv=None) -> int:
         f"({finger_keys[0]:,} at the general {prepared.options.tolerance_deg:g} deg); fingertips in the hand's frame "
         f"against keys on every frame, median / 99th percentile / largest | "
         f"{tip_error[0]:.2f} / {tip_error[1]:.2f} / {tip_error[2]:.2f} mm | |",
-        f"| IK and head/hand layers' share in each of {len(shares)} rounds (the table: the last) | | "
-        f"{', '.join(f'{x:.1f}' for x in shares)} % |",
+        f"| the layers' share in each round, each with its own Generate (the first: cold) | | "
+        f"{', '.join(f'{share:.1f}' for share in shares)} % |",
     ]
     for row in rows:
         print(row)
@@ -166,7 +179,8 @@ def main(argv=None) -> int:
               f"{os.getloadavg()[0]:.1f} (other jobs share the CPU)\n\n"
               "`.venv/bin/python scripts/benchmark_body.py`: the Rigify meta-rig at 30 fps, 1 torch thread; CPU "
               "seconds of the process (the machine is shared); in each round Generate is one run (features, sampling, "
-              "conversion, keys; the first round also loads the model), the parts are the least of 5.\n\n"
+              "conversion, keys; the first round also loads the model) and the parts are the least of 5; the table "
+              "gives the least over the rounds (Generate: over the warm ones).\n\n"
               "| what | CPU time | share of Generate |\n|---|---|---|\n")
     with Path(args.report).open("a") as handle:
         handle.write(header + "\n".join(rows) + "\n")
