@@ -19,6 +19,7 @@ bones' basis rotations (`rotation_quaternion` / `rotation_euler` / axis-angle ch
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -145,13 +146,12 @@ def _rest_globals(skeleton: Skeleton):
 
 
 def _rotation_between(v, u):
-    """Minimal rotation (xyzw) taking direction v onto direction u."""
-    from scipy.spatial.transform import Rotation
-
+    """Minimal rotation (xyzw) taking direction v onto direction u (scalar maths: called once per
+    mapped joint, where scipy's per-call overhead was most of the cost)."""
     v = v / (np.linalg.norm(v) + 1e-12)
     u = u / (np.linalg.norm(u) + 1e-12)
     axis = np.cross(v, u)
-    s = np.linalg.norm(axis)
+    s = float(np.linalg.norm(axis))
     c = float(np.clip(np.dot(v, u), -1.0, 1.0))
     if s < 1e-9:
         if c > 0:
@@ -159,8 +159,9 @@ def _rotation_between(v, u):
         perpendicular = np.cross(v, [1.0, 0.0, 0.0])
         if np.linalg.norm(perpendicular) < 1e-6:
             perpendicular = np.cross(v, [0.0, 1.0, 0.0])
-        return Rotation.from_rotvec(perpendicular / np.linalg.norm(perpendicular) * np.pi).as_quat()
-    return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_quat()
+        return np.append(perpendicular / np.linalg.norm(perpendicular), 0.0)   # half a turn
+    half = 0.5 * math.atan2(s, c)
+    return np.append(axis / s * math.sin(half), math.cos(half))
 
 
 def _descendant_map(skeleton: Skeleton, mapped: set):
