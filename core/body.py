@@ -54,9 +54,12 @@ def loudness(audio16k: np.ndarray, frames: int, fps: float) -> np.ndarray:
     power = np.zeros(frames)
     for first in range(0, frames, LOUDNESS_BLOCK):  # blocks of frames: no float64 copies of hours of speech
         block = edges[first:min(first + LOUDNESS_BLOCK, frames) + 1]
-        energy = np.concatenate([[0.0], np.cumsum(np.asarray(audio16k[block[0]:block[-1]], np.float64) ** 2)])
-        power[first:first + len(block) - 1] = (energy[block[1:] - block[0]] - energy[block[:-1] - block[0]]) \
-            / np.maximum(np.diff(block), 1)
+        # each frame's sum of squares; a zero after the speech: frames past its end sum to nothing
+        squares = np.zeros(block[-1] - block[0] + 1)
+        np.square(audio16k[block[0]:block[-1]], out=squares[:-1], dtype=np.float64)
+        counts = np.diff(block)
+        power[first:first + len(counts)] = np.where(counts > 0, np.add.reduceat(squares, block[:-1] - block[0]), 0.0) \
+            / np.maximum(counts, 1)
     # math.log10 per frame: numpy's vectorised logarithm differs in the last bit with the memory
     # alignment of its input, and a take must repeat bit for bit (core.rotations.quat_log_unsigned)
     db = 10 * np.array([math.log10(p + 1e-12) for p in power])
