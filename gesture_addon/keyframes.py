@@ -120,10 +120,12 @@ def write_curves(curves, frames: np.ndarray, values: np.ndarray, slopes: np.ndar
         handles[0, :, :, 0], handles[0, :, :, 1] = frames - left, values - slopes * left
         handles[1, :, :, 0], handles[1, :, :, 1] = frames + right, values + slopes * right
         aligned = np.full(count, HANDLE_ALIGNED, dtype=np.int32)
+    wanted = "LINEAR" if slopes is None else "BEZIER"
     for index, curve in enumerate(curves):
         points = curve.keyframe_points
         points.add(count)
-        points.foreach_set("interpolation", interpolation)
+        if count and points[0].interpolation != wanted:   # add() makes Bezier keys on 4.2 and 5.0
+            points.foreach_set("interpolation", interpolation)
         if slopes is not None:
             for side in ("handle_left_type", "handle_right_type"):
                 points.foreach_set(side, aligned)
