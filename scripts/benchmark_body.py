@@ -63,6 +63,19 @@ def _fingertip_error(bpy, rig, scene, keyframes, compat, times, channels, option
     return (float(np.median(error)), float(np.percentile(error, 99)), float(error.max())), (general, count)
 
 
+def _baseline_whole_body_work(job_module, joints, skeleton, job, motion) -> float:
+    """CPU seconds the 9-joint baseline spends on the whole-body motion's other joints: resampling
+    to the scene's frame rate and the transfer's FK of the source (every joint), against the same
+    on the 9 model joints alone (the least of 5 each)."""
+    full = job_module.whole_body(motion, job.audio, 0)
+    upper = full.subset([n for n in full.skeleton.names if n in joints.UPPER9_NAMES])
+
+    def work(source):
+        skeleton.fk(source.resample(job.scene_fps, frames=job.frame_count))
+
+    return _cpu_seconds(lambda: work(full), 5) - _cpu_seconds(lambda: work(upper), 5)
+
+
 def _hand(rig, bone):
     """The finger's hand: the first ancestor that is not a finger or palm bone."""
     pose_bone = rig.pose.bones[bone].parent
@@ -94,6 +107,7 @@ def main(argv=None) -> int:
     job_module = importlib.import_module(f"{package}.gesture_addon.job")
     retarget = importlib.import_module(f"{package}.core.retarget")
     joints = importlib.import_module(f"{package}.core.joints")
+    skeleton = importlib.import_module(f"{package}.core.skeleton")
     scene, rig = demo.new_metarig_scene(fps=30)
     if not compat.can_create_sound_strips():
         print("no Audaspace in this build: use the Blender 5.0 environment (.venv)", file=sys.stderr)
@@ -155,6 +169,7 @@ def main(argv=None) -> int:
     tip_error, finger_keys = _fingertip_error(bpy, rig, scene, keyframes, compat, times,
                                               job_module.take_channels(job, motion, target, job.audio),
                                               prepared.options)
+    hidden = _baseline_whole_body_work(job_module, joints, skeleton, job, motion)
     rows = [
         f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech -> {frames} frames: the least "
         f"of {len(warm)} warm runs ({least['wall']:.2f} s wall clock; the first run, loading the model: "
@@ -168,6 +183,9 @@ def main(argv=None) -> int:
         f"({finger_keys[0]:,} at the general {prepared.options.tolerance_deg:g} deg); fingertips in the hand's frame "
         f"against keys on every frame, median / 99th percentile / largest | "
         f"{tip_error[0]:.2f} / {tip_error[1]:.2f} / {tip_error[2]:.2f} mm | |",
+        f"| not counted above: the 9-joint conversion still resamples the whole-body motion (75 joints) to the "
+        f"scene's frame rate and runs FK on all of it; on the 9 model joints alone that takes {hidden:.3f} s less "
+        f"| ({hidden:.3f} s) | ({100 * hidden / total:.1f} %) |",
         f"| the layers' share in each round, each with its own Generate (the first: cold) | | "
         f"{', '.join(f'{share:.1f}' for share in shares)} % |",
     ]
