@@ -37,8 +37,7 @@ DEFAULT_MODEL = CHECKPOINT_DIR / "body" / "body_model.json"
 MODEL_FORMAT = "gesture-body-model-2"   # 2: fingers with their own motion on the wrist's clock
 HEAD_JOINTS = ("Neck", "Neck1", "Head")
 SIDES = ("Right", "Left")
-PHALANGES = (1, 2, 3, 4)   # a finger's joints, from the hand out
-FINGERS = tuple(f"{finger}{k}" for finger in ("Thumb", "Index", "Middle", "Ring", "Pinky") for k in PHALANGES)
+FINGERS = tuple(f"{finger}{k}" for finger in ("Thumb", "Index", "Middle", "Ring", "Pinky") for k in (1, 2, 3, 4))
 ONSET_LAGS = tuple(range(-4, 5))   # frames (20 fps): a nod lands around the syllable's onset
 CHEST_SMOOTHING = 20.0             # frames: chest motion relative to its 1 s running posture
 LOUDNESS_BLOCK = 1200              # frames per block of the loudness sums (1 minute at 20 fps)
@@ -263,12 +262,8 @@ class BodyModel:
             put(f"{side}Arm", rot.quat_mul(rot.quat_inv(rot.quat_mul(chest, q_shoulder)), g[:, up.index(f"{side}Arm")]))
             put(f"{side}ForeArm", q_up[:, up.index(f"{side}ForeArm")])
             put(f"{side}Hand", q_up[:, up.index(f"{side}Hand")])
-            deviations = self.finger_deviations(side, q_up[:, up.index(f"{side}Hand")], rng)
-            means = np.asarray(self.params["fingers"][side]["means"])
-            # one finger at a time: its (T, 4, 4) quaternions are 28 MB at the 3-hour limit
-            for first in range(0, len(FINGERS), len(PHALANGES)):
-                joints = [names.index(f"{side}Hand{f}") for f in FINGERS[first:first + len(PHALANGES)]]
-                deviation = np.stack([next(deviations) for _ in joints], axis=1)
-                q = rot.quat_mul(means[first:first + len(joints)][None], rot.expmap_to_quat(deviation))
-                rotations[:, joints] = rot.quat_to_expmap_continuous(q, axis=0)
+            fingers = self.finger_deviations(side, q_up[:, up.index(f"{side}Hand")], rng)
+            for k, (finger, deviation_k) in enumerate(zip(FINGERS, fingers)):
+                mean = np.asarray(self.params["fingers"][side]["means"][k])
+                put(f"{side}Hand{finger}", rot.quat_mul(mean[None], rot.expmap_to_quat(deviation_k)))
         return Motion(self.skeleton, rotations, upper.root_positions.copy(), upper.fps)

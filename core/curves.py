@@ -347,21 +347,20 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
     lengths = np.array([len(v) for v in groups])
     if len(groups) == 0 or lengths.min() == 0:
         raise ValueError("no values to key")
-    values = np.concatenate(groups)
-    slopes = np.concatenate([np.gradient(v, axis=0) if len(v) > 1 else np.zeros_like(v) for v in groups])
-    rotation = None
+    # component-major rows (k, frames of all groups): the per-frame work below runs on contiguous
+    # rows (with a channel axis of length 3 or 4 last, numpy's loops cost several times as much);
+    # made group by group, so that no frame-major copy of them all exists alongside
+    value_rows = np.concatenate([v.T for v in groups], axis=1)
+    slope_rows = np.concatenate([(np.gradient(v, axis=0) if len(v) > 1 else np.zeros_like(v)).T for v in groups], axis=1)
+    rotation_rows = None
     if kind in ROTATION_KINDS:
-        rotation = np.concatenate([r if r is not None else channel_rotations(v, kind)
-                                   for v, r in zip(groups, references)])
-        if kind == "QUATERNION":   # in the channels' order (w, x, y, z): compared without reordering
-            rotation = rotation[:, [3, 0, 1, 2]]
-    # component-major copies: the per-frame work below runs on contiguous rows (with a channel
-    # axis of length 3 or 4 last, numpy's loops cost several times as much)
-    value_rows, slope_rows = values.T.copy(), slopes.T.copy()
-    rotation_rows = rotation.T.copy() if rotation is not None else None
+        # quaternion channels are w, x, y, z: their references are compared in that order
+        order = [3, 0, 1, 2] if kind == "QUATERNION" else [0, 1, 2, 3]
+        rotation_rows = np.concatenate([(r if r is not None else channel_rotations(v, kind))[:, order].T
+                                        for v, r in zip(groups, references)], axis=1)
     limit = np.repeat([_misfit_limit(kind, t) for t in tolerances], lengths)
     offsets = np.concatenate([[0], np.cumsum(lengths)])
-    keep = np.zeros(len(values), dtype=bool)
+    keep = np.zeros(value_rows.shape[1], dtype=bool)
     starts, ends = offsets[:-1], offsets[1:] - 1
     keep[starts] = keep[ends] = True
     # a group that does not move at all (a bone keyed at rest) keeps its end keys and nothing
@@ -388,8 +387,8 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
         for c, (v, m) in enumerate(zip(value_rows, slope_rows)):   # hermite, one channel at a time
             approx[c] = (h00 * np.repeat(v[starts], counts) + h10 * np.repeat(m[starts] * spans, counts)
                          + h01 * np.repeat(v[ends], counts) + h11 * np.repeat(m[ends] * spans, counts))
-        error = _misfits(approx, np.take(value_rows, frames, axis=1) if rotation is None else None, kind,
-                         np.take(rotation_rows, frames, axis=1) if rotation is not None else None)
+        error = _misfits(approx, np.take(value_rows, frames, axis=1) if rotation_rows is None else None, kind,
+                         np.take(rotation_rows, frames, axis=1) if rotation_rows is not None else None)
         # each segment's worst frame (the first of equal ones): its largest error, found again
         largest = np.repeat(np.maximum.reduceat(error, first), counts)
         worst = np.minimum.reduceat(np.where(error == largest, np.arange(len(error)), len(error)), first)
@@ -403,5 +402,5 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
     reduced = []
     for start, end in zip(offsets[:-1], offsets[1:]):
         indices = np.flatnonzero(keep[start:end])
-        reduced.append(ReducedKeys(indices, values[start + indices], slopes[start + indices]))
+        reduced.append(ReducedKeys(indices, value_rows[:, start + indices].T.copy(), slope_rows[:, start + indices].T.copy()))
     return reduced
