@@ -58,7 +58,6 @@ def test_groups_reduced_together_get_the_keys_of_one_call_each():
         assert curves.curve_error(played, values, "QUATERNION").max() <= tolerance
 
 
-
 def _reduce_one_segment_at_a_time(values, kind, tolerance):
     """The reduction reduce_keys describes, written plainly: a segment recursively split at its
     worst frame (a long one first judged at every stride-th frame), errors by curve_error."""
@@ -87,15 +86,20 @@ def _reduce_one_segment_at_a_time(values, kind, tolerance):
 
 @pytest.mark.parametrize("kind", ["QUATERNION", "YXZ", "AXIS_ANGLE", "LOCATION"])
 def test_vectorised_reduction_keeps_the_keys_of_a_plain_recursive_one(kind):
-    """reduce_key_groups works on every open segment of every group at once, channel rows apart:
-    on a small take it keeps exactly the keys of the plain recursion."""
+    """reduce_key_groups works on every open segment of every group at once, channel rows apart,
+    and skips groups that do not move: on a small take it keeps exactly the keys of the plain
+    recursion."""
     groups, tolerances = [], []
     for seed, frames in ((0, 300), (1, 170), (2, 45)):
         rotation = _gesture_like(frames, seed)
         groups.append(rotation.as_rotvec() * 0.1 if kind == "LOCATION" else _channels(rotation, kind))
         tolerances.append(curves.LOCATION_TOLERANCE if kind == "LOCATION" else 0.3 + 0.2 * seed)
+    groups.append(np.repeat(groups[0][:1], 80, axis=0))   # a bone held still
+    tolerances.append(tolerances[0])
     for values, tolerance, keys in zip(groups, tolerances, curves.reduce_key_groups(groups, kind, tolerances)):
         assert np.array_equal(keys.indices, _reduce_one_segment_at_a_time(values, kind, tolerance))
+    assert list(keys.indices) == [0, 79]
+
 
 def test_reference_rotation_bounds_the_error_of_approximate_values():
     rotation = _gesture_like()
