@@ -87,9 +87,9 @@ class CheckpointGenerator:
 
     smoothing_frames: float = 0.0  # config["smoothing_frames"]; 0 = off
 
-    def rhythm_gain(self, audio16k, frames: int, pause_calm=None, emphasis=None, features=None):
-        """Per-frame gesture gain from the speech's pauses and loudness (core.rhythm), or None when
-        both are 0. None settings: the checkpoint config's defaults, else core.rhythm's. Unnormalised
+    def rhythm_map(self, audio16k, frames: int, pause_calm=None, emphasis=None, features=None):
+        """The speech rhythm's map from the speech's pauses and loudness (core.rhythm.RhythmMap), or
+        None when both are 0. None settings: the checkpoint config's defaults, else core.rhythm's. Unnormalised
         `features` of this checkpoint (with VAD and prosody columns) save a second VAD pass."""
         from . import rhythm
 
@@ -101,7 +101,7 @@ class CheckpointGenerator:
         speech = None if features is None else rhythm.rhythm_from_features(
             features, self.feature_config, self.fps, frames)
         speech = speech or rhythm.rhythm_from_audio(audio16k, self.fps, frames)
-        return speech.gain(calm, gain)
+        return speech.map(calm, gain, self.fps)
 
     def channel_names(self) -> list:
         """Names of the pose vector's channels as the generator samples them."""
@@ -125,16 +125,17 @@ class CheckpointGenerator:
             if j >= 0:
                 arm_names.add(name)
         per_channel = np.array([gain if n.rsplit("_", 1)[0] in arm_names else 1.0 for n in self.channel_names()])
-        return self.apply_rhythm(poses, np.broadcast_to(per_channel, poses.shape[-2:]))
+        from .rhythm import RhythmMap
+        return self.apply_rhythm(poses, RhythmMap(np.broadcast_to(per_channel, poses.shape[-2:]), None))
 
-    def apply_rhythm(self, poses, gain):
-        """poses (takes, T, C) torch tensor, normalised pose vectors; gain from rhythm_gain."""
+    def apply_rhythm(self, poses, rhythm):
+        """poses (takes, T, C) torch tensor, normalised pose vectors; rhythm from rhythm_map."""
         import torch
         from .rhythm import apply_rhythm
 
-        if gain is None:
+        if rhythm is None:
             return poses
-        return torch.from_numpy(apply_rhythm(poses.numpy(), gain, self.fps).astype(np.float32))
+        return torch.from_numpy(apply_rhythm(poses.numpy(), rhythm.gain, self.fps, rhythm.clock).astype(np.float32))
 
     def smooth(self, poses, smoothing_frames: float | None = None):
         """Gaussian filter over time (sigma in frames; default the checkpoint's) on pose vectors

@@ -473,21 +473,21 @@ class DiffusionGenerator(CheckpointGenerator):
                         should_cancel=should_cancel, speech_adherence=speech_adherence)
         with torch_threads(options["threads"]), torch.inference_mode():
             features = self.speech_features(audio16k)
-            gain = self.rhythm_gain(audio16k, len(features) // self.feature_config.subframes,
-                                    features=features, **rhythm)
+            speech_rhythm = self.rhythm_map(audio16k, len(features) // self.feature_config.subframes,
+                                            features=features, **rhythm)
             # a caller that handed over its only reference (the CLI does) gets the speech's memory
             # back before sampling: 0.7 GB for the 3-hour limit
             del audio16k
             if strength > 0:
                 from .style_guidance import diffusion_styled
-                poses = diffusion_styled(self, features, gain, style, strength, style_report, **sampling)
+                poses = diffusion_styled(self, features, speech_rhythm, style, strength, style_report, **sampling)
             else:
                 poses = self.sample_features(features, **sampling)
             if smoothing_frames is None and (sampler or self.default_sampler) == "ddpm":
                 smoothing_frames = 0.0   # tuned for the fast samplers; over-smooths DDPM-500 (measured)
 
             def finish(poses):
-                poses = self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)
+                poses = self.apply_rhythm(self.smooth(poses, smoothing_frames), speech_rhythm)
                 return [settle_root(self.encoding.decode(p.numpy())) for p in poses]
 
             if strength > 0:

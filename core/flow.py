@@ -661,11 +661,11 @@ class FlowGenerator(CheckpointGenerator):
                         progress=progress, should_cancel=should_cancel)
         with torch_threads(options["threads"]), torch.inference_mode():
             features = self.speech_features(audio16k)
-            gain = self.rhythm_gain(audio16k, n_frames(len(audio16k), self.fps), **rhythm)
+            speech_rhythm = self.rhythm_map(audio16k, n_frames(len(audio16k), self.fps), **rhythm)
             del audio16k   # the speech's memory back before sampling, as in DiffusionGenerator.generate
             if guided:
                 from .style_guidance import flow_styled
-                poses = flow_styled(self, features, gain, style, float(options["style_strength"]), style_report,
+                poses = flow_styled(self, features, speech_rhythm, style, float(options["style_strength"]), style_report,
                                     **sampling)
             else:
                 poses = self.sample_features(features, style=style, style_strength=options["style_strength"],
@@ -674,7 +674,7 @@ class FlowGenerator(CheckpointGenerator):
             progress(1.0, "done")
 
         def finish(poses):
-            return [settle_root(self.decode(p)) for p in self.apply_rhythm(self.smooth(poses, smoothing_frames), gain)]
+            return [settle_root(self.decode(p)) for p in self.apply_rhythm(self.smooth(poses, smoothing_frames), speech_rhythm)]
 
         if guided:
             from .style_guidance import report_plain

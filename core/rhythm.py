@@ -9,10 +9,15 @@ time) and the gesture around it; the gesture is scaled by a per-frame gain:
 
     gain = (1 - pause_calm * in_pause) * clip(exp(emphasis * relative_loudness), 0.5, 1.6)
 
-(the loudness factor normalised to a mean of 1 over the speech), so a gesture settles into a hold during a pause (its preparation for the next phrase starting
-ANTICIPATION_S before speech resumes) and strokes grow on stressed, loud syllables. Works on
-normalised pose vectors, the same for both generators. pause_calm = emphasis = 0 is the plain
-output, unchanged.
+(the loudness factor normalised to a mean of 1 over the speech), so a gesture settles during a pause
+(its preparation for the next phrase starting ANTICIPATION_S before speech resumes) and strokes
+grow on stressed, loud syllables. The slow component holds too: in a pause it is read on a clock
+that runs at 1 - HOLD * pause_calm (for up to HOLD_S, then relaxing), and the time the clock lost
+is made up as the pause ends, so the posture holds and then moves to where the next phrase begins
+(the actor's hands are below 5 cm/s for half of her pauses; without the hold the slow drift kept
+the generators' at 10 cm/s in the short pauses of other speakers).
+Works on normalised pose vectors, the same for both generators. pause_calm = emphasis = 0 is the
+plain output, unchanged.
 """
 from dataclasses import dataclass
 
@@ -27,6 +32,10 @@ SLOW_S = 0.5           # sigma of the slow component the gestures ride on
 LOUDNESS_S = 0.2       # sigma of the loudness envelope: a stressed syllable; faster gain changes add jerk
 LOUDNESS_WINDOW_S = 0.05
 GAIN_RANGE = (0.5, 1.6)
+HOLD = 0.9             # a held posture keeps a tenth of its drift: a hold, not a freeze
+HOLD_S = 1.5           # then the posture relaxes (time constant RELAX_S): in the actor's 3-4 s pauses her
+RELAX_S = 1.0          # hands are still half of the time, not all of it (chosen on her validation speech)
+PREPARATION_S = 0.25   # sigma of the move out of a hold, centred where the pause weight falls
 DEFAULT_PAUSE_CALM = 1.0
 DEFAULT_EMPHASIS = 0.5
 
@@ -43,6 +52,60 @@ class SpeechRhythm:
         if speaking.any():   # emphasis redistributes the motion over the speech, keeping its mean
             loud = loud / loud[speaking].mean()
         return calm * loud
+
+    def clock(self, pause_calm: float, fps: float) -> np.ndarray | None:
+        """(T,) frame times at which the slow component is read (hold_clock), None when it holds nowhere."""
+        amount = HOLD * float(pause_calm)
+        return hold_clock(self.pause, fps, amount) if amount > 0 and self.pause.max() > 0 else None
+
+    def map(self, pause_calm: float, emphasis: float, fps: float) -> "RhythmMap":
+        return RhythmMap(self.gain(pause_calm, emphasis), self.clock(pause_calm, fps))
+
+
+@dataclass
+class RhythmMap:
+    """What the rhythm does to a pose sequence (apply_rhythm): the gestures around the slow
+    component scaled by `gain`, the slow component read at the frame times `clock` (None: as it is)."""
+    gain: np.ndarray            # (T,)
+    clock: np.ndarray | None    # (T,)
+
+
+def hold_clock(pause: np.ndarray, fps: float, amount: float) -> np.ndarray:
+    """(T,) increasing frame times: the clock runs at 1 - amount * pause for the first HOLD_S of
+    a pause, then relaxes toward 1; the time it lost in a pause is made up on the pause's falling
+    edge (smoothed over PREPARATION_S), before the next pause begins, so it reads frame t again
+    once speech is under way. After a clip's last pause there is no next phrase: the clock stays
+    behind."""
+    from scipy.ndimage import find_objects, gaussian_filter1d, label
+
+    frames = len(pause)
+    pause = np.where(pause > 1e-3, pause, 0.0)   # the ramps' far tails: no pause, no lost time
+    regions = [r for (r,) in find_objects(label(pause > 0)[0])]   # slices, in time order
+    held = pause.copy()
+    for region in regions:
+        since = np.arange(region.stop - region.start) / fps
+        held[region] *= np.exp(-np.maximum(since - HOLD_S, 0.0) / RELAX_S)
+    rate = 1.0 - amount * held
+    if frames > 1:
+        falling = np.maximum(-np.gradient(gaussian_filter1d(pause, PREPARATION_S * fps, mode="nearest")), 0.0)
+    for k, region in enumerate(regions):
+        if region.stop == frames:
+            continue
+        begin = (region.start + region.stop - 1) // 2
+        end = min(regions[k + 1].start if k + 1 < len(regions) else frames,
+                  region.stop + int(3 * PREPARATION_S * fps))
+        edge = falling[begin:end]
+        if edge.sum() > 0:
+            rate[begin:end] += amount * held[region].sum() * edge / edge.sum()
+    return np.clip(np.concatenate([[0.0], np.cumsum(rate[:-1])]), 0.0, max(frames - 1, 0))
+
+
+def read_at(series: np.ndarray, clock: np.ndarray) -> np.ndarray:
+    """series (..., T, C) linearly interpolated over time at the frame times clock (T,)."""
+    lower = np.minimum(np.floor(clock).astype(np.int64), series.shape[-2] - 1)
+    upper = np.minimum(lower + 1, series.shape[-2] - 1)
+    weight = (clock - lower)[:, None]
+    return np.take(series, lower, axis=-2) * (1.0 - weight) + np.take(series, upper, axis=-2) * weight
 
 
 def pause_weights(speech: np.ndarray, fps: float) -> np.ndarray:
@@ -118,10 +181,11 @@ def rhythm_from_features(features: np.ndarray, feature_config, fps: float, frame
     return SpeechRhythm(pause_weights(speech, fps), _smoothed_loudness(relative, fps))
 
 
-def apply_rhythm(poses: np.ndarray, gain: np.ndarray, fps: float) -> np.ndarray:
-    """poses (..., T, C): the slow component plus the gestures around it scaled by gain, (T,) or
-    per channel (T, C)."""
+def apply_rhythm(poses: np.ndarray, gain: np.ndarray, fps: float, clock: np.ndarray | None = None) -> np.ndarray:
+    """poses (..., T, C): the slow component (read at the frame times clock, when given) plus the
+    gestures around it scaled by gain, (T,) or per channel (T, C)."""
     from scipy.ndimage import gaussian_filter1d
 
     slow = gaussian_filter1d(poses, SLOW_S * fps, axis=-2, mode="nearest")
-    return slow + (gain[:, None] if gain.ndim == 1 else gain) * (poses - slow)
+    held = slow if clock is None else read_at(slow, clock)
+    return held + (gain[:, None] if gain.ndim == 1 else gain) * (poses - slow)

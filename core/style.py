@@ -215,13 +215,13 @@ class PoseDecoder:
     channels: indices of the encoding's kept channels that the model's vectors hold (the flow
     drops constant ones and fills them from `fill`, a full normalised vector); None = all."""
 
-    def __init__(self, encoding, fps: float, channels=None, fill=None, smoothing_frames: float = 0.0, gain=None):
+    def __init__(self, encoding, fps: float, channels=None, fill=None, smoothing_frames: float = 0.0, rhythm=None):
         import torch
 
         with torch.inference_mode(False):   # constants that autograd may save (guidance)
-            self._init(encoding, fps, channels, fill, smoothing_frames, gain)
+            self._init(encoding, fps, channels, fill, smoothing_frames, rhythm)
 
-    def _init(self, encoding, fps, channels, fill, smoothing_frames, gain):
+    def _init(self, encoding, fps, channels, fill, smoothing_frames, rhythm):
         import torch
 
         from .representation import ROOT_CHANNELS
@@ -241,16 +241,25 @@ class PoseDecoder:
         self.smoothing_frames = float(smoothing_frames)
         self.kernel = gaussian_kernel(self.smoothing_frames) if self.smoothing_frames > 0 else None
         # the speech rhythm after the smoothing (core.rhythm.apply_rhythm, the same linear map)
-        self.gain = None if gain is None else torch.as_tensor(np.asarray(gain), dtype=torch.float64)
-        if self.gain is not None:
+        self.gain = None if rhythm is None else torch.as_tensor(np.asarray(rhythm.gain), dtype=torch.float64)
+        self.clock = None
+        if rhythm is not None:
             from .rhythm import SLOW_S
             self.slow_kernel = gaussian_kernel(SLOW_S * self.fps)
+            if rhythm.clock is not None:   # core.rhythm.read_at's linear interpolation
+                clock = torch.as_tensor(rhythm.clock, dtype=torch.float64)
+                lower = clock.floor().long().clamp(max=len(clock) - 1)
+                self.clock = (lower, (lower + 1).clamp(max=len(clock) - 1), (clock - lower)[:, None])
 
     def smooth(self, x):
         x = x if self.kernel is None else smooth_time(x, self.kernel)
         if self.gain is not None:
             slow = smooth_time(x, self.slow_kernel)
-            x = slow + self.gain[:, None] * (x - slow)
+            held = slow
+            if self.clock is not None:
+                lower, upper, weight = self.clock
+                held = slow[:, lower] * (1.0 - weight) + slow[:, upper] * weight
+            x = held + self.gain[:, None] * (x - slow)
         return x
 
     def part_channels(self, part: str) -> list:

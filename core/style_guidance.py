@@ -30,14 +30,14 @@ from .style import (PoseDecoder, StyleCorrection, reference_statistics, statisti
 FLOW_ITERATIONS = 8
 
 
-def decoder_of(generator, gain=None) -> PoseDecoder:
+def decoder_of(generator, rhythm=None) -> PoseDecoder:
     """Normalised pose vectors of `generator` -> joint positions, as its generate() decodes them
-    (the checkpoint's output smoothing and the speech rhythm's `gain` included: the statistics
+    (the checkpoint's output smoothing and the speech rhythm's map included: the statistics
     are those of the output)."""
     if generator.kind == "diffusion":
-        return PoseDecoder(generator.encoding, generator.fps, smoothing_frames=generator.smoothing_frames, gain=gain)
+        return PoseDecoder(generator.encoding, generator.fps, smoothing_frames=generator.smoothing_frames, rhythm=rhythm)
     return PoseDecoder(generator.encoding, generator.fps, channels=generator.active, fill=generator.neutral,
-                       smoothing_frames=generator.smoothing_frames, gain=gain)
+                       smoothing_frames=generator.smoothing_frames, rhythm=rhythm)
 
 
 class DenoiserGuidance:
@@ -66,26 +66,26 @@ def report_plain(report, finish) -> None:
         report["plain"] = [style_statistics(m) for m in finish(report.pop("plain_poses"))]
 
 
-def plain_and_target(generator, features, gain, style, strength: float, report, options):
-    """Step 1 and 2 for either generator, from its speech_features and the rhythm gain that
+def plain_and_target(generator, features, rhythm, style, strength: float, report, options):
+    """Step 1 and 2 for either generator, from its speech_features and the rhythm map that
     generate() applies after sampling: (plain poses, decoder, target)."""
     reference = reference_statistics(style, generator.skeleton, generator.fps)
     plain = generator.sample_features(features, **options)
-    decoder = decoder_of(generator, gain)
+    decoder = decoder_of(generator, rhythm)
     target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
     keep_plain(report, plain)
     return plain, decoder, target
 
 
-def diffusion_styled(generator, features, gain, style, strength: float, report=None, **options):
+def diffusion_styled(generator, features, rhythm, style, strength: float, report=None, **options):
     """Guided DiffusionGenerator sampling: (takes, T, C) normalised poses before smoothing."""
-    _, decoder, target = plain_and_target(generator, features, gain, style, strength, report, options)
+    _, decoder, target = plain_and_target(generator, features, rhythm, style, strength, report, options)
     guidance = DenoiserGuidance(generator.model.schedule.alpha_bars,
                                 StyleCorrection(decoder, target, basis="gradient"))
     return generator.sample_features(features, guidance=guidance, **options)
 
 
-def flow_styled(generator, features, gain, style, strength: float, report=None, **options):
+def flow_styled(generator, features, rhythm, style, strength: float, report=None, **options):
     """FlowGenerator sampling with the statistics correction: (takes, N, C) normalised poses."""
-    plain, decoder, target = plain_and_target(generator, features, gain, style, strength, report, options)
+    plain, decoder, target = plain_and_target(generator, features, rhythm, style, strength, report, options)
     return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS)

@@ -79,8 +79,8 @@ def decoded_without_settling(generator, audio, seed):
 
     with torch.inference_mode():
         poses = generator.generate_normalised(audio, seed=seed)
-        gain = generator.rhythm_gain(audio, poses.shape[-2])
-        poses = generator.apply_rhythm(generator.smooth(poses), gain)[0]
+        speech_rhythm = generator.rhythm_map(audio, poses.shape[-2])
+        poses = generator.apply_rhythm(generator.smooth(poses), speech_rhythm)[0]
     motion = generator.encoding.decode(poses.numpy()) if generator.kind == "diffusion" else generator.decode(poses)
     return motion.root_positions[:, [0, 2]], motion.fps
 

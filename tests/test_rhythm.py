@@ -54,6 +54,52 @@ def test_gain_is_one_when_off_and_redistributes_loudness_over_the_speech():
     assert np.all(np.diff(gain[speaking][:19]) > 0)   # louder -> more motion
 
 
+def _one_pause(frames=140, pause=(40, 80)):   # 2 s at 20 fps
+    speech = np.ones(frames, bool)
+    speech[pause[0]:pause[1]] = False
+    return rhythm.pause_weights(speech, FPS)
+
+
+def test_the_hold_clock_slows_in_a_pause_and_catches_up_before_speech_is_under_way():
+    weights = _one_pause()
+    clock = rhythm.hold_clock(weights, FPS, rhythm.HOLD)
+    rate = np.diff(clock)
+    assert np.all(rate > 0)                                          # time never runs backwards
+    assert rate[43:60].max() < 1.01 - rhythm.HOLD                    # held in the pause
+    assert rate[25:35].min() > 0.999                                 # speaking before it: plain time
+    assert rate[70:85].max() > 2.0                                   # the move out of the hold
+    assert np.abs(clock[100:] - np.arange(100, 140)).max() < 1e-9      # back in step once speech is under way
+    assert rhythm.SpeechRhythm(weights, np.zeros(140)).clock(0.0, FPS) is None   # no calm, no hold
+    # in a long silence the posture relaxes after HOLD_S: still, but not frozen for seconds
+    long_rate = np.diff(rhythm.hold_clock(_one_pause(frames=200, pause=(20, 120)), FPS, rhythm.HOLD))
+    assert long_rate[25:45].max() < 1.01 - rhythm.HOLD and long_rate[90:100].min() > 0.5
+    # a pause that runs to the end of the clip has no next phrase: the clock stays behind
+    tail = rhythm.hold_clock(_one_pause(pause=(100, 140)), FPS, rhythm.HOLD)
+    assert np.all(np.diff(tail) > 0) and tail[-1] < 110
+
+
+def test_a_held_posture_is_still_in_the_pause_and_the_same_while_speaking():
+    weights = _one_pause()
+    t = np.arange(140) / FPS
+    poses = np.stack([np.sin(2 * np.pi * 0.3 * t), np.sin(2 * np.pi * 2.0 * t)], axis=1)  # slow drift + gestures
+    speech = rhythm.SpeechRhythm(weights, np.zeros(140))
+    calm_only = rhythm.apply_rhythm(poses, speech.gain(1.0, 0.0), FPS)
+    mapped = speech.map(1.0, 0.0, FPS)
+    held = rhythm.apply_rhythm(poses, mapped.gain, FPS, mapped.clock)
+    inside = slice(43, 60)
+    drift, hold = (np.abs(np.diff(x[inside], axis=0)).mean() for x in (calm_only, held))
+    assert hold < 0.25 * drift                       # a tenth of the drift, plus the gain ramps
+    assert np.array_equal(held[:30], calm_only[:30]) and np.allclose(held[100:], calm_only[100:], atol=1e-12)
+    # the differentiable decoder of the style guidance applies the same map
+    import torch
+    from core.style import PoseDecoder
+    generator = load_generator("diffusion")
+    decoder = PoseDecoder(generator.encoding, FPS, rhythm=mapped)
+    x = torch.as_tensor(np.random.default_rng(0).normal(size=(1, 140, 4)))
+    expected = rhythm.apply_rhythm(x.numpy(), mapped.gain, FPS, mapped.clock)
+    np.testing.assert_allclose(decoder.smooth(x).numpy(), expected, atol=1e-9)
+
+
 def test_features_give_the_same_rhythm_as_the_audio(speech_with_pause):
     generator = load_generator("diffusion")
     features = generator.speech_features(speech_with_pause).numpy()

@@ -66,13 +66,13 @@ def test_the_differentiable_decoder_matches_the_generators_output(generators, sp
     for kind, generator in generators.items():
         with torch.inference_mode():
             poses = generator.generate_normalised(audio, seed=1)
-        gain = generator.rhythm_gain(audio, poses.shape[-2])
-        assert gain is not None and gain.std() > 0.05   # the default rhythm moves the gain
-        finished = generator.apply_rhythm(generator.smooth(poses), gain)[0]
+        speech_rhythm = generator.rhythm_map(audio, poses.shape[-2])
+        assert speech_rhythm is not None and speech_rhythm.gain.std() > 0.05   # the default rhythm moves the gain
+        finished = generator.apply_rhythm(generator.smooth(poses), speech_rhythm)[0]
         motion = generator.encoding.decode(finished.numpy()) if kind == "diffusion" else generator.decode(finished)
         expected = fk(motion)[0]
         expected = expected - expected[:, :1]
-        got = decoder_of(generator, gain).positions(poses)[0].numpy()
+        got = decoder_of(generator, speech_rhythm).positions(poses)[0].numpy()
         got = got - got[:, :1]
         np.testing.assert_allclose(got, expected, atol=2e-3)
 

@@ -127,9 +127,9 @@ def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
             best = (poses, t_sampling, m_sampling, dict(stats))
     poses, t_sampling, m_sampling, stats = best
     frames = poses.shape[-2]
-    gain, t_rhythm, m_rhythm = timed(lambda: generator.rhythm_gain(audio, frames, features=features))
+    speech_rhythm, t_rhythm, m_rhythm = timed(lambda: generator.rhythm_map(audio, frames, features=features))
     motion, t_convert, m_convert = timed(lambda: settle_root(generator.encoding.decode(
-        generator.apply_rhythm(generator.smooth(poses), gain)[0].numpy())))
+        generator.apply_rhythm(generator.smooth(poses), speech_rhythm)[0].numpy())))
     with tempfile.TemporaryDirectory() as folder:
         _, t_write, m_write = timed(lambda: write_bvh(Path(folder) / "take.bvh", motion))
     label = f"{sampler} {stats['evaluations']} steps"
