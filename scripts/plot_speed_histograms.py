@@ -38,7 +38,7 @@ def histogram(speeds):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--voices", default=str(V.VOICES_DIR))
-    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--seeds", type=int, default=2, help="takes per clip, seeded as in the evaluation (default 2)")
     parser.add_argument("--out", default="docs/evaluation/voices_speed_histograms.png")
     args = parser.parse_args()
     import matplotlib
@@ -53,7 +53,8 @@ def main():
         generator = load_generator(kind)
         for label, options, style in (("model alone", dict(pause_calm=0.0, emphasis=0.0), dict(color="0.6", ls=":")),
                                       ("with speech rhythm (default)", {}, dict(color="C3"))):
-            takes = [V.take_of(generator.generate(audio, seed=args.seed, **options)[0], audio) for _, audio in voices]
+            per_clip, _ = V.generate_takes(generator, [(n, a, a) for n, a in voices], args.seeds, **options)
+            takes = [t for clip in per_clip for t in clip]
             generated = speeds_by_part(takes)
             everything = M.hellinger_distance(V._histogram(takes), reference.histogram)
             for row, part in enumerate(("speech", "pauses")):
@@ -62,7 +63,7 @@ def main():
         for row, part in enumerate(("speech", f"pauses >= {V.PAUSE_MIN_S} s")):
             axis = axes[row, column]
             axis.plot(EDGES[:-1] * 100 + 2.5, histogram(real[row]), color="k", lw=2, label="real, own speech")
-            axis.set_title(f"{kind}: {part} (unseen voices, seed {args.seed})", fontsize=10)
+            axis.set_title(f"{kind}: {part} (unseen voices, {args.seeds} takes per clip)", fontsize=10)
             axis.set_xlim(0, 200)
             axis.grid(alpha=0.3)
             axis.legend(fontsize=8)
