@@ -56,7 +56,7 @@ class SpeechRhythm:
     def clock(self, pause_calm: float, fps: float) -> np.ndarray | None:
         """(T,) frame times at which the slow component is read (hold_clock), None when it holds nowhere."""
         amount = HOLD * float(pause_calm)
-        return hold_clock(self.pause, fps, amount) if amount > 0 and self.pause.max() > 0 else None
+        return hold_clock(self.pause, fps, amount) if amount > 0 and np.any(self.pause > 0) else None
 
     def map(self, pause_calm: float, emphasis: float, fps: float) -> "RhythmMap":
         return RhythmMap(self.gain(pause_calm, emphasis), self.clock(pause_calm, fps))
