@@ -209,7 +209,10 @@ def gimbal_safe_euler(rotation: np.ndarray, mode: str, slack_deg: float = EULER_
     count = len(rotation)
     if count == 0:
         return np.empty((0, 3))
-    out = _continuous_exact(np.asarray(rotation, dtype=np.float64), mode)
+    rotation = np.asarray(rotation, dtype=np.float64)
+    if count > 1 and (rotation == rotation[0]).all():   # held still (a bone keyed at rest): one triple
+        return np.repeat(_continuous_exact(rotation[:1], mode), count, axis=0)
+    out = _continuous_exact(rotation, mode)
     slack = np.radians(slack_deg)
     if slack <= 0 or count < 3:
         return out
@@ -261,10 +264,14 @@ class ReducedKeys:
 def hermite(v0, v1, m0, m1, s):
     """Cubic Hermite between values v0 and v1 ((k,) or (n, k)) with end tangents m0, m1 (per unit
     s), at s (n,)."""
-    s = np.asarray(s, dtype=np.float64)[:, None]
+    h00, h10, h01, h11 = _hermite_basis(np.asarray(s, dtype=np.float64)[:, None])
+    return h00 * v0 + h10 * m0 + h01 * v1 + h11 * m1
+
+
+def _hermite_basis(s):
+    """The cubic Hermite basis functions at s: the weights of v0, m0, v1 and m1."""
     s2, s3 = s * s, s * s * s
-    return ((2 * s3 - 3 * s2 + 1) * v0 + (s3 - 2 * s2 + s) * m0
-            + (-2 * s3 + 3 * s2) * v1 + (s3 - s2) * m1)
+    return 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
 
 
 def curve_error(approx, exact, kind: str, exact_rotation: np.ndarray | None = None) -> np.ndarray:
@@ -301,14 +308,17 @@ def evaluate_keys(keys: ReducedKeys, count: int) -> np.ndarray:
 
 
 def _misfits(approx, exact, kind: str, reference) -> np.ndarray:
-    """Per-frame misfit of `approx` (n, k) channel values, ordered as curve_error is: for rotation
-    kinds minus the cosine of half the rotation angle to `reference` (n, 4) (unit quaternions,
-    w x y z for 'QUATERNION' as its channels are, else x y z w), without an arccos per frame."""
-    if kind == "QUATERNION":
-        return -np.abs(np.einsum("nk,nk->n", approx, reference)) / np.maximum(np.linalg.norm(approx, axis=1), 1e-12)
-    if kind in ROTATION_KINDS:
-        return -np.abs(np.einsum("nk,nk->n", channel_rotations(approx, kind), reference))
-    return curve_error(approx, exact, kind)
+    """Per-frame misfit of `approx` (k, n) channel rows, ordered as curve_error is: for rotation
+    kinds minus the cosine of half the rotation angle to `reference` (4, n) rows of unit
+    quaternions (w x y z for 'QUATERNION' as its channels are, else x y z w), without an arccos
+    per frame; else curve_error against `exact` (k, n)."""
+    if kind not in ROTATION_KINDS:
+        return curve_error(approx.T, exact.T, kind)
+    q = approx if kind == "QUATERNION" else channel_rotations(approx.T, kind).T
+    dot = np.abs(q[0] * reference[0] + q[1] * reference[1] + q[2] * reference[2] + q[3] * reference[3])
+    if kind != "QUATERNION":
+        return -dot
+    return -dot / np.maximum(np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1e-12)
 
 
 def _misfit_limit(kind: str, tolerance: float) -> float:
@@ -337,19 +347,26 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
     lengths = np.array([len(v) for v in groups])
     if len(groups) == 0 or lengths.min() == 0:
         raise ValueError("no values to key")
-    values = np.concatenate(groups)
-    slopes = np.concatenate([np.gradient(v, axis=0) if len(v) > 1 else np.zeros_like(v) for v in groups])
-    rotation = None
+    # component-major rows (k, frames of all groups): the per-frame work below runs on contiguous
+    # rows (with a channel axis of length 3 or 4 last, numpy's loops cost several times as much);
+    # made group by group, so that no frame-major copy of them all exists alongside
+    value_rows = np.concatenate([v.T for v in groups], axis=1)
+    slope_rows = np.concatenate([(np.gradient(v, axis=0) if len(v) > 1 else np.zeros_like(v)).T for v in groups], axis=1)
+    rotation_rows = None
     if kind in ROTATION_KINDS:
-        rotation = np.concatenate([r if r is not None else channel_rotations(v, kind)
-                                   for v, r in zip(groups, references)])
-        if kind == "QUATERNION":   # in the channels' order (w, x, y, z): compared without reordering
-            rotation = rotation[:, [3, 0, 1, 2]]
+        # quaternion channels are w, x, y, z: their references are compared in that order
+        order = [3, 0, 1, 2] if kind == "QUATERNION" else [0, 1, 2, 3]
+        rotation_rows = np.concatenate([(r if r is not None else channel_rotations(v, kind))[:, order].T
+                                        for v, r in zip(groups, references)], axis=1)
     limit = np.repeat([_misfit_limit(kind, t) for t in tolerances], lengths)
     offsets = np.concatenate([[0], np.cumsum(lengths)])
-    keep = np.zeros(len(values), dtype=bool)
+    keep = np.zeros(value_rows.shape[1], dtype=bool)
     starts, ends = offsets[:-1], offsets[1:] - 1
     keep[starts] = keep[ends] = True
+    # a group that does not move at all (a bone keyed at rest) keeps its end keys and nothing
+    # more: the curve between them is its value to the last bit or two, far inside any tolerance
+    moving = np.array([not (v == v[0]).all() for v in groups])
+    starts, ends = starts[moving], ends[moving]
     # long segments are first judged on every stride-th frame only (about _SAMPLES of them: early
     # passes then cost little; a long segment nearly always fails there); one that passes on its
     # samples is checked at every frame before it is kept
@@ -363,10 +380,15 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
         strides = np.where(checked, 1, np.maximum(spans // _SAMPLES, 1))
         counts = (spans - 1) // strides
         first = np.cumsum(counts) - counts   # each segment's first frame among the evaluated ones
-        a, b, span = np.repeat(starts, counts), np.repeat(ends, counts), np.repeat(spans, counts)
+        a, span = np.repeat(starts, counts), np.repeat(spans, counts)
         frames = a + np.repeat(strides, counts) * (np.arange(len(a)) - np.repeat(first, counts) + 1)
-        approx = hermite(values[a], values[b], slopes[a] * span[:, None], slopes[b] * span[:, None], (frames - a) / span)
-        error = _misfits(approx, values[frames], kind, rotation[frames] if rotation is not None else None)
+        h00, h10, h01, h11 = _hermite_basis((frames - a) / span)
+        approx = np.empty((len(value_rows), len(frames)))
+        for c, (v, m) in enumerate(zip(value_rows, slope_rows)):   # hermite, one channel at a time
+            approx[c] = (h00 * np.repeat(v[starts], counts) + h10 * np.repeat(m[starts] * spans, counts)
+                         + h01 * np.repeat(v[ends], counts) + h11 * np.repeat(m[ends] * spans, counts))
+        error = _misfits(approx, np.take(value_rows, frames, axis=1) if rotation_rows is None else None, kind,
+                         np.take(rotation_rows, frames, axis=1) if rotation_rows is not None else None)
         # each segment's worst frame (the first of equal ones): its largest error, found again
         largest = np.repeat(np.maximum.reduceat(error, first), counts)
         worst = np.minimum.reduceat(np.where(error == largest, np.arange(len(error)), len(error)), first)
@@ -380,5 +402,5 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
     reduced = []
     for start, end in zip(offsets[:-1], offsets[1:]):
         indices = np.flatnonzero(keep[start:end])
-        reduced.append(ReducedKeys(indices, values[start + indices], slopes[start + indices]))
+        reduced.append(ReducedKeys(indices, value_rows[:, start + indices].T.copy(), slope_rows[:, start + indices].T.copy()))
     return reduced

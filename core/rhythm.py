@@ -101,7 +101,7 @@ def hold_clock(pause: np.ndarray, fps: float, amount: float) -> np.ndarray:
 
 
 def read_at(series: np.ndarray, clock: np.ndarray) -> np.ndarray:
-    """series (..., T, C) linearly interpolated over time at the frame times clock (T,)."""
+    """series (..., T, C) linearly interpolated over time at the frame times clock (N,): (..., N, C)."""
     lower = np.minimum(np.floor(clock).astype(np.int64), series.shape[-2] - 1)
     upper = np.minimum(lower + 1, series.shape[-2] - 1)
     weight = (clock - lower)[:, None]
@@ -132,9 +132,10 @@ def _smoothed_loudness(relative: np.ndarray, fps: float) -> np.ndarray:
     return gaussian_filter1d(relative, LOUDNESS_S * fps, mode="nearest") if len(relative) else relative
 
 
-def _window_energy(audio16k: np.ndarray, times: np.ndarray, block: int = 8192) -> np.ndarray:
+def _window_energy(audio16k: np.ndarray, times: np.ndarray, block: int = 1024) -> np.ndarray:
     """Mean square of the LOUDNESS_WINDOW_S window around each time (silence outside the speech),
-    block by block: no float64 copy of hours of speech."""
+    block by block: no float64 copy of hours of speech (a block of 1024 frames at 20 fps is 51 s
+    of speech, four float64 arrays of 6.5 MB)."""
     half = int(round(LOUDNESS_WINDOW_S * SAMPLE_RATE / 2))
     audio = np.asarray(audio16k).reshape(-1)
     centres = np.round(np.asarray(times) * SAMPLE_RATE).astype(np.int64)
@@ -187,5 +188,8 @@ def apply_rhythm(poses: np.ndarray, gain: np.ndarray, fps: float, clock: np.ndar
     from scipy.ndimage import gaussian_filter1d
 
     slow = gaussian_filter1d(poses, SLOW_S * fps, axis=-2, mode="nearest")
-    held = slow if clock is None else read_at(slow, clock)
-    return held + (gain[:, None] if gain.ndim == 1 else gain) * (poses - slow)
+    out = slow + (gain[:, None] if gain.ndim == 1 else gain) * (poses - slow)
+    if clock is not None:   # only the held frames: no more copies of hours of poses
+        held = np.flatnonzero(np.abs(clock - np.arange(len(clock))) > 1e-9)
+        out[..., held, :] += read_at(slow, clock[held]) - slow[..., held, :]
+    return out

@@ -103,7 +103,20 @@ def quat_mul(a, b):
     """Hamilton product a * b (apply b first, then a), xyzw, broadcasting."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    return np.stack(_hamilton(np.moveaxis(a, -1, 0), np.moveaxis(b, -1, 0)), axis=-1)
+    return np.stack(_hamilton(_components(a), _components(b)), axis=-1)
+
+
+def _components(x):
+    """The last axis's entries as separate arrays (a view each; faster than np.moveaxis on the
+    small arrays of per-joint work)."""
+    return tuple(x[..., k] for k in range(x.shape[-1]))
+
+
+def _cross(a, b):
+    """np.cross of (..., 3) arrays, the same arithmetic without its axis handling."""
+    ax, ay, az = _components(a)
+    bx, by, bz = _components(b)
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
 
 
 def quat_inv(q):
@@ -117,8 +130,8 @@ def quat_apply(q, v):
     v = np.asarray(v, dtype=np.float64)
     xyz = q[..., :3]
     w = q[..., 3:]
-    t = 2.0 * np.cross(xyz, v)
-    return v + w * t + np.cross(xyz, t)
+    t = 2.0 * _cross(xyz, v)
+    return v + w * t + _cross(xyz, t)
 
 
 def quat_continuity(q, axis=0):
@@ -126,28 +139,31 @@ def quat_continuity(q, axis=0):
     q = np.array(q, dtype=np.float64, copy=True)
     q = np.moveaxis(q, axis, 0)
     if q.shape[0] > 1:
-        dots = np.sum(q[1:] * q[:-1], axis=-1)
+        a, b = _components(q[1:]), _components(q[:-1])
+        dots = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
         # cumulative parity of flips: a flip at step t carries over to every later frame
-        flips = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
-        q[1:] *= flips[..., None]
+        flips = np.cumsum(dots < 0, axis=0) % 2
+        q[1:] *= (1.0 - 2.0 * flips)[..., None]
     return np.moveaxis(q, 0, axis)
 
 
 def quat_log_unsigned(q):
     """exp-map of q keeping its sign: angle = 2 atan2(|v|, w) in [0, 2 pi]. Continuous when q is.
-    Through scipy's per-element arithmetic: numpy's vectorised arctan2 gives results that differ
-    in the last bit with the arrays' memory alignment, and generation must repeat bit for bit."""
+    The arctangent in long double: numpy's float64 arctan2 has SIMD and scalar loops that differ
+    in the last bit, and which one runs has varied for the same values (once with their memory
+    alignment, once between the first call in a process and later ones), but generation must
+    repeat bit for bit; long double has only the scalar loop (and takes a quarter of the time of
+    scipy's as_rotvec, which this replaces)."""
     flat, batch = _flat(q, (4,))
-    negative = flat[:, 3] < 0
-    r = Rotation.from_quat(np.where(negative[:, None], -flat, flat)).as_rotvec()  # angle in [0, pi]
-    angle = np.linalg.norm(r, axis=-1)
-    # -q is the rotation by 2 pi - angle about the opposite axis; near 2 pi keep the old limit 2 v / w
-    small = negative & (angle < 1e-8)
-    safe = np.where(angle < 1e-8, 1.0, angle)
-    flipped = -r * ((2 * np.pi - angle) / safe)[:, None]
-    limit = flat[:, :3] * (2.0 / np.where(np.abs(flat[:, 3]) < 1e-12, 1.0, flat[:, 3]))[:, None]
-    out = np.where(negative[:, None], np.where(small[:, None], limit, flipped), r)
-    return out.reshape(*batch, 3)
+    v, w = flat[:, :3], flat[:, 3]
+    s = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+    # the angle of the shorter of q and -q, in [0, pi]; -q turns by 2 pi minus it
+    shorter = 2.0 * np.arctan2(s.astype(np.longdouble), np.abs(w).astype(np.longdouble)).astype(np.float64)
+    angle = np.where(w < 0, 2 * np.pi - shorter, shorter)
+    # near the identity (either sign) angle / |v| has the limit 2 / w
+    near = shorter < 1e-8
+    scale = np.where(near, 2.0 / np.where(np.abs(w) < 1e-12, 1.0, w), angle / np.where(near, 1.0, s))
+    return (v * scale[:, None]).reshape(*batch, 3)
 
 
 # frames per block in the time-series conversions below: their temporaries stay a few MB for
@@ -176,7 +192,8 @@ def _unwrap_quats(q, axis=0):
     jumps = np.zeros((frames - 1, flat.shape[1]), dtype=bool)
     for begin in range(0, frames - 1, _BLOCK_FRAMES):
         stop = min(begin + _BLOCK_FRAMES, frames - 1)
-        jumps[begin:stop] = np.linalg.norm(flat[begin + 1:stop + 1] - flat[begin:stop], axis=-1) > np.pi
+        x, y, z = _components(flat[begin + 1:stop + 1] - flat[begin:stop])
+        jumps[begin:stop] = x * x + y * y + z * z > np.pi ** 2
     ks = np.arange(-3, 4, dtype=np.float64)
     for j in np.nonzero(jumps.any(axis=0))[0]:
         series = flat[:, j]

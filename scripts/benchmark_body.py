@@ -63,6 +63,19 @@ def _fingertip_error(bpy, rig, scene, keyframes, compat, times, channels, option
     return (float(np.median(error)), float(np.percentile(error, 99)), float(error.max())), (general, count)
 
 
+def _baseline_whole_body_work(job_module, joints, skeleton, job, motion) -> float:
+    """CPU seconds the 9-joint baseline spends on the whole-body motion's other joints: resampling
+    to the scene's frame rate and the transfer's FK of the source (every joint), against the same
+    on the 9 model joints alone (the least of 5 each)."""
+    full = job_module.whole_body(motion, job.audio, 0)
+    upper = full.subset([n for n in full.skeleton.names if n in joints.UPPER9_NAMES])
+
+    def work(source):
+        skeleton.fk(source.resample(job.scene_fps, frames=job.frame_count))
+
+    return _cpu_seconds(lambda: work(full), 5) - _cpu_seconds(lambda: work(upper), 5)
+
+
 def _hand(rig, bone):
     """The finger's hand: the first ancestor that is not a finger or palm bone."""
     pose_bone = rig.pose.bones[bone].parent
@@ -74,8 +87,8 @@ def _hand(rig, bone):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
-    parser.add_argument("--rounds", type=int, default=3,
-                        help="repeat the whole measurement (the first Generate also loads the model)")
+    parser.add_argument("--rounds", type=int, default=4,
+                        help="repeat the whole measurement, at least twice (the first Generate also loads the model)")
     parser.add_argument("--report", default=str(REPO / "docs" / "BENCHMARK_ADDON.md"))
     args = parser.parse_args(argv)
     os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-bench-user-"))
@@ -94,6 +107,7 @@ def main(argv=None) -> int:
     job_module = importlib.import_module(f"{package}.gesture_addon.job")
     retarget = importlib.import_module(f"{package}.core.retarget")
     joints = importlib.import_module(f"{package}.core.joints")
+    skeleton = importlib.import_module(f"{package}.core.skeleton")
     scene, rig = demo.new_metarig_scene(fps=30)
     if not compat.can_create_sound_strips():
         print("no Audaspace in this build: use the Blender 5.0 environment (.venv)", file=sys.stderr)
@@ -107,8 +121,8 @@ def main(argv=None) -> int:
 
     keyframes = importlib.import_module(f"{package}.gesture_addon.keyframes")
     curves = importlib.import_module(f"{package}.core.curves")
-    shares = []
-    for _round in range(max(1, args.rounds)):
+    rounds = []   # per round: Generate (CPU s, wall s) and the parts (each the least of 5)
+    for _round in range(max(2, args.rounds)):
         wall = time.perf_counter()
         total = _cpu_seconds(lambda: bpy.ops.anim.gesture_generate(armature=rig.name))
         wall = time.perf_counter() - wall
@@ -138,14 +152,28 @@ def main(argv=None) -> int:
         keys_full = write(job_module.take_channels(job, motion, target, job.audio), prepared.options)
         keys_bare = write(job_module.take_channels(bare_job, motion, target, job.audio),
                           replace(prepared.options, chain_bones=(), finger_bones=()))
-        layers = body + max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
-        shares.append(100 * layers / total)
+        rounds.append(dict(total=total, wall=wall, body=body, full=full, bare=bare, keys_full=keys_full,
+                           keys_bare=keys_bare))
+
+    def layers_of(r):
+        return r["body"] + max(r["full"] - r["bare"], 0.0) + max(r["keys_full"] - r["keys_bare"], 0.0)
+
+    # the least over the rounds (Generate: over the warm ones; the first also loads the model): the
+    # machine is shared, and a single Generate's CPU time varied 1.2-1.7 s with the other jobs
+    warm = rounds[1:]
+    least = {k: min(r[k] for r in (warm if k in ("total", "wall") else rounds)) for k in rounds[0]}
+    total, body, full, bare = least["total"], least["body"], least["full"], least["bare"]
+    keys_full, keys_bare = least["keys_full"], least["keys_bare"]
+    layers = body + max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
+    shares = [100 * layers_of(r) / r["total"] for r in rounds]
     tip_error, finger_keys = _fingertip_error(bpy, rig, scene, keyframes, compat, times,
                                               job_module.take_channels(job, motion, target, job.audio),
                                               prepared.options)
+    hidden = _baseline_whole_body_work(job_module, joints, skeleton, job, motion)
     rows = [
-        f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech -> {frames} frames "
-        f"({wall:.2f} s wall clock) | {total:.2f} s | 100 % |",
+        f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech -> {frames} frames: the least "
+        f"of {len(warm)} warm runs ({least['wall']:.2f} s wall clock; the first run, loading the model: "
+        f"{rounds[0]['total']:.2f} s) | {total:.2f} s | 100 % |",
         f"| body model (neck, head, clavicles, fingers; core.body) | {body:.3f} s | {100 * body / total:.1f} % |",
         f"| one take's conversion, whole body (planted legs, head, hands) | {full:.3f} s | {100 * full / total:.1f} % |",
         f"| one take's conversion, the 9 model joints only (no legs, head, hands) | {bare:.3f} s | {100 * bare / total:.1f} % |",
@@ -155,8 +183,11 @@ def main(argv=None) -> int:
         f"({finger_keys[0]:,} at the general {prepared.options.tolerance_deg:g} deg); fingertips in the hand's frame "
         f"against keys on every frame, median / 99th percentile / largest | "
         f"{tip_error[0]:.2f} / {tip_error[1]:.2f} / {tip_error[2]:.2f} mm | |",
-        f"| IK and head/hand layers' share in each of {len(shares)} rounds (the table: the last) | | "
-        f"{', '.join(f'{x:.1f}' for x in shares)} % |",
+        f"| not counted above: the 9-joint conversion still resamples the whole-body motion (75 joints) to the "
+        f"scene's frame rate and runs FK on all of it; on the 9 model joints alone that takes {hidden:.3f} s less "
+        f"| ({hidden:.3f} s) | ({100 * hidden / total:.1f} %) |",
+        f"| the layers' share in each round, each with its own Generate (the first: cold) | | "
+        f"{', '.join(f'{share:.1f}' for share in shares)} % |",
     ]
     for row in rows:
         print(row)
@@ -166,7 +197,8 @@ def main(argv=None) -> int:
               f"{os.getloadavg()[0]:.1f} (other jobs share the CPU)\n\n"
               "`.venv/bin/python scripts/benchmark_body.py`: the Rigify meta-rig at 30 fps, 1 torch thread; CPU "
               "seconds of the process (the machine is shared); in each round Generate is one run (features, sampling, "
-              "conversion, keys; the first round also loads the model), the parts are the least of 5.\n\n"
+              "conversion, keys; the first round also loads the model) and the parts are the least of 5; the table "
+              "gives the least over the rounds (Generate: over the warm ones).\n\n"
               "| what | CPU time | share of Generate |\n|---|---|---|\n")
     with Path(args.report).open("a") as handle:
         handle.write(header + "\n".join(rows) + "\n")
