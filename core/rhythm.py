@@ -37,7 +37,7 @@ HOLD_S = 1.5           # then the posture relaxes (time constant RELAX_S): in th
 RELAX_S = 1.0          # hands are still half of the time, not all of it (chosen on her validation speech)
 PREPARATION_S = 0.25   # sigma of the move out of a hold, centred where the pause weight falls
 DEFAULT_PAUSE_CALM = 1.0
-DEFAULT_EMPHASIS = 0.5
+DEFAULT_EMPHASIS = 1.0
 
 
 @dataclass

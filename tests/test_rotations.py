@@ -154,7 +154,7 @@ def test_subset_keeps_global_positions_and_rotations():
     np.testing.assert_allclose(rest_positions, skeleton.rest_globals()[0][0][index], atol=1e-12)
 
 
-def test_resample_exact_frames_and_slerp_between():
+def test_resample_exact_frames_and_a_smooth_curve_between():
     skeleton = small_skeleton()
     motion = random_motion(skeleton, frames=61)
     motion.fps = 60.0
@@ -164,11 +164,25 @@ def test_resample_exact_frames_and_slerp_between():
                                atol=1e-9)
     np.testing.assert_allclose(down.root_positions, motion.root_positions[:60:3], atol=1e-12)
     motion.fps = 30.0
-    mid = motion.resample(20.0)
-    q = motion.local_quaternions()
-    expected = rot.quat_slerp(q[1], q[2], np.full(skeleton.num_joints, 0.5))  # frame 1 at source time 1.5
-    assert (rot.angle_between_quats(rot.expmap_to_quat(mid.rotations[1]), expected) < 1e-9).all()
+    mid = motion.resample(20.0)   # frame 1 at source time 1.5: Catmull-Rom's midpoint of frames 0-3
+    r = motion.rotations
+    np.testing.assert_allclose(mid.rotations[1], (9 * (r[1] + r[2]) - r[0] - r[3]) / 16, atol=1e-12)
+    assert np.allclose(motion.resample(20.0, 100).rotations[-30:], r[-1])   # past the end: the last pose
 
+
+def test_resampling_keeps_the_velocity_continuous():
+    """20 -> 30 fps, as Generate does: a smooth swing stays smooth (slerp's straight pieces put a
+    kink at every input frame, and wrists' jerk grew by half)."""
+    skeleton = small_skeleton()
+    t = np.arange(60) / 20.0
+    rotations = np.zeros((60, skeleton.num_joints, 3))
+    rotations[:, 1, 2] = 0.5 * np.sin(2 * np.pi * 1.3 * t)
+    swing = Motion(skeleton, rotations, np.zeros((60, 3)), 20.0).resample(30.0)
+    angle = swing.rotations[6:-6, 1, 2]
+    exact = 0.5 * np.sin(2 * np.pi * 1.3 * np.arange(6, 84) / 30.0)
+    jerk = np.abs(np.diff(angle, 3)).max() * 30 ** 3
+    assert np.abs(angle - exact).max() < 0.01
+    assert jerk < 1.3 * 0.5 * (2 * np.pi * 1.3) ** 3     # the swing's own largest jerk, within 30 %
 
 
 def test_quat_log_unsigned_matches_scipy():

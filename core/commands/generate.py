@@ -40,7 +40,7 @@ def add_arguments(parser):
                              "moves, 1 = a hold; default 1; core/rhythm.py)")
     parser.add_argument("--emphasis", type=check.cli_float(*check.EMPHASIS_RANGE), default=None,
                         help="how much more the gestures move on loud, stressed speech than on quiet "
-                             "speech (0 = as the model moves; default 0.5)")
+                             "speech (0 = as the model moves; default 1)")
     parser.add_argument("--takes", type=check.cli_int(1, check.MAX_TAKES), default=1,
                         help="number of takes, generated together")
     parser.add_argument("--fps", type=check.cli_float(check.MIN_FPS, check.MAX_FPS), default=None,

@@ -82,7 +82,8 @@ def add_arguments(parser) -> None:
     group.add_argument("--voices-variants", nargs="*", default=None, metavar="LABEL=CHECKPOINT[@OPTIONS]",
                        help="instead of the two generators, compare these checkpoints (an ablation); "
                             "@1.5 sets a diffusion checkpoint's speech adherence (guidance scale), "
-                            "@pause_calm=0,emphasis=0 the speech rhythm (core.rhythm)")
+                            "@pause_calm=0,emphasis=0 the speech rhythm (core.rhythm), "
+                            "@smoothing_frames=1 the temporal smoothing (sigma in frames)")
     group.add_argument("--voices-style", nargs="*", default=[], metavar="REFERENCE.bvh",
                        help="style references: every system also runs on the unseen voices styled with each "
                             "of them (row 'unseen voices, styled'), to check that a style keeps the speech coupling")
@@ -346,7 +347,7 @@ class SystemResult:
     seconds_per_second: float = float("nan")
 
 
-VARIANT_OPTIONS = ("speech_adherence", "pause_calm", "emphasis")
+VARIANT_OPTIONS = ("speech_adherence", "pause_calm", "emphasis", "smoothing_frames")
 
 
 def variant_options(spec: str) -> dict:
