@@ -54,6 +54,10 @@ BALANCE_FLOOR = 0.05
 # a target may ask for calm motion but not for none: speed and range targets keep this fraction
 # of the plain output's value (a frozen arm is a failure of the model, not a style)
 CALM_FLOOR = 0.15
+# where the speech rhythm's gain (core.rhythm) is below this, its pause hold is on; ramped over
+# HOLD_RAMP_S (the flow's correction treats movement in holds as part of the arm's speed)
+HOLD_GAIN = 0.4
+HOLD_RAMP_S = 0.25
 
 
 def check_strength(strength: float) -> float:
@@ -125,6 +129,17 @@ def part_statistics(positions, fps: float, parts: BodyParts) -> dict:
         out[f"{side}_range"] = spread
     _, out["torso_speed"], out["torso_range"] = moving(
         positions[..., parts.chest, :] - positions[..., parts.hips, :], parts.torso_length)
+    return out
+
+
+def arm_jerk(positions, fps: float, parts: BodyParts) -> dict:
+    """{side: (...)} mean magnitude of the third time derivative of the wrist relative to the
+    shoulder (arm lengths / s^3) of positions (..., T, J, 3), numpy or torch."""
+    out = {}
+    for side, (s, w, length) in parts.arms.items():
+        rel = (positions[..., w, :] - positions[..., s, :]) / length
+        third = rel[..., 3:, :] - 3 * rel[..., 2:-1, :] + 3 * rel[..., 1:-2, :] - rel[..., :-3, :]
+        out[side] = (((third * third).sum(-1) + 1e-30) ** 0.5).mean(-1) * fps ** 3
     return out
 
 
@@ -322,14 +337,29 @@ class StyleCorrection:
                 up or widened by more of the same movement instead of by frame-to-frame jitter;
                 the raw gradient when it has to shrink, which removes jitter as readily as
                 movement. Used inside the diffusion sampler, where later steps re-denoise.
-    "motion"    per arm: the height gradient smoothed over `trend_frames` (height), a scaling of
-                the arm's movement faster than `trend_frames` (speed) and of its whole movement
-                around the mean pose (range), so speed and range change by more or less of the
-                model's own movement, with its timing. Used on the flow's finished sequence.
+    "motion"    per arm, on the flow's finished sequence, one frequency band per statistic so that
+                the model's own movement, with its timing, is scaled and nothing faster is added:
+                height  a constant pose offset (the time mean of the height gradient): the arm
+                        sits higher or lower and moves as before;
+                speed   the gestures, the band between `gesture_low_s` and the speech rhythm's
+                        slow component (core.rhythm.SLOW_S), plus the slow drift inside the
+                        rhythm's holds, so a faster or calmer style is faster or calmer in the
+                        pauses too and the pause/speech proportion stays the model's;
+                range   the slow drift around a `drift_anchor_s` local mean outside the holds.
+                What is faster than `gesture_low_s` (the model's residual jitter) is left as it
+                is. The frequency band split is measured (docs/STYLE_TRANSFER.md): scaling all of
+                the movement faster than 0.2 s multiplied jitter and jerk (4.4x plain), a height
+                direction that varied over time added movement in the pauses.
+
+    jerk_limit  (apply, "motion" only) the smoothness budget: an arm whose wrist jerk exceeds
+                jerk_limit x the uncorrected sequence's has its speed target lowered to what that
+                jerk allows (jerk grows with speed at a given shape), so a reference faster than
+                the model's strokes can carry is followed as far as it stays smooth.
     """
 
     def __init__(self, decoder: PoseDecoder, target, basis: str = "gradient",
-                 smoothness_frames: float = 1.0, trend_frames: float = 4.0, damping: float = 1e-3):
+                 smoothness_frames: float = 1.0, gesture_low_s: float = 0.125, drift_anchor_s: float = 1.5,
+                 damping: float = 1e-3):
         import torch
 
         if basis not in ("gradient", "motion"):
@@ -340,7 +370,12 @@ class StyleCorrection:
         self.mode = basis
         with torch.inference_mode(False):
             self.kernel = gaussian_kernel(smoothness_frames)
-            self.trend_kernel = gaussian_kernel(trend_frames)
+            if basis == "motion":
+                from .rhythm import SLOW_S
+
+                fps = decoder.fps
+                self.band_kernels = [gaussian_kernel(s * fps) for s in (gesture_low_s, SLOW_S, drift_anchor_s)]
+                self.hold = rhythm_holds(decoder)
         self.damping = damping
 
     def delta(self, x):
@@ -372,19 +407,20 @@ class StyleCorrection:
         if self.mode == "gradient":
             smoothed = smooth_time(jac.reshape(b * k, t, c), self.kernel).reshape(b, k, t, c)
             return torch.where((residual > 0)[..., None, None], smoothed, jac)
+        low, slow, anchor = (smooth_time(x, kernel) for kernel in self.band_kernels)
+        gestures, drift = low - slow, slow - anchor
+        hold = self.hold[None, :, None]
         columns = []
-        fast = x - smooth_time(x, self.trend_kernel)
-        around_mean = x - x.mean(1, keepdim=True)
         for i, name in enumerate(self.names):
             part, stat = name.rsplit("_", 1)
             mask = torch.zeros(c, dtype=x.dtype)
             mask[self.decoder.part_channels(part)] = 1.0
             if stat == "height":
-                columns.append(smooth_time(jac[:, i], self.trend_kernel) * mask)
+                columns.append(jac[:, i].mean(1, keepdim=True).expand(-1, t, -1) * mask)
             elif stat == "speed":
-                columns.append(fast * mask)
+                columns.append((gestures + hold * drift) * mask)
             else:
-                columns.append(around_mean * mask)
+                columns.append((1 - hold) * drift * mask)
         return torch.stack(columns, 1)
 
     def error(self, x):
@@ -394,12 +430,14 @@ class StyleCorrection:
         values = statistic_vector(self.decoder.statistics(x))
         return (((values - self.target) / (self.target.abs() + 0.1)) ** 2).sum(-1).to(torch.float64)
 
-    def apply(self, x, iterations: int = 1, halvings: int = 4):
+    def apply(self, x, iterations: int = 1, halvings: int = 4, jerk_limit: float | None = None):
         """`iterations` correction steps, each halved (per take) until it lowers the error: the
-        statistics are far from linear over large changes (a raised arm, a doubled speed)."""
+        statistics are far from linear over large changes (a raised arm, a doubled speed).
+        jerk_limit: the smoothness budget (class docstring)."""
         import torch
 
         y = x.to(torch.float64)
+        budget = None if jerk_limit is None else SpeedBudget(self, y, jerk_limit)
         error = self.error(y)
         for _ in range(iterations):
             step = self.delta(y)
@@ -413,8 +451,48 @@ class StyleCorrection:
                 scale = torch.where(better[:, None, None], scale, scale / 2)
             keep = (trial_error < error)[:, None, None]
             y = torch.where(keep, trial, y)
-            error = torch.where(keep[:, 0, 0], trial_error, error)
+            if budget is not None:
+                budget.update(y)
+            error = self.error(y)
         return y.to(x.dtype)
+
+
+class SpeedBudget:
+    """StyleCorrection.apply's jerk_limit: per arm, speed target = min(the style's target, the
+    current speed x jerk_limit / (current wrist jerk / the uncorrected sequence's))."""
+
+    def __init__(self, correction: StyleCorrection, x, limit: float):
+        self.correction, self.limit = correction, float(limit)
+        self.wanted = correction.target.clone()
+        self.columns = {side: GUIDED_STATISTICS.index(f"{side}_speed") for side in ARMS}
+        self.plain_jerk = self._measure(x)[1]
+
+    def _measure(self, x):
+        decoder = self.correction.decoder
+        positions = decoder.positions(x)
+        return part_statistics(positions, decoder.fps, decoder.parts), arm_jerk(positions, decoder.fps, decoder.parts)
+
+    def update(self, x) -> None:
+        import torch
+
+        stats, jerks = self._measure(x)
+        target = self.correction.target.clone()
+        for side, column in self.columns.items():
+            ratio = jerks[side] / self.plain_jerk[side].clamp_min(1e-12)
+            allowed = stats[f"{side}_speed"] * self.limit / ratio.clamp_min(1e-12)
+            target[:, column] = torch.minimum(self.wanted[:, column], allowed)
+        self.correction.target = target
+
+
+def rhythm_holds(decoder: PoseDecoder):
+    """(T,) 0..1 where the speech rhythm holds the gestures (its gain below HOLD_GAIN: the
+    pauses), ramped over HOLD_RAMP_S; zeros without a rhythm."""
+    import torch
+
+    if decoder.gain is None:
+        return torch.zeros(1, dtype=torch.float64)
+    hold = (1 - decoder.gain / HOLD_GAIN).clamp(0.0, 1.0)
+    return smooth_time(hold[None, :, None], gaussian_kernel(HOLD_RAMP_S * decoder.fps))[0, :, 0]
 
 
 # --------------------------------------------------------------------------------------------

@@ -11,9 +11,10 @@ The same recipe for any checkpoint, nothing retrained:
                   (ddpm, ddim, dpmpp) is guided without a change to its update rule and the later
                   steps re-denoise the corrected motion;
        flow       the sampled sequence is corrected (a few line-searched steps with the per-arm
-                  "motion" basis: speed and range by scaling the model's own movement). The flow
-                  is invertible, so this is the same as sampling with the corrected sequence's
-                  latent codes.
+                  "motion" basis: a pose offset for height, the model's own gestures and pause
+                  drift scaled for speed, its slow drift for range; within a jerk budget of
+                  FLOW_JERK_LIMIT x the plain output's). The flow is invertible, so this is the
+                  same as sampling with the corrected sequence's latent codes.
 Strength 0 never reaches this module: the plain output, bit for bit.
 
 Measured choices (docs/STYLE_TRANSFER.md): the flow starts from its random codes, not from the
@@ -27,7 +28,11 @@ import torch
 from .style import (PoseDecoder, StyleCorrection, reference_statistics, statistic_vector, style_statistics,
                     style_targets)
 
-FLOW_ITERATIONS = 8
+FLOW_ITERATIONS = 12
+# an arm's wrist jerk may grow to this multiple of the plain output's; a faster reference is
+# followed as far as that allows (the references' own jerk averages 2.1x the flow's plain output,
+# one Bandai clip 11x: copying their speed with the model's strokes was 4.4x on average)
+FLOW_JERK_LIMIT = 2.0
 
 
 def decoder_of(generator, gain=None) -> PoseDecoder:
@@ -88,4 +93,4 @@ def diffusion_styled(generator, features, gain, style, strength: float, report=N
 def flow_styled(generator, features, gain, style, strength: float, report=None, **options):
     """FlowGenerator sampling with the statistics correction: (takes, N, C) normalised poses."""
     plain, decoder, target = plain_and_target(generator, features, gain, style, strength, report, options)
-    return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS)
+    return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS, jerk_limit=FLOW_JERK_LIMIT)
