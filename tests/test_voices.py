@@ -226,6 +226,58 @@ def test_take_of_measures_wrists_in_the_hips_frame():
     assert V.hips_drift(take) == pytest.approx(100.0, abs=1e-6)
 
 
+def test_voices_style_styles_every_clip_with_each_reference_at_the_plain_rows_seeds(tmp_path):
+    import argparse
+
+    from core.audio import n_frames
+    from core.bvh import write_bvh
+    from core.motion import Motion
+    from core.zeggs import zeggs_upper9_skeleton
+
+    skeleton = zeggs_upper9_skeleton()
+    paths = []
+    for name, frames in (("calm", 40), ("lively", 60)):
+        path = tmp_path / f"{name}.bvh"
+        write_bvh(path, Motion(skeleton, np.zeros((frames, skeleton.num_joints, 3)), np.zeros((frames, 3)), 30.0))
+        paths.append(str(path))
+    parser = argparse.ArgumentParser()
+    V.add_arguments(parser)
+    args = parser.parse_args(["--voices-style", *paths, "--voices-style-strength", "0.5", "--voices-seeds", "2"])
+
+    class Recording:
+        """A generator whose right forearm swings ten times wider when it is given a style."""
+        def __init__(self):
+            self.calls = []
+
+        def generate(self, audio, seed=0, style=None, style_strength=1.0):
+            self.calls.append((seed, None if style is None else style.num_frames, style_strength))
+            frames = n_frames(len(audio), V.EVAL_FPS)
+            rotations = np.zeros((frames, skeleton.num_joints, 3))
+            swing = 0.5 if style is not None else 0.05
+            rotations[:, skeleton.names.index("RightForeArm"), 2] = swing * np.sin(np.arange(frames) / 3)
+            return [Motion(skeleton, rotations, np.zeros((frames, 3)), V.EVAL_FPS)]
+
+    clips = [("a", vowel(3.0), vowel(3.0)), ("b", vowel(2.0, seed=1), vowel(2.0, seed=1))]
+    generator = Recording()
+    plain, _ = V.generate_takes(generator, clips, args.voices_seeds)
+    reference = V.Reference([take for takes in plain for take in takes])
+    plain_seeds = [seed for seed, _, _ in generator.calls]
+    row = V.styled_row(generator, clips, V.style_references(args.voices_style), args, reference, {})
+    styled_calls = generator.calls[len(plain_seeds):]
+    # the same clips and seeds as the plain row, with each reference in turn, at the asked strength
+    assert [seed for seed, _, _ in styled_calls] == plain_seeds * 2
+    assert [frames for _, frames, _ in styled_calls] == [40] * 4 + [60] * 4
+    assert {strength for _, _, strength in styled_calls} == {0.5}
+    # the row measures the styled takes
+    plain_row = V.summarise(plain, reference)
+    assert row["speed"] == pytest.approx(10 * plain_row["speed"], rel=0.05)
+    results = [V.SystemResult("flow", rows={"unseen voices": plain_row, V.STYLED: row},
+                              voices=[("a", plain_row)])]
+    lines = V.section(args, V.real_rows(reference), results, [])
+    assert any(line.startswith(f"| flow | {V.STYLED} |") for line in lines)
+    assert any("`calm`, `lively` in turn" in line for line in lines)
+
+
 def test_section_replaces_only_itself(tmp_path):
     report = tmp_path / "EVALUATION.md"
     report.write_text("# Report\n\nvalidation tables\n")
