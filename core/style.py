@@ -56,7 +56,7 @@ BALANCE_FLOOR = 0.05
 CALM_FLOOR = 0.15
 # where the speech rhythm's gain (core.rhythm) is below this, its pause hold is on; ramped over
 # HOLD_RAMP_S (the flow's correction treats movement in holds as part of the arm's speed)
-HOLD_GAIN = 0.6
+HOLD_GAIN = 0.7
 HOLD_RAMP_S = 0.4
 
 

@@ -25,10 +25,14 @@ from __future__ import annotations
 
 import torch
 
-from .style import (PoseDecoder, StyleCorrection, reference_statistics, statistic_vector, style_statistics,
-                    style_targets)
+from .style import (GUIDED_STATISTICS, PoseDecoder, StyleCorrection, reference_statistics, statistic_vector,
+                    style_statistics, style_targets)
 
 FLOW_ITERATIONS = 12
+# the arms' pose is corrected first, alone: solved together with speed, a reference far above the
+# plain output (a hand waved over the head) stalled the line search half way up
+FLOW_POSE_ITERATIONS = 4
+HEIGHTS = [i for i, name in enumerate(GUIDED_STATISTICS) if name.endswith("height")]
 # an arm's wrist jerk may grow to this multiple of the plain output's; a faster reference is
 # followed as far as that allows (the references' own jerk averages 2.1x the flow's plain output,
 # one Bandai clip 11x: copying their speed with the model's strokes was 4.4x on average)
@@ -93,4 +97,9 @@ def diffusion_styled(generator, features, gain, style, strength: float, report=N
 def flow_styled(generator, features, gain, style, strength: float, report=None, **options):
     """FlowGenerator sampling with the statistics correction: (takes, N, C) normalised poses."""
     plain, decoder, target = plain_and_target(generator, features, gain, style, strength, report, options)
-    return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS, jerk_limit=FLOW_JERK_LIMIT)
+    pose_only = statistic_vector(decoder.statistics(plain)).clone()
+    pose_only[:, HEIGHTS] = target[:, HEIGHTS]
+    correction = StyleCorrection(decoder, pose_only, basis="motion")
+    posed = correction.apply(plain, FLOW_POSE_ITERATIONS)
+    correction.target = target
+    return correction.apply(posed, FLOW_ITERATIONS, jerk_limit=FLOW_JERK_LIMIT)

@@ -231,8 +231,9 @@ def markdown(results: dict, summaries: dict, couplings: dict, meta: dict, streng
              "the model), and the generator is steered toward it: diffusion by guiding every denoising "
              "step's clean-motion prediction with a smooth Gauss-Newton step on the statistics of the "
              "decoded motion (core.style.StyleCorrection, basis \"gradient\"), the flow by correcting "
-             "its sampled sequence (basis \"motion\": speed and range by scaling the model's own "
-             "movement). \"code swap only\" is the paper's latent-code swap of the flow (the method "
+             "its sampled sequence (basis \"motion\": a pose offset for height, the model's own gestures "
+             "and pause drift scaled for speed, its slow drift for range, within a jerk budget of 2x the "
+             "plain output's). \"code swap only\" is the paper's latent-code swap of the flow (the method "
              "before this change; `generate(..., style_guidance=False)`).", "",
              "## Summary", "",
              f"Targets: median fraction >= 0.5, rank >= 0.6 for height, speed and range, styled jerk <= 2x plain. "
