@@ -58,6 +58,11 @@ CALM_FLOOR = 0.15
 # HOLD_RAMP_S (the flow's correction treats movement in holds as part of the arm's speed)
 HOLD_GAIN = 0.7
 HOLD_RAMP_S = 0.4
+# the flow's jerk budget (core.style_guidance): an arm's wrist jerk may grow to this multiple of
+# the plain output's, and a faster reference is followed as far as that allows (the Bandai
+# references' own jerk averages 2.1x the flow's plain output, one clip 11x; copying their speed
+# with the model's strokes gave 4.4x on average)
+FLOW_JERK_LIMIT = 2.0
 
 
 def check_strength(strength: float) -> float:

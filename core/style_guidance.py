@@ -25,18 +25,14 @@ from __future__ import annotations
 
 import torch
 
-from .style import (GUIDED_STATISTICS, PoseDecoder, StyleCorrection, reference_statistics, statistic_vector,
-                    style_statistics, style_targets)
+from .style import (FLOW_JERK_LIMIT, GUIDED_STATISTICS, PoseDecoder, StyleCorrection, reference_statistics,
+                    statistic_vector, style_statistics, style_targets)
 
 FLOW_ITERATIONS = 12
 # the arms' pose is corrected first, alone: solved together with speed, a reference far above the
 # plain output (a hand waved over the head) stalled the line search half way up
 FLOW_POSE_ITERATIONS = 4
 HEIGHTS = [i for i, name in enumerate(GUIDED_STATISTICS) if name.endswith("height")]
-# an arm's wrist jerk may grow to this multiple of the plain output's; a faster reference is
-# followed as far as that allows (the references' own jerk averages 2.1x the flow's plain output,
-# one Bandai clip 11x: copying their speed with the model's strokes was 4.4x on average)
-FLOW_JERK_LIMIT = 2.0
 
 
 def decoder_of(generator, gain=None) -> PoseDecoder:
