@@ -357,9 +357,10 @@ class StyleCorrection:
                 direction that varied over time added movement in the pauses.
 
     jerk_limit  (apply, "motion" only) the smoothness budget: an arm whose wrist jerk exceeds
-                jerk_limit x the uncorrected sequence's has its speed target lowered to what that
-                jerk allows (jerk grows with speed at a given shape), so a reference faster than
-                the model's strokes can carry is followed as far as it stays smooth.
+                jerk_limit x that of the sequence apply() starts from has its speed target
+                lowered to what that jerk allows (jerk grows with speed at a given shape), so a
+                reference faster than the model's strokes can carry is followed as far as it
+                stays smooth.
     """
 
     def __init__(self, decoder: PoseDecoder, target, basis: str = "gradient",
@@ -464,7 +465,7 @@ class StyleCorrection:
 
 class SpeedBudget:
     """StyleCorrection.apply's jerk_limit: per arm, speed target = min(the style's target, the
-    current speed x jerk_limit / (current wrist jerk / the uncorrected sequence's))."""
+    current speed x jerk_limit / (current wrist jerk / that of the starting sequence))."""
 
     def __init__(self, correction: StyleCorrection, x, limit: float):
         self.correction, self.limit = correction, float(limit)
