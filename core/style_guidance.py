@@ -11,9 +11,10 @@ The same recipe for any checkpoint, nothing retrained:
                   (ddpm, ddim, dpmpp) is guided without a change to its update rule and the later
                   steps re-denoise the corrected motion;
        flow       the sampled sequence is corrected (a few line-searched steps with the per-arm
-                  "motion" basis: speed and range by scaling the model's own movement). The flow
-                  is invertible, so this is the same as sampling with the corrected sequence's
-                  latent codes.
+                  "motion" basis: a pose offset for height, the model's own gestures and pause
+                  drift scaled for speed, its slow drift for range; within a jerk budget of
+                  FLOW_JERK_LIMIT x the plain output's). The flow is invertible, so this is the
+                  same as sampling with the corrected sequence's latent codes.
 Strength 0 never reaches this module: the plain output, bit for bit.
 
 Measured choices (docs/STYLE_TRANSFER.md): the flow starts from its random codes, not from the
@@ -24,10 +25,14 @@ from __future__ import annotations
 
 import torch
 
-from .style import (PoseDecoder, StyleCorrection, reference_statistics, statistic_vector, style_statistics,
-                    style_targets)
+from .style import (FLOW_JERK_LIMIT, GUIDED_STATISTICS, PoseDecoder, StyleCorrection, reference_statistics,
+                    statistic_vector, style_statistics, style_targets)
 
-FLOW_ITERATIONS = 8
+FLOW_ITERATIONS = 12
+# the arms' pose is corrected first, alone: solved together with speed, a reference far above the
+# plain output (a hand waved over the head) stalled the line search half way up
+FLOW_POSE_ITERATIONS = 4
+HEIGHTS = [i for i, name in enumerate(GUIDED_STATISTICS) if name.endswith("height")]
 
 
 def decoder_of(generator, rhythm=None) -> PoseDecoder:
@@ -88,4 +93,9 @@ def diffusion_styled(generator, features, rhythm, style, strength: float, report
 def flow_styled(generator, features, rhythm, style, strength: float, report=None, **options):
     """FlowGenerator sampling with the statistics correction: (takes, N, C) normalised poses."""
     plain, decoder, target = plain_and_target(generator, features, rhythm, style, strength, report, options)
-    return StyleCorrection(decoder, target, basis="motion").apply(plain, FLOW_ITERATIONS)
+    pose_only = statistic_vector(decoder.statistics(plain)).clone()
+    pose_only[:, HEIGHTS] = target[:, HEIGHTS]
+    correction = StyleCorrection(decoder, pose_only, basis="motion")
+    posed = correction.apply(plain, FLOW_POSE_ITERATIONS)
+    correction.target = target
+    return correction.apply(posed, FLOW_ITERATIONS, jerk_limit=FLOW_JERK_LIMIT)
