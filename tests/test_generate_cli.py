@@ -35,6 +35,19 @@ def test_the_diffusion_checkpoint_is_shipped():
     assert DEFAULT_CHECKPOINTS["diffusion"].stat().st_size < 50 * 2 ** 20
 
 
+@pytest.mark.parametrize("kind", ["diffusion", "flow"])
+def test_the_shipped_readable_config_is_the_one_that_loads(kind):
+    """Settings are read from the checkpoint's own metadata; the .config.json beside it is what
+    people read and edit, so it must say the same (save_checkpoint writes both)."""
+    import json
+
+    from core.checkpoint import load_checkpoint
+
+    path = DEFAULT_CHECKPOINTS[kind]
+    readable = json.loads(path.with_name(path.stem + ".config.json").read_text())
+    assert load_checkpoint(path)[1] == readable
+
+
 def test_generate_end_to_end_in_a_subprocess(speech_wav, tmp_path):
     out = tmp_path / "gestures.bvh"
     completed = subprocess.run(
