@@ -83,16 +83,17 @@ def plain_and_target(generator, features, rhythm, style, strength: float, report
 
 
 def diffusion_styled(generator, features, rhythm, style, strength: float, report=None, **options):
-    """Guided DiffusionGenerator sampling: (takes, T, C) normalised poses before smoothing."""
-    _, decoder, target = plain_and_target(generator, features, rhythm, style, strength, report, options)
-    guidance = DenoiserGuidance(generator.model.schedule.alpha_bars,
-                                StyleCorrection(decoder, target, basis="gradient"))
-    return generator.sample_features(features, guidance=guidance, **options)
+    """DiffusionGenerator sampling with the statistics correction: (takes, T, C) normalised poses."""
+    return corrected(*plain_and_target(generator, features, rhythm, style, strength, report, options))
 
 
 def flow_styled(generator, features, rhythm, style, strength: float, report=None, **options):
     """FlowGenerator sampling with the statistics correction: (takes, N, C) normalised poses."""
-    plain, decoder, target = plain_and_target(generator, features, rhythm, style, strength, report, options)
+    return corrected(*plain_and_target(generator, features, rhythm, style, strength, report, options))
+
+
+def corrected(plain, decoder, target):
+    """The plain sequence corrected toward the target: the arms' pose first, then their motion."""
     pose_only = statistic_vector(decoder.statistics(plain)).clone()
     pose_only[:, HEIGHTS] = target[:, HEIGHTS]
     correction = StyleCorrection(decoder, pose_only, basis="motion")

@@ -247,6 +247,7 @@ def run_quality(args) -> int:
 def run(args) -> int:
     import torch
 
+    from ..diffusion import WindowedDenoiser
     from ..generator import DEFAULT_CHECKPOINTS, load_generator
 
     if args.audio:
@@ -299,7 +300,8 @@ def run(args) -> int:
              f"Machine: {machine_description()}  ",
              f"Speech: {audio_path.name} (cut to length; repeated when shorter). Memory: peak resident set of "
              "the whole process during the stage (includes everything loaded before). Network evaluations: "
-             "one per denoising step; each runs the windows in batches of at most 256, every take on its own.", "",
+             f"one per denoising step; each runs the windows in batches of at most {WindowedDenoiser.batch_windows}, "
+             "every take on its own.", "",
              "| speech (s) | generator / sampler | stage | seconds | network evaluations | ms / evaluation | peak RSS (MiB) |",
              "|---|---|---|---|---|---|---|"]
     for seconds, label, stage, t, evals, ms, mib in rows:
