@@ -355,12 +355,11 @@ def sample(model: DiffMotionV2, speech: torch.Tensor, *, takes: int = 1, seed: i
            sampler: str = "dpmpp", steps: int | None = None, temperature: float = 1.0,
            progress: Callable[[float, str], None] | None = None,
            should_cancel: Callable[[], bool] | None = None, stats: dict | None = None,
-           guidance: Callable | None = None, speech_adherence: float = 1.0) -> torch.Tensor:
+           speech_adherence: float = 1.0) -> torch.Tensor:
     """Normalised pose sequences (takes, T, C) for one speech feature sequence (T*k, D).
 
     Take i uses its own generator seeded with seed + i, so a take depends only on its seed.
-    guidance(x, eps, index) -> eps replaces each noise prediction before the scheduler's step
-    (core.style_guidance: style statistics). speech_adherence: classifier-free guidance scale
+    speech_adherence: classifier-free guidance scale
     (1 = the conditional model alone; > 1 follows the speech more strongly; needs a checkpoint
     trained with speech dropout).
     """
@@ -383,8 +382,6 @@ def sample(model: DiffMotionV2, speech: torch.Tensor, *, takes: int = 1, seed: i
     for i, index in enumerate(order):
         check(i / len(order), f"denoising {i + 1}/{len(order)}")
         eps = denoise(x.float(), index).double()
-        if guidance is not None:
-            eps = guidance(x, eps, index)
         x = scheduler.step(eps, i, x, noise)
     check(1.0, "denoised")
     if stats is not None:
@@ -422,7 +419,7 @@ class DiffusionGenerator(CheckpointGenerator):
         return torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
 
     def generate_normalised(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None,
-                            sampler=None, progress=None, should_cancel=None, stats=None, guidance=None,
+                            sampler=None, progress=None, should_cancel=None, stats=None,
                             speech_adherence=None):
         """Sampled pose vectors (takes, T, C), normalised, before smoothing and decoding."""
         if takes < 1:
@@ -430,7 +427,7 @@ class DiffusionGenerator(CheckpointGenerator):
         self._check_length(len(audio16k))
         return self.sample_features(self.speech_features(audio16k), seed=seed, takes=takes, steps=steps,
                                     temperature=temperature, sampler=sampler, progress=progress,
-                                    should_cancel=should_cancel, stats=stats, guidance=guidance,
+                                    should_cancel=should_cancel, stats=stats,
                                     speech_adherence=speech_adherence)
 
     def _check_length(self, samples):
@@ -439,12 +436,12 @@ class DiffusionGenerator(CheckpointGenerator):
             raise GestureError("the speech is shorter than one motion frame; use a longer clip")
 
     def sample_features(self, features, *, seed, takes, steps, temperature, sampler, progress, should_cancel,
-                        stats=None, guidance=None, speech_adherence=None):
+                        stats=None, speech_adherence=None):
         """generate_normalised from speech_features(audio16k)."""
         return sample(self.model, features, takes=takes, seed=seed, sampler=sampler or self.default_sampler,
                       steps=self.default_steps if steps is None else steps,
                       temperature=1.0 if temperature is None else float(temperature),
-                      progress=progress, should_cancel=should_cancel, stats=stats, guidance=guidance,
+                      progress=progress, should_cancel=should_cancel, stats=stats,
                       speech_adherence=self.default_speech_adherence if speech_adherence is None
                       else float(speech_adherence))
 
@@ -458,7 +455,7 @@ class DiffusionGenerator(CheckpointGenerator):
                  smoothing_frames=None, threads=None, speech_adherence=None, pause_calm=None, emphasis=None,
                  style_report=None):
         """core.generator.Generator.generate; threads: torch threads (None: core.threads' default).
-        A style reference steers the sampling toward its statistics (core.style_guidance).
+        A style reference corrects the sampled motion toward its statistics (core.style_guidance).
         speech_adherence: classifier-free guidance scale (None = the checkpoint's default).
         pause_calm, emphasis: the speech rhythm on the motion (core.rhythm; None = defaults).
         style_report: a dict that a styled generation fills with the plain output's statistics."""
@@ -483,8 +480,8 @@ class DiffusionGenerator(CheckpointGenerator):
             # back before sampling: 0.7 GB for the 3-hour limit
             del audio16k
             if strength > 0:
-                from .style_guidance import diffusion_styled
-                poses = diffusion_styled(self, features, speech_rhythm, style, strength, style_report, **sampling)
+                from .style_guidance import styled
+                poses = styled(self, features, speech_rhythm, style, strength, style_report, **sampling)
             else:
                 poses = self.sample_features(features, **sampling)
             if smoothing_frames is None and (sampler or self.default_sampler) == "ddpm":

@@ -664,9 +664,9 @@ class FlowGenerator(CheckpointGenerator):
             speech_rhythm = self.rhythm_map(audio16k, n_frames(len(audio16k), self.fps), **rhythm)
             del audio16k   # the speech's memory back before sampling, as in DiffusionGenerator.generate
             if guided:
-                from .style_guidance import flow_styled
-                poses = flow_styled(self, features, speech_rhythm, style, float(options["style_strength"]), style_report,
-                                    **sampling)
+                from .style_guidance import styled
+                poses = styled(self, features, speech_rhythm, style, float(options["style_strength"]), style_report,
+                               **sampling)
             else:
                 poses = self.sample_features(features, style=style, style_strength=options["style_strength"],
                                              **sampling)

@@ -58,11 +58,11 @@ CALM_FLOOR = 0.15
 # HOLD_RAMP_S (the flow's correction treats movement in holds as part of the arm's speed)
 HOLD_GAIN = 0.7
 HOLD_RAMP_S = 0.4
-# the flow's jerk budget (core.style_guidance): an arm's wrist jerk may grow to this multiple of
+# the styled output's jerk budget (core.style_guidance): an arm's wrist jerk may grow to this multiple of
 # the plain output's, and a faster reference is followed as far as that allows (the Bandai
 # references' own jerk averages 2.1x the flow's plain output, one clip 11x; copying their speed
 # with the model's strokes gave 4.4x on average)
-FLOW_JERK_LIMIT = 2.0
+STYLE_JERK_LIMIT = 2.0
 
 
 def check_strength(strength: float) -> float:
@@ -344,15 +344,9 @@ class StyleCorrection:
         delta = B c,  (J B + damping) c = target - s(x)
 
     J is the Jacobian of the statistics with respect to the normalised poses, B one direction of
-    change per statistic (`basis`):
-
-    "gradient"  the statistic's own gradient, passed through a Gaussian filter over time (sigma
-                `smoothness_frames`) when the statistic has to grow, so the arms are lifted, sped
-                up or widened by more of the same movement instead of by frame-to-frame jitter;
-                the raw gradient when it has to shrink, which removes jitter as readily as
-                movement. Used inside the diffusion sampler, where later steps re-denoise.
-    "motion"    per arm, on the flow's finished sequence, one frequency band per statistic so that
-                the model's own movement, with its timing, is scaled and nothing faster is added:
+    change per statistic, per arm, on the generator's finished sequence: one frequency band per
+    statistic so that the model's own movement, with its timing, is scaled and nothing faster is
+    added:
                 height  a constant pose offset (the time mean of the height gradient): the arm
                         sits higher or lower and moves as before;
                 speed   the gestures, the band between `gesture_low_s` and the speech rhythm's
@@ -365,32 +359,26 @@ class StyleCorrection:
                 the movement faster than 0.2 s multiplied jitter and jerk (4.4x plain), a height
                 direction that varied over time added movement in the pauses.
 
-    jerk_limit  (apply, "motion" only) the smoothness budget: an arm whose wrist jerk exceeds
+    jerk_limit  (apply) the smoothness budget: an arm whose wrist jerk exceeds
                 jerk_limit x that of the sequence apply() starts from has its speed target
                 lowered to what that jerk allows (jerk grows with speed at a given shape), so a
                 reference faster than the model's strokes can carry is followed as far as it
                 stays smooth.
     """
 
-    def __init__(self, decoder: PoseDecoder, target, basis: str = "gradient",
-                 smoothness_frames: float = 1.0, gesture_low_s: float = 0.125, drift_anchor_s: float = 1.5,
+    def __init__(self, decoder: PoseDecoder, target, gesture_low_s: float = 0.125, drift_anchor_s: float = 1.5,
                  damping: float = 1e-3):
         import torch
 
-        if basis not in ("gradient", "motion"):
-            raise ValueError(f"unknown basis {basis!r}")
+        from .rhythm import SLOW_S
+
         self.decoder = decoder
         self.names = GUIDED_STATISTICS
         self.target = target                      # (B, K) from style_targets
-        self.mode = basis
         with torch.inference_mode(False):
-            self.kernel = gaussian_kernel(smoothness_frames)
-            if basis == "motion":
-                from .rhythm import SLOW_S
-
-                fps = decoder.fps
-                self.band_kernels = [gaussian_kernel(s * fps) for s in (gesture_low_s, SLOW_S, drift_anchor_s)]
-                self.hold = rhythm_holds(decoder)
+            fps = decoder.fps
+            self.band_kernels = [gaussian_kernel(s * fps) for s in (gesture_low_s, SLOW_S, drift_anchor_s)]
+            self.hold = rhythm_holds(decoder)
         self.damping = damping
 
     def delta(self, x):
@@ -407,21 +395,18 @@ class StyleCorrection:
         jac = torch.stack(rows, 1)                                              # (B, K, T, C)
         k = jac.shape[1]
         residual = self.target - values.detach()                                # (B, K)
-        basis = self.basis(x.detach(), jac, residual)
+        basis = self.basis(x.detach(), jac)
         system = torch.einsum("bktc,bltc->bkl", jac, basis)
         scale = system.diagonal(dim1=1, dim2=2).abs().mean(-1).clamp_min(1e-12)[:, None, None]
         system = system + self.damping * scale * torch.eye(k, dtype=system.dtype)
         weights = torch.linalg.solve(system, residual[..., None])[..., 0]        # (B, K)
         return torch.einsum("bk,bktc->btc", weights, basis)
 
-    def basis(self, x, jac, residual):
+    def basis(self, x, jac):
         """(B, K, T, C) directions of change, one per statistic."""
         import torch
 
         b, k, t, c = jac.shape
-        if self.mode == "gradient":
-            smoothed = smooth_time(jac.reshape(b * k, t, c), self.kernel).reshape(b, k, t, c)
-            return torch.where((residual > 0)[..., None, None], smoothed, jac)
         low, slow, anchor = (smooth_time(x, kernel) for kernel in self.band_kernels)
         gestures, drift = low - slow, slow - anchor
         hold = self.hold[None, :, None]

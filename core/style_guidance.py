@@ -4,34 +4,28 @@ The same recipe for any checkpoint, nothing retrained:
   1. sample the plain output (same seed) and measure its statistics as generate() returns it
      (decoder_of: the checkpoint's output smoothing and the speech rhythm included);
   2. target = plain + strength * (reference - plain)  (core.style.style_targets);
-  3. steer toward the target with core.style.StyleCorrection:
-       diffusion  the denoiser is guided: at every denoising step the clean-motion prediction x0
-                  implied by the noise prediction gets one correction step, and the sampler is
-                  handed the noise prediction that implies the corrected x0, so every scheduler
-                  (ddpm, ddim, dpmpp) is guided without a change to its update rule and the later
-                  steps re-denoise the corrected motion;
-       flow       the sampled sequence is corrected (a few line-searched steps with the per-arm
-                  "motion" basis: a pose offset for height, the model's own gestures and pause
-                  drift scaled for speed, its slow drift for range; within a jerk budget of
-                  FLOW_JERK_LIMIT x the plain output's). The flow is invertible, so this is the
-                  same as sampling with the corrected sequence's latent codes.
+  3. correct the sampled sequence toward the target with core.style.StyleCorrection (a few
+     line-searched steps: a pose offset for height, the model's own gestures and pause drift
+     scaled for speed, its slow drift for range; within a jerk budget of STYLE_JERK_LIMIT x the
+     plain output's), the arms' pose first, then their motion. For the flow, which is
+     invertible, this is the same as sampling with the corrected sequence's latent codes.
 Strength 0 never reaches this module: the plain output, bit for bit.
 
 Measured choices (docs/STYLE_TRANSFER.md): the flow starts from its random codes, not from the
 paper's latent-code swap (kept as `style_guidance=False`), which lowered the loudness-speed
-coupling on unseen voices and left nothing for the correction to gain.
+coupling on unseen voices and left nothing for the correction to gain; diffusion is corrected
+after sampling too, not guided while denoising (guided: fraction 0.98 but jerk 1.8x plain, and
+with the speech rhythm's pause hold the pause ratio +39 %; corrected: 0.82, 1.2x, +16 %).
 """
 from __future__ import annotations
 
-import torch
-
-from .style import (FLOW_JERK_LIMIT, GUIDED_STATISTICS, PoseDecoder, StyleCorrection, reference_statistics,
+from .style import (STYLE_JERK_LIMIT, GUIDED_STATISTICS, PoseDecoder, StyleCorrection, reference_statistics,
                     statistic_vector, style_statistics, style_targets)
 
-FLOW_ITERATIONS = 12
+ITERATIONS = 12
 # the arms' pose is corrected first, alone: solved together with speed, a reference far above the
 # plain output (a hand waved over the head) stalled the line search half way up
-FLOW_POSE_ITERATIONS = 4
+POSE_ITERATIONS = 4
 HEIGHTS = [i for i, name in enumerate(GUIDED_STATISTICS) if name.endswith("height")]
 
 
@@ -43,19 +37,6 @@ def decoder_of(generator, rhythm=None) -> PoseDecoder:
         return PoseDecoder(generator.encoding, generator.fps, smoothing_frames=generator.smoothing_frames, rhythm=rhythm)
     return PoseDecoder(generator.encoding, generator.fps, channels=generator.active, fill=generator.neutral,
                        smoothing_frames=generator.smoothing_frames, rhythm=rhythm)
-
-
-class DenoiserGuidance:
-    """core.diffusion.sample's guidance hook: eps -> the eps whose x0 is corrected."""
-
-    def __init__(self, alpha_bars, correction: StyleCorrection):
-        self.alpha_bars = alpha_bars
-        self.correction = correction
-
-    def __call__(self, x, eps, index: int):
-        a = self.alpha_bars[index].to(torch.float64)
-        x0 = (x - (1 - a).sqrt() * eps) / a.sqrt()
-        return eps - a.sqrt() / (1 - a).sqrt() * self.correction.delta(x0)
 
 
 def keep_plain(report, plain) -> None:
@@ -82,21 +63,13 @@ def plain_and_target(generator, features, rhythm, style, strength: float, report
     return plain, decoder, target
 
 
-def diffusion_styled(generator, features, rhythm, style, strength: float, report=None, **options):
-    """DiffusionGenerator sampling with the statistics correction: (takes, T, C) normalised poses."""
-    return corrected(*plain_and_target(generator, features, rhythm, style, strength, report, options))
-
-
-def flow_styled(generator, features, rhythm, style, strength: float, report=None, **options):
-    """FlowGenerator sampling with the statistics correction: (takes, N, C) normalised poses."""
-    return corrected(*plain_and_target(generator, features, rhythm, style, strength, report, options))
-
-
-def corrected(plain, decoder, target):
-    """The plain sequence corrected toward the target: the arms' pose first, then their motion."""
+def styled(generator, features, rhythm, style, strength: float, report=None, **options):
+    """Either generator's sampling with the statistics correction: (takes, T, C) normalised poses
+    before smoothing and the speech rhythm. The arms' pose is corrected first, then their motion."""
+    plain, decoder, target = plain_and_target(generator, features, rhythm, style, strength, report, options)
     pose_only = statistic_vector(decoder.statistics(plain)).clone()
     pose_only[:, HEIGHTS] = target[:, HEIGHTS]
-    correction = StyleCorrection(decoder, pose_only, basis="motion")
-    posed = correction.apply(plain, FLOW_POSE_ITERATIONS)
+    correction = StyleCorrection(decoder, pose_only)
+    posed = correction.apply(plain, POSE_ITERATIONS)
     correction.target = target
-    return correction.apply(posed, FLOW_ITERATIONS, jerk_limit=FLOW_JERK_LIMIT)
+    return correction.apply(posed, ITERATIONS, jerk_limit=STYLE_JERK_LIMIT)

@@ -19,7 +19,7 @@ from . import compat, keyframes, rig
 from .job import reference_statistics
 from ..core.errors import GestureError
 from ..core.joints import BODY_JOINTS, BODY_PARENTS
-from ..core.style import BALANCE_FLOOR, FLOW_JERK_LIMIT, display_rows, expected_statistics
+from ..core.style import BALANCE_FLOOR, STYLE_JERK_LIMIT, display_rows, expected_statistics
 
 TAG_STYLE = "gesture_style"   # on a take's Action: JSON of its statistics and the settings that made it
 ARM_CHAIN = ("RightArm", "RightForeArm", "RightHand")
@@ -276,9 +276,8 @@ def panel_table(scene, settings, obj, strip_name) -> Table | None:
         if settings.style_strength > 0:
             notes.append((f"Target: what Generate aims at with this reference at strength "
                           f"{settings.style_strength:.2f}.", "INFO"))
-            if record["generator"] == "flow":
-                notes.append(("The flow speeds a hand up only as far as it stays smooth (jerk at most "
-                              f"{FLOW_JERK_LIMIT:g}x the take without style).", "INFO"))
+            notes.append(("A hand is sped up only as far as it stays smooth (jerk at most "
+                          f"{STYLE_JERK_LIMIT:g}x the take without style).", "INFO"))
     else:
         notes.append(("Generate to see the output's numbers next to the reference's.", "INFO"))
     notes.append(("Hand height: arm lengths above the shoulder (-1: hanging down).", "INFO"))

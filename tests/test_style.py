@@ -114,20 +114,20 @@ def test_strength_zero_is_the_plain_output_and_strength_moves_toward_the_referen
         moved_half, moved_full = (half[stat] - base[stat]) / gap, (full[stat] - base[stat]) / gap
         # the flow follows a faster hand (the left one waves, and balance follows the speeds) as
         # far as its jerk budget allows
-        budget = kind == "flow" and stat in ("left_speed", "balance") and at_jerk_budget(styled, plain, "left")
+        budget = stat in ("left_speed", "balance") and at_jerk_budget(styled, plain, "left")
         assert moved_full > (0.3 if budget else 0.5), (stat, moved_full)
         assert 0.1 < moved_half < moved_full, (stat, moved_half, moved_full)
 
 
 def at_jerk_budget(styled, plain, side: str) -> bool:
-    """Whether the flow's styled arm reached its jerk budget (core.style.FLOW_JERK_LIMIT
+    """Whether the styled arm reached its jerk budget (core.style.STYLE_JERK_LIMIT
     times the plain arm's wrist jerk, within a fifth: the budget is measured after the pose step)."""
     from core.skeleton import fk
-    from core.style import FLOW_JERK_LIMIT, BodyParts, arm_jerk
+    from core.style import STYLE_JERK_LIMIT, BodyParts, arm_jerk
 
     parts = BodyParts(plain.skeleton)
     ratio = arm_jerk(fk(styled)[0], styled.fps, parts)[side] / arm_jerk(fk(plain)[0], plain.fps, parts)[side]
-    return bool(ratio > 0.8 * FLOW_JERK_LIMIT)
+    return bool(ratio > 0.8 * STYLE_JERK_LIMIT)
 
 
 def test_a_styled_take_reports_its_plain_statistics_and_the_target_they_give(generators, speech):

@@ -228,11 +228,10 @@ def markdown(results: dict, summaries: dict, couplings: dict, meta: dict, streng
              "styled output.", "",
              "Method (core/style_guidance.py): the plain output is sampled and measured, the target is "
              "plain + strength x (reference - plain) per arm (height, speed, range; the torso is left to "
-             "the model), and the generator is steered toward it: diffusion by guiding every denoising "
-             "step's clean-motion prediction with a smooth Gauss-Newton step on the statistics of the "
-             "decoded motion (core.style.StyleCorrection, basis \"gradient\"), the flow by correcting "
-             "its sampled sequence (basis \"motion\": a pose offset for height, the model's own gestures "
-             "and pause drift scaled for speed, its slow drift for range, within a jerk budget of 2x the "
+             "the model), and each generator's sampled sequence is corrected toward it by a few "
+             "Gauss-Newton steps on the statistics of the decoded motion (core.style.StyleCorrection: "
+             "a pose offset for height, the model's own gestures and pause drift scaled for speed, its "
+             "slow drift for range, within a jerk budget of 2x the "
              "plain output's). \"code swap only\" is the paper's latent-code swap of the flow (the method "
              "before this change; `generate(..., style_guidance=False)`).", "",
              "## Summary", "",
