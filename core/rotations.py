@@ -223,23 +223,6 @@ def expmap_continuity(r, axis=0):
     return _unwrap_quats(expmap_to_quat(r), axis=axis)
 
 
-def quat_slerp(q0, q1, t):
-    """Spherical interpolation between unit quaternions (..., 4) with weights t (...), shortest arc."""
-    q0 = np.asarray(q0, dtype=np.float64)
-    q1 = np.asarray(q1, dtype=np.float64)
-    t = np.asarray(t, dtype=np.float64)[..., None]
-    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)
-    dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    sin_theta = np.sin(theta)
-    near = sin_theta < 1e-6  # nearly equal: linear interpolation is exact enough and stable
-    safe = np.where(near, 1.0, sin_theta)
-    w0 = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
-    w1 = np.where(near, t, np.sin(t * theta) / safe)
-    return quat_normalize(w0 * q0 + w1 * q1)
-
-
 def heading_angle(q):
     """Yaw about +y of the rotated +z axis (radians, 0 = facing +z), for (..., 4) xyzw."""
     forward = quat_apply(q, np.array([0.0, 0.0, 1.0]))

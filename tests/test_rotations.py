@@ -58,14 +58,6 @@ def test_quaternion_continuity_and_expmap_without_2pi_jumps():
     np.testing.assert_allclose(rot.expmap_to_matrix(smooth), rot.expmap_to_matrix(r), atol=1e-9)
 
 
-def test_slerp_midpoint_and_endpoints():
-    q0 = rot.expmap_to_quat([0.0, 0.0, 0.0])
-    q1 = rot.expmap_to_quat([0.0, 1.2, 0.0])
-    np.testing.assert_allclose(rot.quat_slerp(q0, -q1, 0.5), rot.expmap_to_quat([0.0, 0.6, 0.0]) , atol=1e-12)
-    np.testing.assert_allclose(rot.quat_slerp(q0, q1, 0.0), q0, atol=1e-12)
-    np.testing.assert_allclose(rot.quat_slerp(q1, q1, 0.3), q1, atol=1e-12)
-
-
 def test_torch_versions_match_numpy_and_have_finite_gradients_at_zero():
     rng = np.random.default_rng(2)
     r = rng.normal(size=(20, 3))
