@@ -55,11 +55,11 @@ BALANCE_FLOOR = 0.05
 # of the plain output's value (a frozen arm is a failure of the model, not a style)
 CALM_FLOOR = 0.15
 # where the speech rhythm's gain (core.rhythm) is below this, its pause hold is on; ramped over
-# HOLD_RAMP_S (the flow's correction treats movement in holds as part of the arm's speed)
+# HOLD_RAMP_S (the style correction treats movement in holds as part of the arm's speed)
 HOLD_GAIN = 0.7
 HOLD_RAMP_S = 0.4
-# the styled output's jerk budget (core.style_guidance): an arm's wrist jerk may grow to this multiple of
-# the plain output's, and a faster reference is followed as far as that allows (the Bandai
+# the styled output's jerk budget (core.style_guidance): an arm's wrist jerk may grow to this
+# multiple of the plain output's, and a faster reference is followed as far as that allows (the Bandai
 # references' own jerk averages 2.1x the flow's plain output, one clip 11x; copying their speed
 # with the model's strokes gave 4.4x on average)
 STYLE_JERK_LIMIT = 2.0
@@ -238,7 +238,7 @@ class PoseDecoder:
     def __init__(self, encoding, fps: float, channels=None, fill=None, smoothing_frames: float = 0.0, rhythm=None):
         import torch
 
-        with torch.inference_mode(False):   # constants that autograd may save (guidance)
+        with torch.inference_mode(False):   # constants that autograd may save (the correction)
             self._init(encoding, fps, channels, fill, smoothing_frames, rhythm)
 
     def _init(self, encoding, fps, channels, fill, smoothing_frames, rhythm):
