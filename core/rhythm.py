@@ -7,7 +7,7 @@ speaker-independently: pauses by the Silero VAD (core.vad), loudness relative to
 own speech level. Each frame's pose vector is split into a slow component (a wide Gaussian over
 time) and the gesture around it; the gesture is scaled by a per-frame gain:
 
-    gain = (1 - pause_calm * in_pause) * clip(exp(emphasis * relative_loudness), 0.5, 1.6)
+    gain = (1 - pause_calm * in_pause) * clip(exp(emphasis * relative_loudness), 0.2, 1.6)
 
 (the loudness factor normalised to a mean of 1 over the speech), so a gesture settles during a pause
 (its preparation for the next phrase starting ANTICIPATION_S before speech resumes) and strokes
@@ -31,7 +31,9 @@ RAMP_S = 0.06          # sigma of the pause weight's ramps: smooth, no velocity 
 SLOW_S = 0.5           # sigma of the slow component the gestures ride on
 LOUDNESS_S = 0.2       # sigma of the loudness envelope: a stressed syllable; faster gain changes add jerk
 LOUDNESS_WINDOW_S = 0.05
-GAIN_RANGE = (0.5, 1.6)
+# quiet speech may calm a gesture to a fifth: real speakers nearly hold still on quiet asides (at a floor
+# of 0.5 the generators had half the real share of wrist speeds under 10 cm/s; measured in docs/VOICES_RHYTHM.md)
+GAIN_RANGE = (0.2, 1.6)
 HOLD = 0.9             # a held posture keeps a tenth of its drift: a hold, not a freeze
 HOLD_S = 1.5           # then the posture relaxes (time constant RELAX_S): in the actor's 3-4 s pauses her
 RELAX_S = 1.0          # hands are still half of the time, not all of it (chosen on her validation speech)

@@ -54,6 +54,13 @@ def test_gain_is_one_when_off_and_redistributes_loudness_over_the_speech():
     assert np.all(np.diff(gain[speaking][:19]) > 0)   # louder -> more motion
 
 
+def test_a_quiet_aside_nearly_stills_the_gestures():
+    loudness = np.zeros(60)
+    loudness[40:] = -1.5                              # 15 dB below the speech level, no pause
+    gain = rhythm.SpeechRhythm(np.zeros(60), loudness).gain(1.0, 1.0)
+    assert gain[40:].max() < 0.35 * gain[:40].min()   # real speakers all but hold still on quiet asides
+
+
 def _one_pause(frames=140, pause=(40, 80)):   # 2 s at 20 fps
     speech = np.ones(frames, bool)
     speech[pause[0]:pause[1]] = False
