@@ -47,6 +47,9 @@ PART_STATISTICS = ("right_height", "left_height", "right_speed", "left_speed", "
 # it toward the still torsos of the Bandai references cost a third of the loudness-speed
 # correlation on unseen voices, docs/STYLE_TRANSFER.md)
 GUIDED_STATISTICS = PART_STATISTICS[:6]
+# the part of each arm's speed in the speech rhythm's holds: the correction keeps its share of
+# the speed, so a style scales the pauses' calm with the speech (issue 15's pause ratio)
+PAUSE_STATISTICS = ("right_pause_speed", "left_pause_speed")
 # the summary a user sees and the evaluation scores
 SUMMARY_STATISTICS = ("height", "speed", "range", "balance")
 # below this mean wrist speed (arm lengths / s) for both hands, balance is 0: nothing moves
@@ -54,8 +57,9 @@ BALANCE_FLOOR = 0.05
 # a target may ask for calm motion but not for none: speed and range targets keep this fraction
 # of the plain output's value (a frozen arm is a failure of the model, not a style)
 CALM_FLOOR = 0.15
-# where the speech rhythm's gain (core.rhythm) is below this, its pause hold is on; ramped over
-# HOLD_RAMP_S (the style correction treats movement in holds as part of the arm's speed)
+# where the speech rhythm's gain (core.rhythm) is below this, or its clock reads the posture a
+# frame or more behind time (a pause and the catch-up after it), its pause hold is on; ramped over
+# HOLD_RAMP_S (the style correction scales an arm's speed there and in the speech alike)
 HOLD_GAIN = 0.7
 HOLD_RAMP_S = 0.4
 # the styled output's jerk budget (core.style_guidance): an arm's wrist jerk may grow to this
@@ -112,10 +116,12 @@ class BodyParts:
         return [base] + chain[::-1]
 
 
-def part_statistics(positions, fps: float, parts: BodyParts) -> dict:
+def part_statistics(positions, fps: float, parts: BodyParts, pause=None) -> dict:
     """Per-part statistics of joint positions (..., T, J, 3) -> {name: (...) array}. Written with
     the operations numpy arrays and torch tensors share, so the same lines give the reported
-    numbers (numpy: no torch needed, e.g. in Blender's Python) and the guidance loss (torch)."""
+    numbers (numpy: no torch needed, e.g. in Blender's Python) and the guidance loss (torch).
+    pause: (T,) 0..1 weights of the frames in speech pauses; with them each arm also has its
+    `{side}_pause_speed`, the part of its mean speed that lies in the pauses."""
     out = {}
 
     def moving(track, length):
@@ -125,15 +131,18 @@ def part_statistics(positions, fps: float, parts: BodyParts) -> dict:
         speed = ((step * step).sum(-1) + 1e-30) ** 0.5
         centred = rel - rel.mean(-2)[..., None, :]
         spread = ((centred * centred).mean(-2).sum(-1) + 1e-12) ** 0.5
-        return rel, speed.mean(-1) * fps, spread
+        return rel, speed, spread
 
     for side, (s, w, length) in parts.arms.items():
         rel, speed, spread = moving(positions[..., w, :] - positions[..., s, :], length)
         out[f"{side}_height"] = rel[..., 1].mean(-1)
-        out[f"{side}_speed"] = speed
+        out[f"{side}_speed"] = speed.mean(-1) * fps
         out[f"{side}_range"] = spread
-    _, out["torso_speed"], out["torso_range"] = moving(
+        if pause is not None:   # a speed sample lies between two frames
+            out[f"{side}_pause_speed"] = (speed * (pause[1:] + pause[:-1]) / 2).mean(-1) * fps
+    _, speed, out["torso_range"] = moving(
         positions[..., parts.chest, :] - positions[..., parts.hips, :], parts.torso_length)
+    out["torso_speed"] = speed.mean(-1) * fps
     return out
 
 
@@ -218,11 +227,11 @@ def style_targets(plain, reference: dict, strength: float):
     return torch.as_tensor(target_values(plain.detach().cpu().numpy(), reference, strength), dtype=plain.dtype)
 
 
-def statistic_vector(stats: dict):
-    """{name: (B,) tensor} -> (B, K) in GUIDED_STATISTICS order."""
+def statistic_vector(stats: dict, names=GUIDED_STATISTICS):
+    """{name: (B,) tensor} -> (B, K) in the order of names."""
     import torch
 
-    return torch.stack([stats[n] for n in GUIDED_STATISTICS], -1)
+    return torch.stack([stats[n] for n in names], -1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -309,8 +318,8 @@ class PoseDecoder:
         root = torch.zeros(*x.shape[:-1], 3, dtype=torch.float64)
         return fk_torch(self.skeleton, rot.quat_to_expmap_torch(absolute), root)
 
-    def statistics(self, x) -> dict:
-        return part_statistics(self.positions(x), self.fps, self.parts)
+    def statistics(self, x, pause=None) -> dict:
+        return part_statistics(self.positions(x), self.fps, self.parts, pause)
 
 
 def gaussian_kernel(sigma: float):
@@ -349,10 +358,16 @@ class StyleCorrection:
     added:
                 height  a constant pose offset (the time mean of the height gradient): the arm
                         sits higher or lower and moves as before;
-                speed   the gestures, the band between `gesture_low_s` and the speech rhythm's
-                        slow component (core.rhythm.SLOW_S), plus the slow drift inside the
-                        rhythm's holds, so a faster or calmer style is faster or calmer in the
-                        pauses too and the pause/speech proportion stays the model's;
+                speed   the gestures outside the speech rhythm's holds (rhythm_holds: its
+                        pauses and the posture's catch-up after them), the band between
+                        `gesture_low_s` and the rhythm's slow component (core.rhythm.SLOW_S);
+        pause speed     (PAUSE_STATISTICS, with a rhythm) the gestures and the slow drift inside
+                        the holds, aimed at the target speed times the share of the arm's speed
+                        that lay in the holds before: a faster or calmer style is as much faster
+                        or calmer in the pauses and the pause/speech proportion stays the
+                        model's (one speed direction for both moved the slow drift that the
+                        hold's catch-up replays less than the gestures: the pause ratio on
+                        unseen voices rose 16 %);
                 range   the slow drift around a `drift_anchor_s` local mean outside the holds.
                 What is faster than `gesture_low_s` (the model's residual jitter) is left as it
                 is. The frequency band split is measured (docs/STYLE_TRANSFER.md): scaling all of
@@ -373,13 +388,31 @@ class StyleCorrection:
         from .rhythm import SLOW_S
 
         self.decoder = decoder
-        self.names = GUIDED_STATISTICS
         self.target = target                      # (B, K) from style_targets
         with torch.inference_mode(False):
             fps = decoder.fps
             self.band_kernels = [gaussian_kernel(s * fps) for s in (gesture_low_s, SLOW_S, drift_anchor_s)]
             self.hold = rhythm_holds(decoder)
+        # with a rhythm that holds, each arm's speed in the pauses is a statistic of its own
+        self.pause = self.hold if bool((self.hold > 0).any()) else None
+        self.names = GUIDED_STATISTICS + (PAUSE_STATISTICS if self.pause is not None else ())
+        self.pause_share = None                   # (B, 2) set by apply() from its starting sequence
         self.damping = damping
+
+    def values(self, x):
+        """(B, K') the statistics the correction solves for: GUIDED_STATISTICS, then PAUSE_STATISTICS."""
+        stats = self.decoder.statistics(x, self.pause)
+        return statistic_vector(stats, self.names)
+
+    def full_target(self):
+        """self.target with the pause speeds' targets: each arm's target speed times the share of
+        its speed that the starting sequence had in the pauses (the pause/speech proportion stays)."""
+        import torch
+
+        if self.pause is None:
+            return self.target
+        speeds = self.target[:, [GUIDED_STATISTICS.index(f"{side}_speed") for side in ARMS]]
+        return torch.cat([self.target, speeds * self.pause_share], -1)
 
     def delta(self, x):
         """x (B, T, C) -> the change (B, T, C) (float64), one linearised step."""
@@ -387,14 +420,14 @@ class StyleCorrection:
 
         with torch.enable_grad(), torch.inference_mode(False):
             x = x.detach().clone().to(torch.float64).requires_grad_(True)
-            values = statistic_vector(self.decoder.statistics(x))              # (B, K)
+            values = self.values(x)                                             # (B, K)
             rows = []
             for k in range(len(self.names)):
                 grad, = torch.autograd.grad(values[:, k].sum(), x, retain_graph=k + 1 < len(self.names))
                 rows.append(grad)
         jac = torch.stack(rows, 1)                                              # (B, K, T, C)
         k = jac.shape[1]
-        residual = self.target - values.detach()                                # (B, K)
+        residual = self.full_target() - values.detach()                         # (B, K)
         basis = self.basis(x.detach(), jac)
         system = torch.einsum("bktc,bltc->bkl", jac, basis)
         scale = system.diagonal(dim1=1, dim2=2).abs().mean(-1).clamp_min(1e-12)[:, None, None]
@@ -412,13 +445,15 @@ class StyleCorrection:
         hold = self.hold[None, :, None]
         columns = []
         for i, name in enumerate(self.names):
-            part, stat = name.rsplit("_", 1)
+            part, stat = name.split("_", 1)
             mask = torch.zeros(c, dtype=x.dtype)
             mask[self.decoder.part_channels(part)] = 1.0
             if stat == "height":
                 columns.append(jac[:, i].mean(1, keepdim=True).expand(-1, t, -1) * mask)
             elif stat == "speed":
-                columns.append((gestures + hold * drift) * mask)
+                columns.append((1 - hold) * gestures * mask)
+            elif stat == "pause_speed":
+                columns.append(hold * (gestures + drift) * mask)
             else:
                 columns.append((1 - hold) * drift * mask)
         return torch.stack(columns, 1)
@@ -427,8 +462,8 @@ class StyleCorrection:
         """(B,) squared distance of each take's statistics to the target, relative to the target."""
         import torch
 
-        values = statistic_vector(self.decoder.statistics(x))
-        return (((values - self.target) / (self.target.abs() + 0.1)) ** 2).sum(-1).to(torch.float64)
+        values, target = self.values(x), self.full_target()
+        return (((values - target) / (target.abs() + 0.1)) ** 2).sum(-1).to(torch.float64)
 
     def apply(self, x, iterations: int = 1, halvings: int = 4, jerk_limit: float | None = None):
         """`iterations` correction steps, each halved (per take) until it lowers the error: the
@@ -437,6 +472,10 @@ class StyleCorrection:
         import torch
 
         y = x.to(torch.float64)
+        if self.pause is not None:
+            stats = self.decoder.statistics(y, self.pause)
+            self.pause_share = torch.stack([stats[f"{side}_pause_speed"] / stats[f"{side}_speed"].clamp_min(1e-12)
+                                            for side in ARMS], -1)
         budget = None if jerk_limit is None else SpeedBudget(self, y, jerk_limit)
         error = self.error(y)
         for _ in range(iterations):
@@ -485,13 +524,18 @@ class SpeedBudget:
 
 
 def rhythm_holds(decoder: PoseDecoder):
-    """(T,) 0..1 where the speech rhythm holds the gestures (its gain below HOLD_GAIN: the
-    pauses), ramped over HOLD_RAMP_S; zeros without a rhythm."""
+    """(T,) 0..1 where the speech rhythm holds: its gain below HOLD_GAIN (the gestures calmed in
+    the pauses) or its clock a frame or more behind (the posture held, then caught up as the
+    next phrase begins), ramped over HOLD_RAMP_S; zeros without a rhythm."""
     import torch
 
     if decoder.gain is None:
         return torch.zeros(1, dtype=torch.float64)
     hold = (1 - decoder.gain / HOLD_GAIN).clamp(0.0, 1.0)
+    if decoder.clock is not None:   # the posture read a frame or more behind its time
+        lower, _, weight = decoder.clock
+        lag = torch.arange(len(hold), dtype=torch.float64) - (lower + weight[:, 0])
+        hold = torch.maximum(hold, lag.abs().clamp(0.0, 1.0))
     return smooth_time(hold[None, :, None], gaussian_kernel(HOLD_RAMP_S * decoder.fps))[0, :, 0]
 
 

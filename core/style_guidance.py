@@ -5,9 +5,9 @@ The same recipe for any checkpoint, nothing retrained:
      (decoder_of: the checkpoint's output smoothing and the speech rhythm included);
   2. target = plain + strength * (reference - plain)  (core.style.style_targets);
   3. correct the sampled sequence toward the target with core.style.StyleCorrection (a few
-     line-searched steps: a pose offset for height, the model's own gestures and pause drift
-     scaled for speed, its slow drift for range; within a jerk budget of STYLE_JERK_LIMIT x the
-     plain output's), the arms' pose first, then their motion. For the flow, which is
+     line-searched steps: a pose offset for height, the model's own gestures scaled for speed,
+     in the speech rhythm's pauses as much as in the speech, its slow drift for range; within a
+     jerk budget of STYLE_JERK_LIMIT x the plain output's), the arms' pose first, then their motion. For the flow, which is
      invertible, this is the same as sampling with the corrected sequence's latent codes.
 Strength 0 never reaches this module: the plain output, bit for bit.
 
@@ -15,7 +15,8 @@ Measured choices (docs/STYLE_TRANSFER.md): the flow starts from its random codes
 paper's latent-code swap (kept as `style_guidance=False`), which lowered the loudness-speed
 coupling on unseen voices and left nothing for the correction to gain; diffusion is corrected
 after sampling too, not guided while denoising (guided: fraction 0.98 but jerk 1.8x plain, and
-with the speech rhythm's pause hold the pause ratio +39 %; corrected: 0.82, 1.2x, +16 %).
+with the speech rhythm's pause hold the pause ratio +39 %; corrected: 0.82, 1.2x, +16 %, and
+with the pauses' speed corrected on its own -2 %).
 """
 from __future__ import annotations
 

@@ -153,3 +153,40 @@ def test_a_styled_take_reports_its_plain_statistics_and_the_target_they_give(gen
                 assert plain[name] + 0.3 * (expected[name] - plain[name]) < out[name] < expected[name], (kind, name)
                 continue
             assert abs(out[name] - expected[name]) <= 0.2 * abs(ref[name] - plain[name]) + 0.03, (kind, name)
+
+
+@pytest.mark.parametrize("kind", ["diffusion", "flow"])
+def test_a_style_keeps_the_pauses_as_calm_as_the_speech(generators, kind):
+    """Style is how, not what: a faster or calmer reference scales each arm's motion in the
+    speech rhythm's pauses (and the posture's catch-up after them) as much as while speaking, so
+    the pause/speech proportion stays the plain output's (issue 15: the voices evaluation's
+    pause ratio no more than 10 % worse)."""
+    from core.audio import load_audio
+    from core.bvh import read_bvh
+    from core.skeleton import fk
+    from core.style import BodyParts, part_statistics, rhythm_holds
+    from core.style_guidance import decoder_of
+
+    generator = generators[kind]
+    audio = load_audio(shared_path("voices", "en_m_jfk_inaugural1961.wav"))
+    frames = generator.generate(audio, seed=3)[0].num_frames
+    pause = rhythm_holds(decoder_of(generator, generator.rhythm_map(audio, frames))).numpy()
+    assert 0.1 < pause.mean() < 0.6   # the speech has pauses
+
+    def pause_shares(motion):
+        stats = part_statistics(fk(motion)[0], motion.fps, BodyParts(motion.skeleton), pause)
+        return np.array([stats[f"{side}_pause_speed"] / stats[f"{side}_speed"] for side in ("right", "left")])
+
+    plain = generator.generate(audio, seed=3)[0]
+    changes = []
+    for style in ("raise-up-right-hand_active", "raise-up-right-hand_elderly", "wave-left-hand_youthful",
+                  "wave-left-hand_feminine"):
+        reference = read_bvh(shared_path("bandai2", f"dataset-2_{style}_001.bvh"))
+        styled = generator.generate(audio, seed=3, style=reference, style_strength=1.0)[0]
+        speeds = [style_statistics(m)[f"{side}_speed"] for m in (plain, styled) for side in ("right", "left")]
+        assert max(abs(speeds[2] / speeds[0] - 1), abs(speeds[3] / speeds[1] - 1)) > 0.3   # the style changed the speed
+        changes += list(np.abs(pause_shares(styled) / pause_shares(plain) - 1))
+    # an arm the reference moves far (a raised arm at its jerk budget, a hand slower than the
+    # model's jitter allows) may miss its share; most keep it (one speed direction for the pauses
+    # and the speech: a median change of 0.10 for diffusion, 0.06 for the flow)
+    assert np.median(changes) < 0.05, np.round(changes, 3)

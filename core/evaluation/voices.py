@@ -23,6 +23,7 @@ is whether the motion still follows the speech when the recording changes.
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -470,7 +471,9 @@ def section(args, real, results, plots) -> list:
                 "speed", "hellinger", "jerk_ratio", "pause_ratio", "loudness_r", "drift")) + " |")
         lines.append("")
     if plots:
-        lines += ["Plots: " + ", ".join(f"[{p.stem}]({relative(p)})" for p in plots), ""]
+        # links relative to the report's folder (docs/VOICES_STYLE.md as well as EVALUATION.md)
+        lines += ["Plots: " + ", ".join(f"[{p.stem}]({os.path.relpath(Path(p).resolve(), Path(args.out).resolve().parent)})"
+                                        for p in plots), ""]
     return lines + [END]
 
 
