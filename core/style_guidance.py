@@ -16,7 +16,8 @@ paper's latent-code swap (kept as `style_guidance=False`), which lowered the lou
 coupling on unseen voices and left nothing for the correction to gain; diffusion is corrected
 after sampling too, not guided while denoising (guided: fraction 0.98 but jerk 1.8x plain, and
 with the speech rhythm's pause hold the pause ratio +39 %; corrected: 0.82, 1.2x, +16 %, and
-with the pauses' speed corrected on its own -2 %).
+with each arm's speed in the rhythm's holds corrected on its own, PAUSE_STATISTICS: 0.86,
+1.1x, -2 %).
 """
 from __future__ import annotations
 

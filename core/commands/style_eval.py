@@ -230,8 +230,8 @@ def markdown(results: dict, summaries: dict, couplings: dict, meta: dict, streng
              "plain + strength x (reference - plain) per arm (height, speed, range; the torso is left to "
              "the model), and each generator's sampled sequence is corrected toward it by a few "
              "Gauss-Newton steps on the statistics of the decoded motion (core.style.StyleCorrection: "
-             "a pose offset for height, the model's own gestures and pause drift scaled for speed, its "
-             "slow drift for range, within a jerk budget of 2x the "
+             "a pose offset for height, the model's own gestures scaled for speed, in the speech rhythm's "
+             "pauses as much as in the speech, its slow drift for range, within a jerk budget of 2x the "
              "plain output's). \"code swap only\" is the paper's latent-code swap of the flow (the method "
              "before this change; `generate(..., style_guidance=False)`).", "",
              "## Summary", "",
