@@ -112,11 +112,11 @@ def test_strength_zero_is_the_plain_output_and_strength_moves_toward_the_referen
             assert abs(full[stat] - ref[stat]) < 0.25, (stat, full[stat], ref[stat])
             continue
         moved_half, moved_full = (half[stat] - base[stat]) / gap, (full[stat] - base[stat]) / gap
-        # the flow follows a faster hand (the left one waves, and balance follows the speeds) as
-        # far as its jerk budget allows
+        # both follow a faster hand (the left one waves, and balance follows the speeds) as far
+        # as the jerk budget allows; at the budget half and full strength reach the same speed
         budget = stat in ("left_speed", "balance") and at_jerk_budget(styled, plain, "left")
         assert moved_full > (0.3 if budget else 0.5), (stat, moved_full)
-        assert 0.1 < moved_half < moved_full, (stat, moved_half, moved_full)
+        assert 0.1 < moved_half < (1.1 * moved_full if budget else moved_full), (stat, moved_half, moved_full)
 
 
 def at_jerk_budget(styled, plain, side: str) -> bool:
@@ -144,12 +144,12 @@ def test_a_styled_take_reports_its_plain_statistics_and_the_target_they_give(gen
         ref = reference_statistics(reference, generator.skeleton, generator.fps)
         expected = expected_statistics(report["plain"][0], ref, 0.7)
         assert expected["height"] == pytest.approx(plain["height"] + 0.7 * (ref["height"] - plain["height"]), abs=0.02)
-        # the guidance reaches what the panel announces, within a fifth of the way; the flow's
-        # speed as far as its jerk budget allows (the reference's left hand waves 3x faster)
+        # the guidance reaches what the panel announces, within a fifth of the way; the speed as
+        # far as the jerk budget allows (the reference's left hand waves 3x faster)
         out = style_statistics(styled)
         plain_motion = generator.generate(speech, seed=2)[0]
         for name in ("height", "speed"):
-            if kind == "flow" and name == "speed" and at_jerk_budget(styled, plain_motion, "left"):
+            if name == "speed" and at_jerk_budget(styled, plain_motion, "left"):
                 assert plain[name] + 0.3 * (expected[name] - plain[name]) < out[name] < expected[name], (kind, name)
                 continue
             assert abs(out[name] - expected[name]) <= 0.2 * abs(ref[name] - plain[name]) + 0.03, (kind, name)
