@@ -112,11 +112,11 @@ def test_strength_zero_is_the_plain_output_and_strength_moves_toward_the_referen
             assert abs(full[stat] - ref[stat]) < 0.25, (stat, full[stat], ref[stat])
             continue
         moved_half, moved_full = (half[stat] - base[stat]) / gap, (full[stat] - base[stat]) / gap
-        # the flow follows a faster hand (the left one waves, and balance follows the speeds) as
-        # far as its jerk budget allows
+        # both follow a faster hand (the left one waves, and balance follows the speeds) as far
+        # as the jerk budget allows; at the budget half and full strength reach the same speed
         budget = stat in ("left_speed", "balance") and at_jerk_budget(styled, plain, "left")
         assert moved_full > (0.3 if budget else 0.5), (stat, moved_full)
-        assert 0.1 < moved_half < moved_full, (stat, moved_half, moved_full)
+        assert 0.1 < moved_half < (1.1 * moved_full if budget else moved_full), (stat, moved_half, moved_full)
 
 
 def at_jerk_budget(styled, plain, side: str) -> bool:
@@ -144,12 +144,49 @@ def test_a_styled_take_reports_its_plain_statistics_and_the_target_they_give(gen
         ref = reference_statistics(reference, generator.skeleton, generator.fps)
         expected = expected_statistics(report["plain"][0], ref, 0.7)
         assert expected["height"] == pytest.approx(plain["height"] + 0.7 * (ref["height"] - plain["height"]), abs=0.02)
-        # the guidance reaches what the panel announces, within a fifth of the way; the flow's
-        # speed as far as its jerk budget allows (the reference's left hand waves 3x faster)
+        # the guidance reaches what the panel announces, within a fifth of the way; the speed as
+        # far as the jerk budget allows (the reference's left hand waves 3x faster)
         out = style_statistics(styled)
         plain_motion = generator.generate(speech, seed=2)[0]
         for name in ("height", "speed"):
-            if kind == "flow" and name == "speed" and at_jerk_budget(styled, plain_motion, "left"):
+            if name == "speed" and at_jerk_budget(styled, plain_motion, "left"):
                 assert plain[name] + 0.3 * (expected[name] - plain[name]) < out[name] < expected[name], (kind, name)
                 continue
             assert abs(out[name] - expected[name]) <= 0.2 * abs(ref[name] - plain[name]) + 0.03, (kind, name)
+
+
+@pytest.mark.parametrize("kind", ["diffusion", "flow"])
+def test_a_style_keeps_the_pauses_as_calm_as_the_speech(generators, kind):
+    """Style is how, not what: a faster or calmer reference scales each arm's motion in the
+    speech rhythm's pauses (and the posture's catch-up after them) as much as while speaking, so
+    the pause/speech proportion stays the plain output's (issue 15: the voices evaluation's
+    pause ratio no more than 10 % worse)."""
+    from core.audio import load_audio
+    from core.bvh import read_bvh
+    from core.skeleton import fk
+    from core.style import BodyParts, part_statistics, rhythm_holds
+    from core.style_guidance import decoder_of
+
+    generator = generators[kind]
+    audio = load_audio(shared_path("voices", "en_m_jfk_inaugural1961.wav"))
+    frames = generator.generate(audio, seed=3)[0].num_frames
+    pause = rhythm_holds(decoder_of(generator, generator.rhythm_map(audio, frames))).numpy()
+    assert 0.1 < pause.mean() < 0.6   # the speech has pauses
+
+    def pause_shares(motion):
+        stats = part_statistics(fk(motion)[0], motion.fps, BodyParts(motion.skeleton), pause)
+        return np.array([stats[f"{side}_pause_speed"] / stats[f"{side}_speed"] for side in ("right", "left")])
+
+    plain = generator.generate(audio, seed=3)[0]
+    changes = []
+    for style in ("raise-up-right-hand_active", "raise-up-right-hand_elderly", "wave-left-hand_youthful",
+                  "wave-left-hand_feminine"):
+        reference = read_bvh(shared_path("bandai2", f"dataset-2_{style}_001.bvh"))
+        styled = generator.generate(audio, seed=3, style=reference, style_strength=1.0)[0]
+        speeds = [style_statistics(m)[f"{side}_speed"] for m in (plain, styled) for side in ("right", "left")]
+        assert max(abs(speeds[2] / speeds[0] - 1), abs(speeds[3] / speeds[1] - 1)) > 0.3   # the style changed the speed
+        changes += list(np.abs(pause_shares(styled) / pause_shares(plain) - 1))
+    # an arm the reference moves far (a raised arm at its jerk budget, a hand slower than the
+    # model's jitter allows) may miss its share; most keep it (one speed direction for the pauses
+    # and the speech: a median change of 0.10 for diffusion, 0.06 for the flow)
+    assert np.median(changes) < 0.05, np.round(changes, 3)
