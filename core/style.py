@@ -57,11 +57,12 @@ BALANCE_FLOOR = 0.05
 # a target may ask for calm motion but not for none: speed and range targets keep this fraction
 # of the plain output's value (a frozen arm is a failure of the model, not a style)
 CALM_FLOOR = 0.15
-# where the speech rhythm's gain (core.rhythm) is below this, or its clock reads the posture a
-# frame or more behind time (a pause and the catch-up after it), its pause hold is on; ramped over
+# where the speech rhythm calms a pause (core.rhythm.RhythmMap.calm), or its clock reads the posture
+# a frame or more behind time (the catch-up after a pause), its pause hold is on; ramped over
 # HOLD_RAMP_S (the style correction scales an arm's speed there and in the speech alike)
-HOLD_GAIN = 0.7
 HOLD_RAMP_S = 0.4
+# the correction's fallback steps (StyleCorrection.apply): damping x 1, then 100 and 10,000
+DAMPINGS = (1.0, 1e2, 1e4)
 # the styled output's jerk budget (core.style_guidance): an arm's wrist jerk may grow to this
 # multiple of the plain output's, and a faster reference is followed as far as that allows (the Bandai
 # references' own jerk averages 2.1x the flow's plain output, one clip 11x; copying their speed
@@ -271,6 +272,7 @@ class PoseDecoder:
         self.kernel = gaussian_kernel(self.smoothing_frames) if self.smoothing_frames > 0 else None
         # the speech rhythm after the smoothing (core.rhythm.apply_rhythm, the same linear map)
         self.gain = None if rhythm is None else torch.as_tensor(np.asarray(rhythm.gain), dtype=torch.float64)
+        self.calm = None if rhythm is None or rhythm.calm is None else torch.as_tensor(rhythm.calm, dtype=torch.float64)
         self.clock = None
         if rhythm is not None:
             from .rhythm import SLOW_S
@@ -414,8 +416,9 @@ class StyleCorrection:
         speeds = self.target[:, [GUIDED_STATISTICS.index(f"{side}_speed") for side in ARMS]]
         return torch.cat([self.target, speeds * self.pause_share], -1)
 
-    def delta(self, x):
-        """x (B, T, C) -> the change (B, T, C) (float64), one linearised step."""
+    def delta(self, x, dampings=(1.0,)) -> list:
+        """x (B, T, C) -> the change (B, T, C) (float64), one linearised step, for each of
+        `dampings` (multiples of self.damping)."""
         import torch
 
         with torch.enable_grad(), torch.inference_mode(False):
@@ -431,9 +434,12 @@ class StyleCorrection:
         basis = self.basis(x.detach(), jac)
         system = torch.einsum("bktc,bltc->bkl", jac, basis)
         scale = system.diagonal(dim1=1, dim2=2).abs().mean(-1).clamp_min(1e-12)[:, None, None]
-        system = system + self.damping * scale * torch.eye(k, dtype=system.dtype)
-        weights = torch.linalg.solve(system, residual[..., None])[..., 0]        # (B, K)
-        return torch.einsum("bk,bktc->btc", weights, basis)
+        steps = []
+        for damping in dampings:
+            damped = system + damping * self.damping * scale * torch.eye(k, dtype=system.dtype)
+            weights = torch.linalg.solve(damped, residual[..., None])[..., 0]    # (B, K)
+            steps.append(torch.einsum("bk,bktc->btc", weights, basis))
+        return steps
 
     def basis(self, x, jac):
         """(B, K, T, C) directions of change, one per statistic."""
@@ -467,7 +473,10 @@ class StyleCorrection:
 
     def apply(self, x, iterations: int = 1, halvings: int = 4, jerk_limit: float | None = None):
         """`iterations` correction steps, each halved (per take) until it lowers the error: the
-        statistics are far from linear over large changes (a raised arm, a doubled speed).
+        statistics are far from linear over large changes (a raised arm, a doubled speed). Where
+        no halving does, more damped steps are tried: where the speech's holds and speech overlap
+        in long ramps (slow speech), their two speed directions are nearly parallel and the plain
+        step overshoots in opposite directions along them.
         jerk_limit: the smoothness budget (class docstring)."""
         import torch
 
@@ -479,17 +488,16 @@ class StyleCorrection:
         budget = None if jerk_limit is None else SpeedBudget(self, y, jerk_limit)
         error = self.error(y)
         for _ in range(iterations):
-            step = self.delta(y)
-            scale = torch.ones(y.shape[0], 1, 1, dtype=torch.float64)
-            for _ in range(halvings + 1):
-                trial = y + scale * step
-                trial_error = self.error(trial)
-                better = trial_error < error
-                if bool(better.all()):
+            step, *damped = self.delta(y, DAMPINGS)
+            moved, done = y, torch.zeros(y.shape[0], dtype=torch.bool)
+            for trial_step in [step / 2 ** i for i in range(halvings + 1)] + damped:
+                trial = y + trial_step
+                better = (self.error(trial) < error) & ~done   # each take: the first that improves
+                moved = torch.where(better[:, None, None], trial, moved)
+                done |= better
+                if bool(done.all()):
                     break
-                scale = torch.where(better[:, None, None], scale, scale / 2)
-            keep = (trial_error < error)[:, None, None]
-            y = torch.where(keep, trial, y)
+            y = moved
             if budget is not None:
                 budget.update(y)
             error = self.error(y)
@@ -524,14 +532,15 @@ class SpeedBudget:
 
 
 def rhythm_holds(decoder: PoseDecoder):
-    """(T,) 0..1 where the speech rhythm holds: its gain below HOLD_GAIN (the gestures calmed in
-    the pauses) or its clock a frame or more behind (the posture held, then caught up as the
-    next phrase begins), ramped over HOLD_RAMP_S; zeros without a rhythm."""
+    """(T,) 0..1 where the speech rhythm holds: the gestures calmed for a pause (not merely quiet
+    speech, whose gain may be as low: the speed direction scales it with the rest of the speech)
+    or its clock a frame or more behind (the posture held, then caught up as the next phrase
+    begins), ramped over HOLD_RAMP_S; zeros without a rhythm."""
     import torch
 
-    if decoder.gain is None:
+    if decoder.calm is None:
         return torch.zeros(1, dtype=torch.float64)
-    hold = (1 - decoder.gain / HOLD_GAIN).clamp(0.0, 1.0)
+    hold = decoder.calm.clone()
     if decoder.clock is not None:   # the posture read a frame or more behind its time
         lower, _, weight = decoder.clock
         lag = torch.arange(len(hold), dtype=torch.float64) - (lower + weight[:, 0])

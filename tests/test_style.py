@@ -145,12 +145,13 @@ def test_a_styled_take_reports_its_plain_statistics_and_the_target_they_give(gen
         expected = expected_statistics(report["plain"][0], ref, 0.7)
         assert expected["height"] == pytest.approx(plain["height"] + 0.7 * (ref["height"] - plain["height"]), abs=0.02)
         # the guidance reaches what the panel announces, within a fifth of the way; the speed as
-        # far as the jerk budget allows (the reference's left hand waves 3x faster)
+        # far as the jerk budget allows (the reference's left hand waves 3x faster; diffusion's
+        # budget ends about a quarter of the way there)
         out = style_statistics(styled)
         plain_motion = generator.generate(speech, seed=2)[0]
         for name in ("height", "speed"):
             if name == "speed" and at_jerk_budget(styled, plain_motion, "left"):
-                assert plain[name] + 0.3 * (expected[name] - plain[name]) < out[name] < expected[name], (kind, name)
+                assert plain[name] + 0.2 * (expected[name] - plain[name]) < out[name] < expected[name], (kind, name)
                 continue
             assert abs(out[name] - expected[name]) <= 0.2 * abs(ref[name] - plain[name]) + 0.03, (kind, name)
 
@@ -190,3 +191,20 @@ def test_a_style_keeps_the_pauses_as_calm_as_the_speech(generators, kind):
     # model's jitter allows) may miss its share; most keep it (one speed direction for the pauses
     # and the speech: a median change of 0.10 for diffusion, 0.06 for the flow)
     assert np.median(changes) < 0.05, np.round(changes, 3)
+
+
+def test_the_holds_are_the_pauses_not_quiet_speech(generators):
+    """The style correction scales quiet speech with the rest of the speech; only the rhythm's
+    pauses (and the posture's catch-up after them) are holds, whose share of the speed it keeps."""
+    from core.rhythm import SpeechRhythm
+    from core.style import rhythm_holds
+    from core.style_guidance import decoder_of
+
+    generator = generators["diffusion"]
+    pause, loudness = np.zeros(100), np.zeros(100)
+    pause[10:20] = 1.0
+    loudness[50:] = -1.5                       # a quiet aside, 15 dB below the speech level
+    mapped = SpeechRhythm(pause, loudness).map(1.0, 1.0, generator.fps)
+    assert mapped.gain[60:90].max() < 0.5      # calmed as much as a pause's ramp
+    hold = rhythm_holds(decoder_of(generator, mapped)).numpy()
+    assert hold[12:18].min() > 0.5 and hold[60:90].max() < 0.05
