@@ -19,6 +19,7 @@ Local rotations follow `mean * exp(deviation)` (deviation in the joint's frame a
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -133,13 +134,27 @@ def with_bias(x: np.ndarray) -> np.ndarray:
 def smooth_noise(rng, frames: int, sigmas) -> np.ndarray:
     """(T, len(sigmas)) unit-variance Gaussian noise smoothed over time by a Gaussian kernel of
     `sigmas` frames each (smooth like the real head's motion, unlike an AR(1) process)."""
+    kernels = [_noise_kernel(float(sigma)) for sigma in sigmas]
+    # one draw for all channels: the same numbers as a draw per channel, in channel order
+    draws = rng.standard_normal(sum(frames + len(kernel) - 1 for kernel in kernels))
     out = np.empty((frames, len(sigmas)))
-    for k, sigma in enumerate(sigmas):
-        radius = int(np.ceil(4 * sigma))
-        kernel = np.array([math.exp(-0.5 * (k / sigma) ** 2) for k in range(-radius, radius + 1)])
-        kernel /= np.sqrt(np.sum(kernel ** 2))
-        out[:, k] = np.convolve(rng.standard_normal(frames + 2 * radius), kernel, mode="valid")
+    begin = 0
+    for k, kernel in enumerate(kernels):
+        end = begin + frames + len(kernel) - 1
+        out[:, k] = np.convolve(draws[begin:end], kernel, mode="valid")
+        begin = end
     return out
+
+
+@functools.lru_cache(maxsize=256)
+def _noise_kernel(sigma: float) -> np.ndarray:
+    """smooth_noise's Gaussian kernel of `sigma` frames, unit energy (made once per sigma: the
+    fitted sigmas repeat in every take)."""
+    radius = int(np.ceil(4 * sigma))
+    kernel = np.array([math.exp(-0.5 * (k / sigma) ** 2) for k in range(-radius, radius + 1)])
+    kernel /= np.sqrt(np.sum(kernel ** 2))
+    kernel.flags.writeable = False
+    return kernel
 
 
 def smoothness(series: np.ndarray, lag: int = 5) -> np.ndarray:
@@ -211,11 +226,13 @@ class BodyModel:
         clock = wrist_clock(speed, max(hand["mean_wrist_speed"], float(speed.mean())), hand["max_wrist_speed"])
         ticks = int(np.ceil(clock[-1])) + 2
         noise = smooth_noise(rng, ticks, np.asarray(hand["noise_sigmas"]))
+        # np.interp(clock, arange(ticks), column) of every column at once, the same arithmetic
+        tick = np.minimum(np.floor(clock).astype(np.int64), ticks - 2)
+        into = (clock - tick)[:, None]
 
         def finger(k):
             own = noise @ basis[3 * k:3 * k + 3].T
-            return wrist @ weights[:, 3 * k:3 * k + 3] + np.stack(
-                [np.interp(clock, np.arange(ticks), column) for column in own.T], axis=1)
+            return wrist @ weights[:, 3 * k:3 * k + 3] + ((own[tick + 1] - own[tick]) * into + own[tick])
 
         return (finger(k) for k in range(len(FINGERS)))
 
@@ -233,15 +250,16 @@ class BodyModel:
         rotations = np.zeros((frames, len(names), 3))   # joints not put stay at rest (the legs)
         q_up = rot.expmap_to_quat(upper.rotations)
 
-        def put(name, q):
-            # joint by joint: no (T, 75, 4) array of local quaternions (0.5 GB for 3 hours)
-            rotations[:, names.index(name)] = rot.quat_to_expmap_continuous(q, axis=0)
+        def put(joints, q):
+            # (T, len(joints), 4): a few joints at a time (a limb, a finger), no (T, 75, 4) array
+            # of local quaternions (0.5 GB for 3 hours)
+            rotations[:, [names.index(name) for name in joints]] = rot.quat_to_expmap_continuous(q, axis=0)
 
-        put("Hips", q_up[:, up.index("Hips")])
+        put(("Hips", "Spine3"), q_up[:, [up.index("Hips"), up.index("Spine3")]])
+        # Spine, Spine1 and Spine2 turn alike: converted once
         third = rot.expmap_to_quat(upper.rotations[:, up.index("Spine2")] / 3.0)
-        for name in ("Spine", "Spine1", "Spine2"):
-            put(name, third)
-        put("Spine3", q_up[:, up.index("Spine3")])
+        rotations[:, [names.index(name) for name in ("Spine", "Spine1", "Spine2")]] = \
+            rot.quat_to_expmap_continuous(third, axis=0)[:, None]
         chest = g[:, up.index("Spine3")]
 
         if level is None:
@@ -249,21 +267,23 @@ class BodyModel:
         elif len(level) != frames:
             raise GestureError(f"the loudness curve has {len(level)} frames; the motion has {frames}")
         rng = np.random.default_rng(seed)
-        head = self.head_deviation(chest, level, rng)
-        for k, name in enumerate(HEAD_JOINTS):
-            put(name, rot.quat_mul(self._array("head", "means")[k][None], rot.expmap_to_quat(head[:, 3 * k:3 * k + 3])))
+        head = self.head_deviation(chest, level, rng).reshape(frames, len(HEAD_JOINTS), 3)
+        put(HEAD_JOINTS, rot.quat_mul(self._array("head", "means")[None], rot.expmap_to_quat(head)))
 
         for side in SIDES:
             direction = arm_directions(positions, chest, up.index(f"{side}Arm"), up.index(f"{side}ForeArm"))
             shrug = with_bias(direction) @ self._array("clavicle", side, "weights")
             q_shoulder = rot.quat_mul(self._array("clavicle", side, "mean")[None], rot.expmap_to_quat(shrug))
-            put(f"{side}Shoulder", q_shoulder)
             # the upper arm keeps its generated world rotation under the moved clavicle
-            put(f"{side}Arm", rot.quat_mul(rot.quat_inv(rot.quat_mul(chest, q_shoulder)), g[:, up.index(f"{side}Arm")]))
-            put(f"{side}ForeArm", q_up[:, up.index(f"{side}ForeArm")])
-            put(f"{side}Hand", q_up[:, up.index(f"{side}Hand")])
+            q_arm = rot.quat_mul(rot.quat_inv(rot.quat_mul(chest, q_shoulder)), g[:, up.index(f"{side}Arm")])
+            put([f"{side}{part}" for part in ("Shoulder", "Arm", "ForeArm", "Hand")],
+                np.stack([q_shoulder, q_arm, q_up[:, up.index(f"{side}ForeArm")], q_up[:, up.index(f"{side}Hand")]],
+                         axis=1))
             fingers = self.finger_deviations(side, q_up[:, up.index(f"{side}Hand")], rng)
-            for k, (finger, deviation_k) in enumerate(zip(FINGERS, fingers)):
-                mean = np.asarray(self.params["fingers"][side]["means"][k])
-                put(f"{side}Hand{finger}", rot.quat_mul(mean[None], rot.expmap_to_quat(deviation_k)))
+            means = self._array("fingers", side, "means")
+            chain = len(FINGERS) // 5   # joints per finger: FINGERS runs finger by finger
+            for first in range(0, len(FINGERS), chain):
+                deviations = np.stack([next(fingers) for _ in range(chain)], axis=1)
+                put([f"{side}Hand{finger}" for finger in FINGERS[first:first + chain]],
+                    rot.quat_mul(means[None, first:first + chain], rot.expmap_to_quat(deviations)))
         return Motion(self.skeleton, rotations, upper.root_positions.copy(), upper.fps)
