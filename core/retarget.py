@@ -498,12 +498,18 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
 
 def bone_channels(rotations_expmap, mode: str) -> np.ndarray:
     """Local rotations (T, 3) exp-map -> channel values continuous in time:
-    'QUATERNION' (T, 4) w, x, y, z; 'AXIS_ANGLE' (T, 4) angle, x, y, z; euler modes (T, 3) x, y, z."""
+    'QUATERNION' (T, 4) w, x, y, z; 'AXIS_ANGLE' (T, 4) angle, x, y, z; euler modes (T, 3) x, y, z.
+    (T, n, 3): n bones of the same mode at once -> (T, n, 4|3)."""
     from scipy.spatial.transform import Rotation
 
     from . import rotations as rot
 
-    r = np.asarray(rotations_expmap, dtype=np.float64).reshape(-1, 3)
+    r = np.asarray(rotations_expmap, dtype=np.float64)
+    if r.ndim == 3:
+        if mode == "QUATERNION":   # the same arithmetic for all of them, in one conversion
+            return rot.quat_continuity(rot.expmap_to_quat(r), axis=0)[..., [3, 0, 1, 2]]
+        return np.stack([bone_channels(r[:, k], mode) for k in range(r.shape[1])], axis=1)
+    r = r.reshape(-1, 3)
     if mode == "QUATERNION":
         q = rot.quat_continuity(rot.expmap_to_quat(r), axis=0)
         return q[:, [3, 0, 1, 2]]

@@ -279,9 +279,15 @@ def take_channels(job: Job, motion, target=None, audio=None, take: int = 0) -> d
     keyed = {names[j - 1] for j in result.rotated}
     for k in between_bones(job.rig, keyed, ancestors=job.body_parts == "ALL"):
         channels[names[k]] = at_rest(k)
+    by_mode = {}   # the bones of one rotation mode converted together
     for j in result.rotated:
-        mode = job.rotation_modes[j - 1]
-        channels[names[j - 1]] = {rotation_path(mode): rt.bone_channels(out.rotations[:, j], mode)}
+        by_mode.setdefault(job.rotation_modes[j - 1], []).append(j)
+    values = {}
+    for mode, bones in by_mode.items():
+        converted = rt.bone_channels(out.rotations[:, bones], mode)
+        values.update((j, converted[:, k]) for k, j in enumerate(bones))
+    for j in result.rotated:
+        channels[names[j - 1]] = {rotation_path(job.rotation_modes[j - 1]): values[j]}
     for j in result.located:
         location = rt.bone_location(out, j, job.rig.object_scale)
         if location is not None:

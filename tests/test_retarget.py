@@ -118,6 +118,17 @@ def test_channels_round_trip_and_continuity(mode):
         assert np.allclose(m, Rotation.from_rotvec(r).as_matrix(), atol=1e-6)
 
 
+@pytest.mark.parametrize("mode", ["QUATERNION", "AXIS_ANGLE", "YXZ"])
+def test_channels_of_several_bones_at_once_are_each_bones_own(mode):
+    t = np.linspace(0, 1, 300)[:, None]
+    bones = np.stack([Rotation.from_euler("xyz", np.hstack([np.sin(5 * t + k), 0.5 * np.cos(3 * t), 4 * t * k]))
+                      .as_rotvec() for k in range(3)], axis=1)
+    together = rt.bone_channels(bones, mode)
+    assert together.shape == (300, 3, 3 if mode == "YXZ" else 4)
+    for k in range(3):
+        assert np.array_equal(together[:, k], rt.bone_channels(bones[:, k], mode))
+
+
 def test_euler_xyz_is_blender_order():
     values = rt.bone_channels(Rotation.from_euler("xyz", [[0.3, -0.2, 0.5]]).as_rotvec(), "XYZ")
     assert np.allclose(values, [[0.3, -0.2, 0.5]])
