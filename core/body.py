@@ -38,7 +38,9 @@ DEFAULT_MODEL = CHECKPOINT_DIR / "body" / "body_model.json"
 MODEL_FORMAT = "gesture-body-model-2"   # 2: fingers with their own motion on the wrist's clock
 HEAD_JOINTS = ("Neck", "Neck1", "Head")
 SIDES = ("Right", "Left")
-FINGERS = tuple(f"{finger}{k}" for finger in ("Thumb", "Index", "Middle", "Ring", "Pinky") for k in (1, 2, 3, 4))
+JOINTS_PER_FINGER = 4
+FINGERS = tuple(f"{finger}{k}" for finger in ("Thumb", "Index", "Middle", "Ring", "Pinky")
+                for k in range(1, JOINTS_PER_FINGER + 1))
 ONSET_LAGS = tuple(range(-4, 5))   # frames (20 fps): a nod lands around the syllable's onset
 CHEST_SMOOTHING = 20.0             # frames: chest motion relative to its 1 s running posture
 LOUDNESS_BLOCK = 1200              # frames per block of the loudness sums (1 minute at 20 fps)
@@ -214,9 +216,9 @@ class BodyModel:
         return x @ self._array("head", "weights") + self.smooth_residual(self.params["head"], level, rng)
 
     def finger_deviations(self, side: str, wrist_q, rng):
-        """One hand's finger deviations from the relaxed hand: a (T, 3) array per finger of
-        FINGERS, in order (finger by finger: no (T, 60) arrays, 100 MB each at the 3-hour limit).
-        The hand's noise is drawn from `rng` before the first finger is returned."""
+        """One hand's finger deviations from the relaxed hand, finger by finger: a (T, JOINTS_PER_FINGER,
+        3) array per finger, its joints in the order of FINGERS (no (T, 60) arrays, 100 MB each at
+        the 3-hour limit). The hand's noise is drawn from `rng` before the first finger is returned."""
         hand = self.params["fingers"][side]
         wrist = with_bias(wrist_motion(wrist_q, np.asarray(hand["wrist_mean"])))
         weights, basis = np.asarray(hand["weights"]), np.asarray(hand["noise_basis"])
@@ -229,12 +231,15 @@ class BodyModel:
         # np.interp(clock, arange(ticks), column) of every column at once, the same arithmetic
         tick = np.minimum(np.floor(clock).astype(np.int64), ticks - 2)
         into = (clock - tick)[:, None]
+        width = 3 * JOINTS_PER_FINGER
 
         def finger(k):
-            own = noise @ basis[3 * k:3 * k + 3].T
-            return wrist @ weights[:, 3 * k:3 * k + 3] + ((own[tick + 1] - own[tick]) * into + own[tick])
+            columns = slice(width * k, width * (k + 1))
+            own = noise @ basis[columns].T
+            own = wrist @ weights[:, columns] + ((own[tick + 1] - own[tick]) * into + own[tick])
+            return own.reshape(len(clock), JOINTS_PER_FINGER, 3)
 
-        return (finger(k) for k in range(len(FINGERS)))
+        return (finger(k) for k in range(len(FINGERS) // JOINTS_PER_FINGER))
 
     def whole_body(self, upper: Motion, audio16k: np.ndarray | None = None, *, seed: int = 0,
                    level: np.ndarray | None = None) -> Motion:
@@ -280,10 +285,8 @@ class BodyModel:
                 np.stack([q_shoulder, q_arm, q_up[:, up.index(f"{side}ForeArm")], q_up[:, up.index(f"{side}Hand")]],
                          axis=1))
             fingers = self.finger_deviations(side, q_up[:, up.index(f"{side}Hand")], rng)
-            means = self._array("fingers", side, "means")
-            chain = len(FINGERS) // 5   # joints per finger: FINGERS runs finger by finger
-            for first in range(0, len(FINGERS), chain):
-                deviations = np.stack([next(fingers) for _ in range(chain)], axis=1)
-                put([f"{side}Hand{finger}" for finger in FINGERS[first:first + chain]],
-                    rot.quat_mul(means[None, first:first + chain], rot.expmap_to_quat(deviations)))
+            means = self._array("fingers", side, "means").reshape(-1, JOINTS_PER_FINGER, 4)
+            for k, deviations in enumerate(fingers):
+                joints = FINGERS[JOINTS_PER_FINGER * k:JOINTS_PER_FINGER * (k + 1)]
+                put([f"{side}Hand{joint}" for joint in joints], rot.quat_mul(means[k][None], rot.expmap_to_quat(deviations)))
         return Motion(self.skeleton, rotations, upper.root_positions.copy(), upper.fps)
