@@ -99,11 +99,27 @@ def _hamilton(a, b):
             aw * bw - ax * bx - ay * by - az * bz)
 
 
+# quaternions per block of the element-wise work on long arrays below: its temporaries then stay
+# in the CPU's cache (on (T, joints) arrays of a minute of motion, products cost a third)
+_CACHE_BLOCK = 8192
+
+
 def quat_mul(a, b):
     """Hamilton product a * b (apply b first, then a), xyzw, broadcasting."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    return np.stack(_hamilton(_components(a), _components(b)), axis=-1)
+    if max(a.size, b.size) <= 4 * _CACHE_BLOCK or min(a.ndim, b.ndim) < 2:
+        return np.stack(_hamilton(_components(a), _components(b)), axis=-1)
+    # blocks along the first axis, each with the same arithmetic
+    shape = np.broadcast_shapes(a.shape, b.shape)
+    a, b = np.broadcast_to(a, shape), np.broadcast_to(b, shape)
+    out = np.empty(shape)
+    rows = max(1, _CACHE_BLOCK // int(np.prod(shape[1:-1])))
+    for begin in range(0, shape[0], rows):
+        block = slice(begin, begin + rows)
+        for k, part in enumerate(_hamilton(_components(a[block]), _components(b[block]))):
+            out[block, ..., k] = part
+    return out
 
 
 def _components(x):
@@ -155,15 +171,18 @@ def quat_log_unsigned(q):
     repeat bit for bit; long double has only the scalar loop (and takes a quarter of the time of
     scipy's as_rotvec, which this replaces)."""
     flat, batch = _flat(q, (4,))
-    v, w = flat[:, :3], flat[:, 3]
-    s = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
-    # the angle of the shorter of q and -q, in [0, pi]; -q turns by 2 pi minus it
-    shorter = 2.0 * np.arctan2(s.astype(np.longdouble), np.abs(w).astype(np.longdouble)).astype(np.float64)
-    angle = np.where(w < 0, 2 * np.pi - shorter, shorter)
-    # near the identity (either sign) angle / |v| has the limit 2 / w
-    near = shorter < 1e-8
-    scale = np.where(near, 2.0 / np.where(np.abs(w) < 1e-12, 1.0, w), angle / np.where(near, 1.0, s))
-    return (v * scale[:, None]).reshape(*batch, 3)
+    out = np.empty((len(flat), 3))
+    for begin in range(0, len(flat), _CACHE_BLOCK):   # element-wise: in cache-sized blocks
+        v, w = flat[begin:begin + _CACHE_BLOCK, :3], flat[begin:begin + _CACHE_BLOCK, 3]
+        s = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+        # the angle of the shorter of q and -q, in [0, pi]; -q turns by 2 pi minus it
+        shorter = 2.0 * np.arctan2(s.astype(np.longdouble), np.abs(w).astype(np.longdouble)).astype(np.float64)
+        angle = np.where(w < 0, 2 * np.pi - shorter, shorter)
+        # near the identity (either sign) angle / |v| has the limit 2 / w
+        near = shorter < 1e-8
+        scale = np.where(near, 2.0 / np.where(np.abs(w) < 1e-12, 1.0, w), angle / np.where(near, 1.0, s))
+        out[begin:begin + _CACHE_BLOCK] = v * scale[:, None]
+    return out.reshape(*batch, 3)
 
 
 # frames per block in the time-series conversions below: their temporaries stay a few MB for
