@@ -379,7 +379,7 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
     target = target_skeleton
     pairs = resolve_mapping(source, target, mapping)
     frames = source_motion.num_frames
-    src_pos_t, g_src = fk(source_motion)                        # (T, Js, 3), (T, Js, 4)
+    src_pos_t, g_src, local_src = fk(source_motion, with_locals=True)   # (T, Js, 3), (T, Js, 4) x 2
     src_rest_pos, s_src = _rest_globals(source)
     _, s_tgt = _rest_globals(target)
     align = rest_alignment(source, target, pairs) if align_rest else {}
@@ -439,12 +439,19 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
     for j in order:
         depth[j] = depth[int(target.parents[j])] + 1 if target.parents[j] >= 0 else 0
     identity = np.array([0.0, 0.0, 0.0, 1.0])
+    # the source joints whose target joints are aimed (_aim_correction)
+    corrected = {i for i in pairs if align_rest and i in aims and (i in midline or not rigid.get(i))}
+    j_root = pairs[i_root]
+    chained = _chained_joints(source, target, target_from_source, order, corrected,
+                              placed | {int(target.parents[j_root])})
     g_tgt = np.zeros((frames, len(order), 4))
     tgt_pos = np.zeros((frames, len(order), 3))
     moved = sorted(target_from_source)
     local = np.zeros((frames, len(moved), 4))
     for level in sorted(set(depth.values())):
-        js = [j for j in order if depth[j] == level]
+        js = [j for j in order if depth[j] == level and j not in chained]
+        if not js:
+            continue
         cols = [slot[j] for j in js]
         parents = [int(target.parents[j]) for j in js]
         placed_here = [k for k, j in enumerate(js) if j in placed]
@@ -465,7 +472,7 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
             # G_tgt = D C S_tgt with D = G_src S_src^-1: the constants first, one product per frame
             g = rot.quat_mul(g_src[:, im], rot.quat_mul(rot.quat_inv(s_src[im]), rot.quat_mul(c, s_tgt[jm]))[None])
             for k, (i, j) in enumerate(zip(im, jm)):
-                if i in aims and align_rest and (i in midline or not rigid.get(i)):
+                if i in corrected:
                     delta = rot.quat_mul(g_src[:, i], rot.quat_inv(s_src[i])[None])
                     g[:, k] = rot.quat_mul(_aim_correction(i, j, delta, g[:, k]), g[:, k])
             g_tgt[:, [slot[j] for j in jm]] = g
@@ -474,13 +481,25 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
         if rest:
             ju = [js[k] for k in rest]
             g_tgt[:, [slot[j] for j in ju]] = rot.quat_mul(parent_global[:, rest], target.rest_rotations[ju][None])
+    shortcut = [j for j in moved if j in chained]
+    if shortcut:
+        # local_j = rest_j^-1 . G_tgt,parent^-1 . G_tgt,j with G_tgt = G_src K (not aimed) and the
+        # parent's mapped source joint one up the source: (K_p R rest_j)^-1 . L_src,i . K_j, R
+        # the rest rotations of the unmapped joints in between (a palm bone), L_src the source's
+        # local rotation: two constant products per frame instead of the chain's world rotations
+        def k_of(js):   # G_tgt,j = G_src,i K_j
+            return rot.quat_mul(rot.quat_inv(s_src[[target_from_source[j] for j in js]]),
+                                rot.quat_mul(np.array([align.get(j, identity) for j in js]), s_tgt[js]))
+        above = rot.quat_mul(np.array([chained[j][1] for j in shortcut]), target.rest_rotations[shortcut])
+        before = rot.quat_inv(rot.quat_mul(k_of([chained[j][0] for j in shortcut]), above))
+        local[:, [moved.index(j) for j in shortcut]] = rot.quat_mul(
+            before[None], rot.quat_mul(local_src[:, [target_from_source[j] for j in shortcut]], k_of(shortcut)[None]))
     rotations = np.zeros((frames, target.num_joints, 3))   # unmapped joints keep their rest
     rotations[:, moved] = rot.quat_to_expmap_continuous(local, axis=0)
 
     root_positions = np.repeat(tgt_rest_pos[None, 0], frames, axis=0)
     translations = None
     if root_motion:
-        j_root = pairs[i_root]
         src_positions = src_pos_t[:, i_root]
         displacement = (src_positions - src_positions[:1]) * _scale_ratio(source, target, pairs)
         if root_motion == "vertical":   # in place, but the hips still rise and sink
@@ -492,6 +511,36 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
             translations = np.repeat(target.offsets[None], frames, axis=0)
             translations[:, j_root] += rot.quat_apply(rot.quat_inv(g_tgt[:, slot[p]]), displacement)
     return Motion(target, rotations, root_positions, float(source_motion.fps), translations)
+
+
+def _chained_joints(source, target, target_from_source: dict, order: list, corrected: set, read: set) -> dict:
+    """The joints of `order` (target joints the transfer needs) whose world rotations nothing
+    reads, so that retarget_motion gets the mapped ones' local rotations from the source's own
+    local ones (a finger bone: its parent's mapped source joint is its own's source parent, and
+    neither is aimed): {mapped joint: (its mapped target ancestor, product (4,) of the rest
+    rotations of the unmapped joints in between)}, {unmapped joint: None}. `corrected`: the
+    aimed source joints; `read`: target joints whose world rotation or position is used."""
+    from . import rotations as rot
+
+    identity = np.array([0.0, 0.0, 0.0, 1.0])
+    links = {}
+    for j, i in target_from_source.items():
+        between, p = identity, int(target.parents[j])
+        while p >= 0 and p not in target_from_source:
+            between = rot.quat_mul(target.rest_rotations[p], between)
+            p = int(target.parents[p])
+        if p >= 0 and i not in corrected and target_from_source[p] not in corrected \
+                and int(source.parents[i]) == target_from_source[p]:
+            links[j] = (p, between)
+    children = {j: [] for j in order}
+    for j in order:
+        if int(target.parents[j]) in children:
+            children[int(target.parents[j])].append(j)
+    chained = {}
+    for j in reversed(order):   # children first: a joint is chained when all of its are
+        if j not in read and (j in links or j not in target_from_source) and all(c in chained for c in children[j]):
+            chained[j] = links.get(j)
+    return chained
 
 
 # --- rotation channels of Blender pose bones ---------------------------------------------------

@@ -184,9 +184,10 @@ def mirror_expmap(r):
     return r
 
 
-def fk_arrays(skeleton: Skeleton, rotations_expmap, root_positions, translations=None):
+def fk_arrays(skeleton: Skeleton, rotations_expmap, root_positions, translations=None, with_locals: bool = False):
     """FK on raw arrays: exp-maps (T, J, 3), root positions (T, 3), optional local offsets (T, J, 3).
-    Returns global positions (T, J, 3) and global rotations (T, J, 4 xyzw)."""
+    Returns global positions (T, J, 3) and global rotations (T, J, 4 xyzw); with_locals: also
+    the local rotations (T, J, 4) it composed (rest rotation times the joint's own)."""
     local = rot.quat_mul(skeleton.rest_rotations[None], rot.expmap_to_quat(rotations_expmap))
     frames, joints = local.shape[:2]
     positions = np.zeros((frames, joints, 3))
@@ -198,12 +199,13 @@ def fk_arrays(skeleton: Skeleton, rotations_expmap, root_positions, translations
         offset = skeleton.offsets[j] if translations is None else translations[:, j]
         positions[:, j] = positions[:, p] + rot.quat_apply(globals_[:, p], offset)
         globals_[:, j] = rot.quat_mul(globals_[:, p], local[:, j])
-    return positions, globals_
+    return (positions, globals_, local) if with_locals else (positions, globals_)
 
 
-def fk(motion):
-    """(global_positions (T, J, 3), global_rotations (T, J, 4 xyzw)) of a Motion."""
-    return fk_arrays(motion.skeleton, motion.rotations, motion.root_positions, motion.translations)
+def fk(motion, with_locals: bool = False):
+    """(global_positions (T, J, 3), global_rotations (T, J, 4 xyzw)) of a Motion (and the local
+    rotations, see fk_arrays)."""
+    return fk_arrays(motion.skeleton, motion.rotations, motion.root_positions, motion.translations, with_locals)
 
 
 def fk_torch(skeleton: Skeleton, rotations_expmap, root_positions):

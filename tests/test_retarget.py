@@ -71,6 +71,40 @@ def test_other_rest_rotations_keep_world_deltas():
     assert np.allclose(fk(out)[0] - out.root_positions[:, None], fk(motion)[0] - motion.root_positions[:, None], atol=1e-6)
 
 
+def test_finger_chains_behind_an_unmapped_palm_keep_world_deltas():
+    """Joints whose world rotations nothing reads (a finger chain below an unmapped palm bone,
+    rolled rest frames everywhere) get their local rotations straight from the source's local
+    ones: the same world rotation deltas as the source's."""
+    names = NAMES + ["RightHandIndex1", "RightHandIndex2"]
+    parents = PARENTS + [5, 9]
+    offsets = OFFSETS + [[-0.09, 0, 0.02], [-0.04, 0, 0]]
+    motion = _motion(seed=5, skeleton=Skeleton(names, parents, offsets))
+    positions, s_src = motion.skeleton.rest_globals()
+    # the target: the same joints with a palm between hand and index finger, all rolled
+    t_names = NAMES + ["palm", "index1", "index2"]
+    t_parents = PARENTS + [5, 9, 10]
+    t_positions = np.concatenate([positions[0, :9], [(positions[0, 5] + positions[0, 9]) / 2], positions[0, 9:]])
+    rolls = Rotation.random(len(t_names), random_state=6).as_quat()
+    t_offsets, rest = np.zeros((len(t_names), 3)), np.zeros((len(t_names), 4))
+    for j, p in enumerate(t_parents):
+        if p < 0:
+            t_offsets[j], rest[j] = t_positions[j], rolls[j]
+        else:
+            t_offsets[j] = rot.quat_apply(rot.quat_inv(rolls[p]), t_positions[j] - t_positions[p])
+            rest[j] = rot.quat_mul(rot.quat_inv(rolls[p]), rolls[j])
+    target = Skeleton(t_names, t_parents, t_offsets, rest)
+    mapping = {**{n: n for n in NAMES}, "RightHandIndex1": "index1", "RightHandIndex2": "index2"}
+    out = rt.retarget_motion(motion, target, mapping)
+    _, g_src = fk(motion)
+    _, g_tgt = fk(out)
+    _, s_tgt = target.rest_globals()
+    for source_joint, target_joint in ((5, 5), (9, 10), (10, 11)):   # hand, index1, index2
+        d_src = rot.quat_mul(g_src[:, source_joint], rot.quat_inv(s_src[0, source_joint]))
+        d_tgt = rot.quat_mul(g_tgt[:, target_joint], rot.quat_inv(s_tgt[0, target_joint]))
+        assert np.max(_angle(d_src, d_tgt)) < 1e-6
+    assert np.abs(out.rotations[:, 9]).max() == 0   # the palm keeps its rest
+
+
 def test_a_pose_target_is_aligned_to_source_directions():
     """An A-pose target (arms 45 degrees down) reaches the source's arm directions."""
     motion = _motion(seed=4)
