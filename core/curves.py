@@ -99,14 +99,25 @@ def channel_rotations(values, kind: str) -> np.ndarray:
         half = 0.5 * v[:, :1]
         return np.concatenate([axis * np.sin(half), np.cos(half)], axis=1)
     if kind in EULER_MODES:
-        result = None
-        for axis in _euler_order(kind):  # R = R_last ... R_first
-            q = np.zeros((len(v), 4))
-            q[:, axis] = np.sin(0.5 * v[:, axis])
-            q[:, 3] = np.cos(0.5 * v[:, axis])
-            result = q if result is None else quat_multiply(q, result)
-        return result
+        return np.stack(_euler_quaternion(v.T, kind), axis=1)
     raise ValueError(f"{kind!r} is not a rotation kind ({', '.join(ROTATION_KINDS)})")
+
+
+def _euler_quaternion(angles, mode: str) -> tuple:
+    """Components x, y, z, w of the quaternions of Euler `angles` (rows x, y, z) in Blender mode
+    `mode`: R = Rk(c) Rj(b) Ri(a) for axes i, j, k applied in that order, the product of the
+    three axis rotations written out (no quaternion products with zero components)."""
+    i, j, k = _euler_order(mode)
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0   # e_i x e_j = sign e_k
+    ca, sa = np.cos(0.5 * angles[i]), np.sin(0.5 * angles[i])
+    cb, sb = np.cos(0.5 * angles[j]), np.sin(0.5 * angles[j])
+    cc, sc = np.cos(0.5 * angles[k]), np.sin(0.5 * angles[k])
+    cbca, sbsa, cbsa, sbca = cb * ca, sb * sa, cb * sa, sb * ca
+    q = [None, None, None, cc * cbca + sign * (sc * sbsa)]
+    q[i] = cc * cbsa - sign * (sc * sbca)
+    q[j] = cc * sbca + sign * (sc * cbsa)
+    q[k] = sc * cbca - sign * (cc * sbsa)
+    return tuple(q)
 
 
 def _matrices(q):
@@ -314,7 +325,8 @@ def _misfits(approx, exact, kind: str, reference) -> np.ndarray:
     per frame; else curve_error against `exact` (k, n)."""
     if kind not in ROTATION_KINDS:
         return curve_error(approx.T, exact.T, kind)
-    q = approx if kind == "QUATERNION" else channel_rotations(approx.T, kind).T
+    q = approx if kind == "QUATERNION" else _euler_quaternion(approx, kind) if kind in EULER_MODES \
+        else channel_rotations(approx.T, kind).T
     dot = np.abs(q[0] * reference[0] + q[1] * reference[1] + q[2] * reference[2] + q[3] * reference[3])
     if kind != "QUATERNION":
         return -dot

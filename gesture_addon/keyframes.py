@@ -172,7 +172,10 @@ def _fill(obj, action, frames, channels, options):
             kind = _curve_kind(obj, bone, path)
             reference = None
             if kind in cv.EULER_MODES:
-                reference = cv.channel_rotations(values, kind)
+                still = len(values) > 1 and (values == values[0]).all()   # a bone keyed at rest
+                reference = cv.channel_rotations(values[:1] if still else values, kind)
+                if still:
+                    reference = np.repeat(reference, len(values), axis=0)
                 values = cv.gimbal_safe_euler(reference, kind, slack_deg=_euler_slack(options.keys, tolerance_deg))
             entries.append((bone, path, kind, values, reference, cv.default_tolerance(kind, tolerance_deg)))
     keys = curve_count = 0

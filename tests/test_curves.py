@@ -190,6 +190,9 @@ def test_numpy_rotations_agree_with_scipy(mode):
     values[:, columns] = rotation.as_euler(mode.lower())
     q = curves.channel_rotations(values, mode)
     assert np.degrees(curves.rotation_between(q, rotation.as_quat())).max() < 1e-5  # arccos: ~1e-6 floor
+    # the written-out product of the three axis rotations: the same quaternions to rounding
+    exact = Rotation.from_euler(mode.lower(), values[:, columns]).as_quat()
+    np.testing.assert_allclose(q, exact * np.sign(np.sum(q * exact, axis=1))[:, None], atol=1e-14)
     back = curves._euler_values(rotation.as_quat(), mode)
     assert np.degrees(curves.rotation_between(curves.channel_rotations(back, mode), rotation.as_quat())).max() < 1e-5
     locked = values.copy()
