@@ -163,20 +163,47 @@ def quat_continuity(q, axis=0):
     return np.moveaxis(q, 0, axis)
 
 
+# Cephes' arctangent (S. L. Moshier): range reduction to |u| <= tan(pi / 8) and a rational
+# approximation, within about 1.5 ulp of the exact value
+_ATAN_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+           -1.228866684490136173410e2, -6.485021904942025371773e1)
+_ATAN_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+           4.853903996359136964868e2, 1.945506571482613964425e2)
+_TAN_3PI_8 = 2.41421356237309504880
+_HALF_PI_LOW = 6.123233995736765886130e-17   # pi / 2 - float64(pi / 2)
+
+
+def _atan2_nonnegative(y, x):
+    """arctan2(y, x) for y, x >= 0 (0 where both are), in [0, pi / 2], with nothing but +, -, *
+    and / (correctly rounded in every loop numpy may run, so the bits never depend on the memory
+    layout) in a third of the time of the long-double arctangent that served that purpose."""
+    p0, p1, p2, p3, p4 = _ATAN_P
+    q0, q1, q2, q3, q4 = _ATAN_Q
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = y / x
+        large = t > _TAN_3PI_8                     # atan(t) = pi / 2 - atan(x / y)
+        middle = ~large & (t > 0.66)               # atan(t) = pi / 4 + atan((t - 1) / (t + 1))
+        u = np.where(large, -(x / y), np.where(middle, (t - 1.0) / (t + 1.0), t))
+    z = u * u
+    r = u * (z * ((((p0 * z + p1) * z + p2) * z + p3) * z + p4)
+             / (((((z + q0) * z + q1) * z + q2) * z + q3) * z + q4)) + u
+    angle = np.where(large, np.pi / 2 + (r + _HALF_PI_LOW), np.where(middle, np.pi / 4 + (r + 0.5 * _HALF_PI_LOW), r))
+    return np.where(y > 0, angle, 0.0)
+
+
 def quat_log_unsigned(q):
     """exp-map of q keeping its sign: angle = 2 atan2(|v|, w) in [0, 2 pi]. Continuous when q is.
-    The arctangent in long double: numpy's float64 arctan2 has SIMD and scalar loops that differ
-    in the last bit, and which one runs has varied for the same values (once with their memory
-    alignment, once between the first call in a process and later ones), but generation must
-    repeat bit for bit; long double has only the scalar loop (and takes a quarter of the time of
-    scipy's as_rotvec, which this replaces)."""
+    The arctangent is `_atan2_nonnegative`: numpy's float64 arctan2 has SIMD and scalar loops that
+    differ in the last bit, and which one runs has varied for the same values (once with their
+    memory alignment, once between the first call in a process and later ones), but generation
+    must repeat bit for bit."""
     flat, batch = _flat(q, (4,))
     out = np.empty((len(flat), 3))
     for begin in range(0, len(flat), _CACHE_BLOCK):   # element-wise: in cache-sized blocks
         v, w = flat[begin:begin + _CACHE_BLOCK, :3], flat[begin:begin + _CACHE_BLOCK, 3]
         s = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
         # the angle of the shorter of q and -q, in [0, pi]; -q turns by 2 pi minus it
-        shorter = 2.0 * np.arctan2(s.astype(np.longdouble), np.abs(w).astype(np.longdouble)).astype(np.float64)
+        shorter = 2.0 * _atan2_nonnegative(s, np.abs(w))
         angle = np.where(w < 0, 2 * np.pi - shorter, shorter)
         # near the identity (either sign) angle / |v| has the limit 2 / w
         near = shorter < 1e-8

@@ -187,6 +187,17 @@ def test_quat_log_unsigned_matches_scipy():
 
 
 
+def test_the_arctangent_is_within_two_ulp_of_the_exact_one():
+    rng = np.random.default_rng(7)
+    y = np.concatenate([rng.random(50000), 10.0 ** rng.uniform(-30, 5, 50000), [0.0, 1.0, 0.0, 2.0, 1e-300]])
+    x = np.concatenate([rng.random(50000), 10.0 ** rng.uniform(-30, 5, 50000), [1.0, 0.0, 0.0, 2.0, 1.0]])
+    exact = np.arctan2(y.astype(np.longdouble), x.astype(np.longdouble))
+    got = rot._atan2_nonnegative(y, x)
+    ulp = np.spacing(exact.astype(np.float64))
+    assert np.max(np.abs(got - exact) / np.where(exact > 0, ulp, 1.0)) <= 2.0
+    assert got[-5:-1].tolist() == [0.0, np.pi / 2, 0.0, np.pi / 4]
+
+
 def test_quat_log_unsigned_gives_the_same_bits_in_any_memory_layout():
     q = Rotation.random(20000, random_state=4).as_quat()
     q[::3] *= -1.0
