@@ -380,23 +380,9 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
     pairs = resolve_mapping(source, target, mapping)
     frames = source_motion.num_frames
     src_pos_t, g_src, local_src = fk(source_motion, with_locals=True)   # (T, Js, 3), (T, Js, 4) x 2
-    src_rest_pos, s_src = _rest_globals(source)
-    _, s_tgt = _rest_globals(target)
-    align = rest_alignment(source, target, pairs) if align_rest else {}
-    aims = _aim_targets(source, target, pairs)
-    if align_rest and _pelvis(source, target, pairs) is not None:
-        del aims[0]     # a pelvis turns as the source's does, aligned by its frame
-    aim_rest = {i: np.mean(src_rest_pos[kids], axis=0) - src_rest_pos[i] for i, kids in aims.items()}
-    target_from_source = {j: i for i, j in pairs.items()}
-
-    tgt_rest_pos, _ = _rest_globals(target)
-    i_root = min(pairs)                       # topmost mapped source joint (parents come first)
-    j_anchor = pairs[i_root] if anchor is None else target.index(anchor)
-    midline = _midline_reach(source, target, pairs, i_root, j_anchor)
-    # a limb joint whose mapped descendants are its own children at fixed offsets needs no aim:
-    # its rotation alone puts them where they are (the finger chains, forearm -> hand)
-    rigid = {i: source_motion.translations is None and all(int(source.parents[k]) == i for k in kids)
-             for i, kids in aims.items()}
+    plan = _transfer_plan(source, target, pairs, align_rest, anchor, source_motion.translations is None)
+    (src_rest_pos, s_src, s_tgt, tgt_rest_pos, align, aims, aim_rest, target_from_source, i_root, j_anchor,
+     midline, order, slot, placed, depth, corrected, j_root, chained) = plan
 
     def _aim_correction(i, j, delta, g_j):
         """Rotation (T, 4) that points target joint j where source joint i's mapped descendants
@@ -417,33 +403,7 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
             have = rot.quat_apply(delta, aim_rest[i][None])
         return _rotations_between(have, want)
 
-    # only mapped joints and their ancestors matter: a rig's other bones (face, palm, twist
-    # helpers) keep their rest and take no part in the transfer
-    needed = set()
-    for j in list(target_from_source) + [j_anchor]:
-        while j >= 0 and j not in needed:
-            needed.add(j)
-            j = int(target.parents[j])
-    # arrays over the needed joints only (slot[j]: joint j's column), filled a hierarchy level at
-    # a time: the joints of one depth (the fingers of both hands, say) in one batch of the same
-    # per-element arithmetic as joint by joint
-    order = sorted(needed)
-    slot = {j: k for k, j in enumerate(order)}
-    # positions only where an aim reads them (the midline joints, the anchor) and above
-    placed = set()
-    for j in [pairs[i] for i in midline] + [j_anchor]:
-        while j >= 0 and j not in placed:
-            placed.add(j)
-            j = int(target.parents[j])
-    depth = {}
-    for j in order:
-        depth[j] = depth[int(target.parents[j])] + 1 if target.parents[j] >= 0 else 0
     identity = np.array([0.0, 0.0, 0.0, 1.0])
-    # the source joints whose target joints are aimed (_aim_correction)
-    corrected = {i for i in pairs if align_rest and i in aims and (i in midline or not rigid.get(i))}
-    j_root = pairs[i_root]
-    chained = _chained_joints(source, target, target_from_source, order, corrected,
-                              placed | {int(target.parents[j_root])})
     g_tgt = np.zeros((frames, len(order), 4))
     tgt_pos = np.zeros((frames, len(order), 3))
     moved = sorted(target_from_source)
@@ -511,6 +471,71 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
             translations = np.repeat(target.offsets[None], frames, axis=0)
             translations[:, j_root] += rot.quat_apply(rot.quat_inv(g_tgt[:, slot[p]]), displacement)
     return Motion(target, rotations, root_positions, float(source_motion.fps), translations)
+
+
+_PLANS = {}   # the last few transfers' rest-pose plans (_transfer_plan)
+
+
+def _transfer_plan(source, target, pairs: dict, align_rest: bool, anchor, rigid_ok: bool) -> tuple:
+    """What retarget_motion needs of the two rest poses and the mapping alone (alignments, aims,
+    the target joints it fills and in which order): kept for the last few, since every take of
+    a Generate and every Generate on the same rig asks for the same (a rig of hundreds of bones
+    took several ms each time). rigid_ok: the source has no per-frame offsets."""
+    key = (source.rest_key(), target.rest_key(), tuple(sorted(pairs.items())), align_rest, anchor, rigid_ok)
+    if key not in _PLANS:
+        if len(_PLANS) >= 8:
+            _PLANS.pop(next(iter(_PLANS)))
+        _PLANS[key] = _make_plan(source, target, pairs, align_rest, anchor, rigid_ok)
+    return _PLANS[key]
+
+
+def _make_plan(source, target, pairs, align_rest, anchor, rigid_ok):
+    """_transfer_plan's work."""
+    src_rest_pos, s_src = _rest_globals(source)
+    _, s_tgt = _rest_globals(target)
+    align = rest_alignment(source, target, pairs) if align_rest else {}
+    aims = _aim_targets(source, target, pairs)
+    if align_rest and _pelvis(source, target, pairs) is not None:
+        del aims[0]     # a pelvis turns as the source's does, aligned by its frame
+    aim_rest = {i: np.mean(src_rest_pos[kids], axis=0) - src_rest_pos[i] for i, kids in aims.items()}
+    target_from_source = {j: i for i, j in pairs.items()}
+
+    tgt_rest_pos, _ = _rest_globals(target)
+    i_root = min(pairs)                       # topmost mapped source joint (parents come first)
+    j_anchor = pairs[i_root] if anchor is None else target.index(anchor)
+    midline = _midline_reach(source, target, pairs, i_root, j_anchor)
+    # a limb joint whose mapped descendants are its own children at fixed offsets needs no aim:
+    # its rotation alone puts them where they are (the finger chains, forearm -> hand)
+    rigid = {i: rigid_ok and all(int(source.parents[k]) == i for k in kids)
+             for i, kids in aims.items()}
+    # only mapped joints and their ancestors matter: a rig's other bones (face, palm, twist
+    # helpers) keep their rest and take no part in the transfer
+    needed = set()
+    for j in list(target_from_source) + [j_anchor]:
+        while j >= 0 and j not in needed:
+            needed.add(j)
+            j = int(target.parents[j])
+    # arrays over the needed joints only (slot[j]: joint j's column), filled a hierarchy level at
+    # a time: the joints of one depth (the fingers of both hands, say) in one batch of the same
+    # per-element arithmetic as joint by joint
+    order = sorted(needed)
+    slot = {j: k for k, j in enumerate(order)}
+    # positions only where an aim reads them (the midline joints, the anchor) and above
+    placed = set()
+    for j in [pairs[i] for i in midline] + [j_anchor]:
+        while j >= 0 and j not in placed:
+            placed.add(j)
+            j = int(target.parents[j])
+    depth = {}
+    for j in order:
+        depth[j] = depth[int(target.parents[j])] + 1 if target.parents[j] >= 0 else 0
+    # the source joints whose target joints are aimed (_aim_correction)
+    corrected = {i for i in pairs if align_rest and i in aims and (i in midline or not rigid.get(i))}
+    j_root = pairs[i_root]
+    chained = _chained_joints(source, target, target_from_source, order, corrected,
+                              placed | {int(target.parents[j_root])})
+    return (src_rest_pos, s_src, s_tgt, tgt_rest_pos, align, aims, aim_rest, target_from_source, i_root, j_anchor,
+            midline, order, slot, placed, depth, corrected, j_root, chained)
 
 
 def _chained_joints(source, target, target_from_source: dict, order: list, corrected: set, read: set) -> dict:

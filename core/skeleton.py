@@ -55,11 +55,15 @@ class Skeleton:
         return Skeleton(list(self.names), self.parents.copy(), self.offsets.copy(),
                         self.rest_rotations.copy(), {k: v.copy() for k, v in self.end_sites.items()})
 
+    def rest_key(self) -> tuple:
+        """What the rest pose is made of, as a dictionary key (caches of rest-pose work)."""
+        return (tuple(self.names), self.parents.tobytes(), self.offsets.tobytes(), self.rest_rotations.tobytes())
+
     def rest_globals(self):
         """Global positions (1, J, 3) and rotations (1, J, 4) of the rest pose (all rotations zero).
         Kept for the last few skeletons seen: a transfer asks for them a dozen times, and a
         rig's FK of its hundreds of bones takes 10-40 ms."""
-        key = (tuple(self.names), self.parents.tobytes(), self.offsets.tobytes(), self.rest_rotations.tobytes())
+        key = self.rest_key()
         if key not in _REST_CACHE:
             if len(_REST_CACHE) >= 8:
                 _REST_CACHE.pop(next(iter(_REST_CACHE)))
