@@ -157,9 +157,11 @@ def quat_continuity(q, axis=0):
     if q.shape[0] > 1:
         a, b = _components(q[1:]), _components(q[:-1])
         dots = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
-        # cumulative parity of flips: a flip at step t carries over to every later frame
-        flips = np.cumsum(dots < 0, axis=0) % 2
-        q[1:] *= (1.0 - 2.0 * flips)[..., None]
+        flipped = dots < 0
+        if flipped.any():   # (series of continuous exp-maps never flip)
+            # cumulative parity of flips: a flip at step t carries over to every later frame
+            flips = np.cumsum(flipped, axis=0) % 2
+            q[1:] *= (1.0 - 2.0 * flips)[..., None]
     return np.moveaxis(q, 0, axis)
 
 
