@@ -380,9 +380,9 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
     pairs = resolve_mapping(source, target, mapping)
     frames = source_motion.num_frames
     src_pos_t, g_src, local_src = fk(source_motion, with_locals=True)   # (T, Js, 3), (T, Js, 4) x 2
-    plan = _transfer_plan(source, target, pairs, align_rest, anchor, source_motion.translations is None)
     (src_rest_pos, s_src, s_tgt, tgt_rest_pos, align, aims, aim_rest, target_from_source, i_root, j_anchor,
-     midline, order, slot, placed, depth, corrected, j_root, chained) = plan
+     midline, order, slot, placed, depth, corrected, j_root, chained) = _transfer_plan(
+        source, target, pairs, align_rest, anchor, source_motion.translations is None)
 
     def _aim_correction(i, j, delta, g_j):
         """Rotation (T, 4) that points target joint j where source joint i's mapped descendants
