@@ -446,14 +446,14 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
         # local_j = rest_j^-1 . G_tgt,parent^-1 . G_tgt,j with G_tgt = G_src K (not aimed) and the
         # parent's mapped source joint one up the source: (K_p R rest_j)^-1 . L_src,i . K_j, R
         # the rest rotations of the unmapped joints in between (a palm bone), L_src the source's
-        # local rotation: two constant products per frame instead of the chain's world rotations
+        # local rotation: one constant linear map per frame instead of the chain's world rotations
         def k_of(js):   # G_tgt,j = G_src,i K_j
             return rot.quat_mul(rot.quat_inv(s_src[[target_from_source[j] for j in js]]),
                                 rot.quat_mul(np.array([align.get(j, identity) for j in js]), s_tgt[js]))
         above = rot.quat_mul(np.array([chained[j][1] for j in shortcut]), target.rest_rotations[shortcut])
         before = rot.quat_inv(rot.quat_mul(k_of([chained[j][0] for j in shortcut]), above))
-        local[:, [moved.index(j) for j in shortcut]] = rot.quat_mul(
-            before[None], rot.quat_mul(local_src[:, [target_from_source[j] for j in shortcut]], k_of(shortcut)[None]))
+        local[:, [moved.index(j) for j in shortcut]] = rot.quat_sandwich(
+            before, local_src[:, [target_from_source[j] for j in shortcut]], k_of(shortcut))
     rotations = np.zeros((frames, target.num_joints, 3))   # unmapped joints keep their rest
     rotations[:, moved] = rot.quat_to_expmap_continuous(local, axis=0)
 

@@ -122,6 +122,16 @@ def quat_mul(a, b):
     return out
 
 
+def quat_sandwich(a, q, b):
+    """a * q * b for constants a, b (J, 4) and series q (T, J, 4): q -> a q b is linear, one 4 x 4
+    map per joint, so one pass over the series instead of two products."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    basis = np.eye(4)
+    maps = np.stack([quat_mul(a, quat_mul(np.broadcast_to(basis[c], a.shape), b)) for c in range(4)], axis=-1)
+    return np.einsum("jkc,tjc->tjk", maps, q)
+
+
 def _components(x):
     """The last axis's entries as separate arrays (a view each; faster than np.moveaxis on the
     small arrays of per-joint work)."""

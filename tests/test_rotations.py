@@ -187,6 +187,12 @@ def test_quat_log_unsigned_matches_scipy():
 
 
 
+def test_the_sandwich_is_the_two_products():
+    a, b = Rotation.random(5, random_state=8).as_quat(), Rotation.random(5, random_state=9).as_quat()
+    q = Rotation.random(300 * 5, random_state=10).as_quat().reshape(300, 5, 4)
+    np.testing.assert_allclose(rot.quat_sandwich(a, q, b), rot.quat_mul(a[None], rot.quat_mul(q, b[None])), atol=1e-15)
+
+
 def test_the_arctangent_is_within_two_ulp_of_the_exact_one():
     rng = np.random.default_rng(7)
     y = np.concatenate([rng.random(50000), 10.0 ** rng.uniform(-30, 5, 50000), [0.0, 1.0, 0.0, 2.0, 1e-300]])
