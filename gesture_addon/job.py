@@ -282,12 +282,12 @@ def take_channels(job: Job, motion, target=None, audio=None, take: int = 0) -> d
     by_mode = {}   # the bones of one rotation mode converted together
     for j in result.rotated:
         by_mode.setdefault(job.rotation_modes[j - 1], []).append(j)
-    values = {}
+    rotation_of = {}
     for mode, bones in by_mode.items():
         converted = rt.bone_channels(out.rotations[:, bones], mode)
-        values.update((j, converted[:, k]) for k, j in enumerate(bones))
+        rotation_of.update((j, converted[:, k]) for k, j in enumerate(bones))
     for j in result.rotated:
-        channels[names[j - 1]] = {rotation_path(job.rotation_modes[j - 1]): values[j]}
+        channels[names[j - 1]] = {rotation_path(job.rotation_modes[j - 1]): rotation_of[j]}
     for j in result.located:
         location = rt.bone_location(out, j, job.rig.object_scale)
         if location is not None:
