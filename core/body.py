@@ -288,5 +288,6 @@ class BodyModel:
             means = self._array("fingers", side, "means").reshape(-1, JOINTS_PER_FINGER, 4)
             for k, deviations in enumerate(fingers):
                 joints = FINGERS[JOINTS_PER_FINGER * k:JOINTS_PER_FINGER * (k + 1)]
-                put([f"{side}Hand{joint}" for joint in joints], rot.quat_mul(means[k][None], rot.expmap_to_quat(deviations)))
+                put([f"{side}Hand{joint}" for joint in joints],
+                    rot.quat_mul(means[k][None], rot.expmap_to_quat(deviations)))
         return Motion(self.skeleton, rotations, upper.root_positions.copy(), upper.fps)

@@ -43,7 +43,7 @@ LOCATION_TOLERANCE = 1e-3
 SCALAR_TOLERANCE = 1e-6
 # Key reduction judges a segment of more than twice this many frames on about this many of them
 # first (core.curves.reduce_key_groups): 8 instead of 16 costs 1-2 % more keys (a split at the
-# worst sampled frame, not the worst of all) and saves a sixth of the reduction's time.
+# worst sampled frame, not the worst of all) and saves about 15 % of the reduction's time.
 _SAMPLES = 8
 
 

@@ -100,7 +100,7 @@ def _hamilton(a, b):
 
 
 # quaternions per block of the element-wise work on long arrays below: its temporaries then stay
-# in the CPU's cache (on (T, joints) arrays of a minute of motion, products cost a third)
+# in the CPU's cache (on (T, joints) arrays of a minute of motion, products take less than half the time)
 _CACHE_BLOCK = 8192
 
 
@@ -124,12 +124,22 @@ def quat_mul(a, b):
 
 def quat_sandwich(a, q, b):
     """a * q * b for constants a, b (J, 4) and series q (T, J, 4): q -> a q b is linear, one 4 x 4
-    map per joint, so one pass over the series instead of two products."""
+    map per joint, so one pass over the series instead of two products (element-wise, in blocks
+    of frames as quat_mul; no einsum, whose summation loops may differ with the memory layout)."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
     basis = np.eye(4)
     maps = np.stack([quat_mul(a, quat_mul(np.broadcast_to(basis[c], a.shape), b)) for c in range(4)], axis=-1)
-    return np.einsum("jkc,tjc->tjk", maps, q)
+    out = np.empty(q.shape)
+    rows = max(1, _CACHE_BLOCK // max(1, int(np.prod(q.shape[1:-1]))))
+    for begin in range(0, len(q), rows):
+        block = slice(begin, begin + rows)
+        q0, q1, q2, q3 = _components(q[block])
+        for k in range(4):
+            m = maps[..., k, :]
+            out[block, ..., k] = m[..., 0] * q0 + m[..., 1] * q1 + m[..., 2] * q2 + m[..., 3] * q3
+    return out
 
 
 def _components(x):
@@ -188,7 +198,7 @@ _HALF_PI_LOW = 6.123233995736765886130e-17   # pi / 2 - float64(pi / 2)
 def _atan2_nonnegative(y, x):
     """arctan2(y, x) for y, x >= 0 (0 where both are), in [0, pi / 2], with nothing but +, -, *
     and / (correctly rounded in every loop numpy may run, so the bits never depend on the memory
-    layout) in a third of the time of the long-double arctangent that served that purpose."""
+    layout) in about half the time of the long-double arctangent that served that purpose."""
     p0, p1, p2, p3, p4 = _ATAN_P
     q0, q1, q2, q3, q4 = _ATAN_Q
     with np.errstate(divide="ignore", invalid="ignore"):
