@@ -19,6 +19,7 @@ Local rotations follow `mean * exp(deviation)` (deviation in the joint's frame a
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -37,7 +38,9 @@ DEFAULT_MODEL = CHECKPOINT_DIR / "body" / "body_model.json"
 MODEL_FORMAT = "gesture-body-model-2"   # 2: fingers with their own motion on the wrist's clock
 HEAD_JOINTS = ("Neck", "Neck1", "Head")
 SIDES = ("Right", "Left")
-FINGERS = tuple(f"{finger}{k}" for finger in ("Thumb", "Index", "Middle", "Ring", "Pinky") for k in (1, 2, 3, 4))
+JOINTS_PER_FINGER = 4
+FINGERS = tuple(f"{finger}{k}" for finger in ("Thumb", "Index", "Middle", "Ring", "Pinky")
+                for k in range(1, JOINTS_PER_FINGER + 1))
 ONSET_LAGS = tuple(range(-4, 5))   # frames (20 fps): a nod lands around the syllable's onset
 CHEST_SMOOTHING = 20.0             # frames: chest motion relative to its 1 s running posture
 LOUDNESS_BLOCK = 1200              # frames per block of the loudness sums (1 minute at 20 fps)
@@ -133,13 +136,27 @@ def with_bias(x: np.ndarray) -> np.ndarray:
 def smooth_noise(rng, frames: int, sigmas) -> np.ndarray:
     """(T, len(sigmas)) unit-variance Gaussian noise smoothed over time by a Gaussian kernel of
     `sigmas` frames each (smooth like the real head's motion, unlike an AR(1) process)."""
+    kernels = [_noise_kernel(float(sigma)) for sigma in sigmas]
+    # one draw for all channels: the same numbers as a draw per channel, in channel order
+    draws = rng.standard_normal(sum(frames + len(kernel) - 1 for kernel in kernels))
     out = np.empty((frames, len(sigmas)))
-    for k, sigma in enumerate(sigmas):
-        radius = int(np.ceil(4 * sigma))
-        kernel = np.array([math.exp(-0.5 * (k / sigma) ** 2) for k in range(-radius, radius + 1)])
-        kernel /= np.sqrt(np.sum(kernel ** 2))
-        out[:, k] = np.convolve(rng.standard_normal(frames + 2 * radius), kernel, mode="valid")
+    begin = 0
+    for k, kernel in enumerate(kernels):
+        end = begin + frames + len(kernel) - 1
+        out[:, k] = np.convolve(draws[begin:end], kernel, mode="valid")
+        begin = end
     return out
+
+
+@functools.lru_cache(maxsize=256)
+def _noise_kernel(sigma: float) -> np.ndarray:
+    """smooth_noise's Gaussian kernel of `sigma` frames, unit energy (made once per sigma: the
+    fitted sigmas repeat in every take)."""
+    radius = int(np.ceil(4 * sigma))
+    kernel = np.array([math.exp(-0.5 * (k / sigma) ** 2) for k in range(-radius, radius + 1)])
+    kernel /= np.sqrt(np.sum(kernel ** 2))
+    kernel.flags.writeable = False
+    return kernel
 
 
 def smoothness(series: np.ndarray, lag: int = 5) -> np.ndarray:
@@ -199,9 +216,9 @@ class BodyModel:
         return x @ self._array("head", "weights") + self.smooth_residual(self.params["head"], level, rng)
 
     def finger_deviations(self, side: str, wrist_q, rng):
-        """One hand's finger deviations from the relaxed hand: a (T, 3) array per finger of
-        FINGERS, in order (finger by finger: no (T, 60) arrays, 100 MB each at the 3-hour limit).
-        The hand's noise is drawn from `rng` before the first finger is returned."""
+        """One hand's finger deviations from the relaxed hand, finger by finger: a (T, JOINTS_PER_FINGER,
+        3) array per finger, its joints in the order of FINGERS (no (T, 60) arrays, 100 MB each at
+        the 3-hour limit). The hand's noise is drawn from `rng` before the first finger is returned."""
         hand = self.params["fingers"][side]
         wrist = with_bias(wrist_motion(wrist_q, np.asarray(hand["wrist_mean"])))
         weights, basis = np.asarray(hand["weights"]), np.asarray(hand["noise_basis"])
@@ -211,13 +228,18 @@ class BodyModel:
         clock = wrist_clock(speed, max(hand["mean_wrist_speed"], float(speed.mean())), hand["max_wrist_speed"])
         ticks = int(np.ceil(clock[-1])) + 2
         noise = smooth_noise(rng, ticks, np.asarray(hand["noise_sigmas"]))
+        # np.interp(clock, arange(ticks), column) of every column at once, the same arithmetic
+        tick = np.minimum(np.floor(clock).astype(np.int64), ticks - 2)
+        into = (clock - tick)[:, None]
+        width = 3 * JOINTS_PER_FINGER
 
         def finger(k):
-            own = noise @ basis[3 * k:3 * k + 3].T
-            return wrist @ weights[:, 3 * k:3 * k + 3] + np.stack(
-                [np.interp(clock, np.arange(ticks), column) for column in own.T], axis=1)
+            columns = slice(width * k, width * (k + 1))
+            own = noise @ basis[columns].T
+            own = wrist @ weights[:, columns] + ((own[tick + 1] - own[tick]) * into + own[tick])
+            return own.reshape(len(clock), JOINTS_PER_FINGER, 3)
 
-        return (finger(k) for k in range(len(FINGERS)))
+        return (finger(k) for k in range(len(FINGERS) // JOINTS_PER_FINGER))
 
     def whole_body(self, upper: Motion, audio16k: np.ndarray | None = None, *, seed: int = 0,
                    level: np.ndarray | None = None) -> Motion:
@@ -233,15 +255,16 @@ class BodyModel:
         rotations = np.zeros((frames, len(names), 3))   # joints not put stay at rest (the legs)
         q_up = rot.expmap_to_quat(upper.rotations)
 
-        def put(name, q):
-            # joint by joint: no (T, 75, 4) array of local quaternions (0.5 GB for 3 hours)
-            rotations[:, names.index(name)] = rot.quat_to_expmap_continuous(q, axis=0)
+        def put(joints, q):
+            # (T, len(joints), 4): a few joints at a time (a limb, a finger), no (T, 75, 4) array
+            # of local quaternions (0.5 GB for 3 hours)
+            rotations[:, [names.index(name) for name in joints]] = rot.quat_to_expmap_continuous(q, axis=0)
 
-        put("Hips", q_up[:, up.index("Hips")])
+        put(("Hips", "Spine3"), q_up[:, [up.index("Hips"), up.index("Spine3")]])
+        # Spine, Spine1 and Spine2 turn alike: converted once
         third = rot.expmap_to_quat(upper.rotations[:, up.index("Spine2")] / 3.0)
-        for name in ("Spine", "Spine1", "Spine2"):
-            put(name, third)
-        put("Spine3", q_up[:, up.index("Spine3")])
+        rotations[:, [names.index(name) for name in ("Spine", "Spine1", "Spine2")]] = \
+            rot.quat_to_expmap_continuous(third, axis=0)[:, None]
         chest = g[:, up.index("Spine3")]
 
         if level is None:
@@ -249,21 +272,22 @@ class BodyModel:
         elif len(level) != frames:
             raise GestureError(f"the loudness curve has {len(level)} frames; the motion has {frames}")
         rng = np.random.default_rng(seed)
-        head = self.head_deviation(chest, level, rng)
-        for k, name in enumerate(HEAD_JOINTS):
-            put(name, rot.quat_mul(self._array("head", "means")[k][None], rot.expmap_to_quat(head[:, 3 * k:3 * k + 3])))
+        head = self.head_deviation(chest, level, rng).reshape(frames, len(HEAD_JOINTS), 3)
+        put(HEAD_JOINTS, rot.quat_mul(self._array("head", "means")[None], rot.expmap_to_quat(head)))
 
         for side in SIDES:
             direction = arm_directions(positions, chest, up.index(f"{side}Arm"), up.index(f"{side}ForeArm"))
             shrug = with_bias(direction) @ self._array("clavicle", side, "weights")
             q_shoulder = rot.quat_mul(self._array("clavicle", side, "mean")[None], rot.expmap_to_quat(shrug))
-            put(f"{side}Shoulder", q_shoulder)
             # the upper arm keeps its generated world rotation under the moved clavicle
-            put(f"{side}Arm", rot.quat_mul(rot.quat_inv(rot.quat_mul(chest, q_shoulder)), g[:, up.index(f"{side}Arm")]))
-            put(f"{side}ForeArm", q_up[:, up.index(f"{side}ForeArm")])
-            put(f"{side}Hand", q_up[:, up.index(f"{side}Hand")])
+            q_arm = rot.quat_mul(rot.quat_inv(rot.quat_mul(chest, q_shoulder)), g[:, up.index(f"{side}Arm")])
+            put([f"{side}{part}" for part in ("Shoulder", "Arm", "ForeArm", "Hand")],
+                np.stack([q_shoulder, q_arm, q_up[:, up.index(f"{side}ForeArm")], q_up[:, up.index(f"{side}Hand")]],
+                         axis=1))
             fingers = self.finger_deviations(side, q_up[:, up.index(f"{side}Hand")], rng)
-            for k, (finger, deviation_k) in enumerate(zip(FINGERS, fingers)):
-                mean = np.asarray(self.params["fingers"][side]["means"][k])
-                put(f"{side}Hand{finger}", rot.quat_mul(mean[None], rot.expmap_to_quat(deviation_k)))
+            means = self._array("fingers", side, "means").reshape(-1, JOINTS_PER_FINGER, 4)
+            for k, deviations in enumerate(fingers):
+                joints = FINGERS[JOINTS_PER_FINGER * k:JOINTS_PER_FINGER * (k + 1)]
+                put([f"{side}Hand{joint}" for joint in joints],
+                    rot.quat_mul(means[k][None], rot.expmap_to_quat(deviations)))
         return Motion(self.skeleton, rotations, upper.root_positions.copy(), upper.fps)

@@ -379,24 +379,10 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
     target = target_skeleton
     pairs = resolve_mapping(source, target, mapping)
     frames = source_motion.num_frames
-    src_pos_t, g_src = fk(source_motion)                        # (T, Js, 3), (T, Js, 4)
-    src_rest_pos, s_src = _rest_globals(source)
-    _, s_tgt = _rest_globals(target)
-    align = rest_alignment(source, target, pairs) if align_rest else {}
-    aims = _aim_targets(source, target, pairs)
-    if align_rest and _pelvis(source, target, pairs) is not None:
-        del aims[0]     # a pelvis turns as the source's does, aligned by its frame
-    aim_rest = {i: np.mean(src_rest_pos[kids], axis=0) - src_rest_pos[i] for i, kids in aims.items()}
-    target_from_source = {j: i for i, j in pairs.items()}
-
-    tgt_rest_pos, _ = _rest_globals(target)
-    i_root = min(pairs)                       # topmost mapped source joint (parents come first)
-    j_anchor = pairs[i_root] if anchor is None else target.index(anchor)
-    midline = _midline_reach(source, target, pairs, i_root, j_anchor)
-    # a limb joint whose mapped descendants are its own children at fixed offsets needs no aim:
-    # its rotation alone puts them where they are (the finger chains, forearm -> hand)
-    rigid = {i: source_motion.translations is None and all(int(source.parents[k]) == i for k in kids)
-             for i, kids in aims.items()}
+    src_pos_t, g_src, local_src = fk(source_motion, with_locals=True)   # (T, Js, 3), (T, Js, 4) x 2
+    (src_rest_pos, s_src, s_tgt, tgt_rest_pos, align, aims, aim_rest, target_from_source, i_root, j_anchor,
+     midline, order, slot, placed, depth, corrected, j_root, chained) = _transfer_plan(
+        source, target, pairs, align_rest, anchor, source_motion.translations is None)
 
     def _aim_correction(i, j, delta, g_j):
         """Rotation (T, 4) that points target joint j where source joint i's mapped descendants
@@ -417,6 +403,111 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
             have = rot.quat_apply(delta, aim_rest[i][None])
         return _rotations_between(have, want)
 
+    identity = np.array([0.0, 0.0, 0.0, 1.0])
+    g_tgt = np.zeros((frames, len(order), 4))
+    tgt_pos = np.zeros((frames, len(order), 3))
+    moved = sorted(target_from_source)
+    local = np.zeros((frames, len(moved), 4))
+    for level in sorted(set(depth.values())):
+        js = [j for j in order if depth[j] == level and j not in chained]
+        if not js:
+            continue
+        cols = [slot[j] for j in js]
+        parents = [int(target.parents[j]) for j in js]
+        placed_here = [k for k, j in enumerate(js) if j in placed]
+        if parents[0] < 0:   # the root level: the joints have no parent (level 0 only)
+            tgt_pos[:, cols] = target.offsets[js]
+            parent_global = np.broadcast_to(identity, (frames, len(js), 4))
+        else:
+            parent_global = g_tgt[:, [slot[p] for p in parents]]
+            if placed_here:
+                tgt_pos[:, [cols[k] for k in placed_here]] = tgt_pos[:, [slot[parents[k]] for k in placed_here]] + \
+                    rot.quat_apply(parent_global[:, placed_here], target.offsets[[js[k] for k in placed_here]][None])
+        mapped = [k for k, j in enumerate(js) if j in target_from_source]
+        rest = [k for k, j in enumerate(js) if j not in target_from_source]
+        if mapped:
+            jm = [js[k] for k in mapped]
+            im = [target_from_source[j] for j in jm]
+            c = np.array([align.get(j, identity) for j in jm])
+            # G_tgt = D C S_tgt with D = G_src S_src^-1: the constants first, one product per frame
+            g = rot.quat_mul(g_src[:, im], rot.quat_mul(rot.quat_inv(s_src[im]), rot.quat_mul(c, s_tgt[jm]))[None])
+            for k, (i, j) in enumerate(zip(im, jm)):
+                if i in corrected:
+                    delta = rot.quat_mul(g_src[:, i], rot.quat_inv(s_src[i])[None])
+                    g[:, k] = rot.quat_mul(_aim_correction(i, j, delta, g[:, k]), g[:, k])
+            g_tgt[:, [slot[j] for j in jm]] = g
+            local[:, [moved.index(j) for j in jm]] = rot.quat_mul(
+                rot.quat_inv(target.rest_rotations[jm])[None], rot.quat_mul(rot.quat_inv(parent_global[:, mapped]), g))
+        if rest:
+            ju = [js[k] for k in rest]
+            g_tgt[:, [slot[j] for j in ju]] = rot.quat_mul(parent_global[:, rest], target.rest_rotations[ju][None])
+    shortcut = [j for j in moved if j in chained]
+    if shortcut:
+        # local_j = rest_j^-1 . G_tgt,parent^-1 . G_tgt,j with G_tgt = G_src K (not aimed) and the
+        # parent's mapped source joint one up the source: (K_p R rest_j)^-1 . L_src,i . K_j, R
+        # the rest rotations of the unmapped joints in between (a palm bone), L_src the source's
+        # local rotation: one constant linear map per frame instead of the chain's world rotations
+        def k_of(js):   # G_tgt,j = G_src,i K_j
+            return rot.quat_mul(rot.quat_inv(s_src[[target_from_source[j] for j in js]]),
+                                rot.quat_mul(np.array([align.get(j, identity) for j in js]), s_tgt[js]))
+        above = rot.quat_mul(np.array([chained[j][1] for j in shortcut]), target.rest_rotations[shortcut])
+        before = rot.quat_inv(rot.quat_mul(k_of([chained[j][0] for j in shortcut]), above))
+        local[:, [moved.index(j) for j in shortcut]] = rot.quat_sandwich(
+            before, local_src[:, [target_from_source[j] for j in shortcut]], k_of(shortcut))
+    rotations = np.zeros((frames, target.num_joints, 3))   # unmapped joints keep their rest
+    rotations[:, moved] = rot.quat_to_expmap_continuous(local, axis=0)
+
+    root_positions = np.repeat(tgt_rest_pos[None, 0], frames, axis=0)
+    translations = None
+    if root_motion:
+        src_positions = src_pos_t[:, i_root]
+        displacement = (src_positions - src_positions[:1]) * _scale_ratio(source, target, pairs)
+        if root_motion == "vertical":   # in place, but the hips still rise and sink
+            displacement[:, [0, 2]] = 0.0
+        if j_root == 0:
+            root_positions = root_positions + displacement
+        else:
+            p = int(target.parents[j_root])
+            translations = np.repeat(target.offsets[None], frames, axis=0)
+            translations[:, j_root] += rot.quat_apply(rot.quat_inv(g_tgt[:, slot[p]]), displacement)
+    return Motion(target, rotations, root_positions, float(source_motion.fps), translations)
+
+
+_PLANS = {}   # the last few transfers' rest-pose plans (_transfer_plan)
+
+
+def _transfer_plan(source, target, pairs: dict, align_rest: bool, anchor, rigid_ok: bool) -> tuple:
+    """What retarget_motion needs of the two rest poses and the mapping alone (alignments, aims,
+    the target joints it fills and in which order): kept for the last few, since every take of
+    a Generate and every Generate on the same rig asks for the same (a rig of hundreds of bones
+    took several ms each time). rigid_ok: the source has no per-frame offsets."""
+    key = (source.rest_key(), target.rest_key(), tuple(sorted(pairs.items())), align_rest, anchor, rigid_ok)
+    if key not in _PLANS:
+        if len(_PLANS) >= 8:
+            _PLANS.pop(next(iter(_PLANS)))
+        _PLANS[key] = _make_plan(source, target, pairs, align_rest, anchor, rigid_ok)
+    return _PLANS[key]
+
+
+def _make_plan(source, target, pairs, align_rest, anchor, rigid_ok):
+    """_transfer_plan's work."""
+    src_rest_pos, s_src = _rest_globals(source)
+    _, s_tgt = _rest_globals(target)
+    align = rest_alignment(source, target, pairs) if align_rest else {}
+    aims = _aim_targets(source, target, pairs)
+    if align_rest and _pelvis(source, target, pairs) is not None:
+        del aims[0]     # a pelvis turns as the source's does, aligned by its frame
+    aim_rest = {i: np.mean(src_rest_pos[kids], axis=0) - src_rest_pos[i] for i, kids in aims.items()}
+    target_from_source = {j: i for i, j in pairs.items()}
+
+    tgt_rest_pos, _ = _rest_globals(target)
+    i_root = min(pairs)                       # topmost mapped source joint (parents come first)
+    j_anchor = pairs[i_root] if anchor is None else target.index(anchor)
+    midline = _midline_reach(source, target, pairs, i_root, j_anchor)
+    # a limb joint whose mapped descendants are its own children at fixed offsets needs no aim:
+    # its rotation alone puts them where they are (the finger chains, forearm -> hand)
+    rigid = {i: rigid_ok and all(int(source.parents[k]) == i for k in kids)
+             for i, kids in aims.items()}
     # only mapped joints and their ancestors matter: a rig's other bones (face, palm, twist
     # helpers) keep their rest and take no part in the transfer
     needed = set()
@@ -438,72 +529,61 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
     depth = {}
     for j in order:
         depth[j] = depth[int(target.parents[j])] + 1 if target.parents[j] >= 0 else 0
-    identity = np.array([0.0, 0.0, 0.0, 1.0])
-    g_tgt = np.zeros((frames, len(order), 4))
-    tgt_pos = np.zeros((frames, len(order), 3))
-    moved = sorted(target_from_source)
-    local = np.zeros((frames, len(moved), 4))
-    for level in sorted(set(depth.values())):
-        js = [j for j in order if depth[j] == level]
-        cols = [slot[j] for j in js]
-        parents = [int(target.parents[j]) for j in js]
-        placed_here = [k for k, j in enumerate(js) if j in placed]
-        if parents[0] < 0:   # the root level: the joints have no parent (level 0 only)
-            tgt_pos[:, cols] = target.offsets[js]
-            parent_global = np.broadcast_to(identity, (frames, len(js), 4))
-        else:
-            parent_global = g_tgt[:, [slot[p] for p in parents]]
-            if placed_here:
-                tgt_pos[:, [cols[k] for k in placed_here]] = tgt_pos[:, [slot[parents[k]] for k in placed_here]] + \
-                    rot.quat_apply(parent_global[:, placed_here], target.offsets[[js[k] for k in placed_here]][None])
-        mapped = [k for k, j in enumerate(js) if j in target_from_source]
-        rest = [k for k, j in enumerate(js) if j not in target_from_source]
-        if mapped:
-            jm = [js[k] for k in mapped]
-            im = [target_from_source[j] for j in jm]
-            c = np.array([align.get(j, identity) for j in jm])
-            # G_tgt = D C S_tgt with D = G_src S_src^-1: the constants first, one product per frame
-            g = rot.quat_mul(g_src[:, im], rot.quat_mul(rot.quat_inv(s_src[im]), rot.quat_mul(c, s_tgt[jm]))[None])
-            for k, (i, j) in enumerate(zip(im, jm)):
-                if i in aims and align_rest and (i in midline or not rigid.get(i)):
-                    delta = rot.quat_mul(g_src[:, i], rot.quat_inv(s_src[i])[None])
-                    g[:, k] = rot.quat_mul(_aim_correction(i, j, delta, g[:, k]), g[:, k])
-            g_tgt[:, [slot[j] for j in jm]] = g
-            local[:, [moved.index(j) for j in jm]] = rot.quat_mul(
-                rot.quat_inv(target.rest_rotations[jm])[None], rot.quat_mul(rot.quat_inv(parent_global[:, mapped]), g))
-        if rest:
-            ju = [js[k] for k in rest]
-            g_tgt[:, [slot[j] for j in ju]] = rot.quat_mul(parent_global[:, rest], target.rest_rotations[ju][None])
-    rotations = np.zeros((frames, target.num_joints, 3))   # unmapped joints keep their rest
-    rotations[:, moved] = rot.quat_to_expmap_continuous(local, axis=0)
+    # the source joints whose target joints are aimed (_aim_correction)
+    corrected = {i for i in pairs if align_rest and i in aims and (i in midline or not rigid.get(i))}
+    j_root = pairs[i_root]
+    chained = _chained_joints(source, target, target_from_source, order, corrected,
+                              placed | {int(target.parents[j_root])})
+    return (src_rest_pos, s_src, s_tgt, tgt_rest_pos, align, aims, aim_rest, target_from_source, i_root, j_anchor,
+            midline, order, slot, placed, depth, corrected, j_root, chained)
 
-    root_positions = np.repeat(tgt_rest_pos[None, 0], frames, axis=0)
-    translations = None
-    if root_motion:
-        j_root = pairs[i_root]
-        src_positions = src_pos_t[:, i_root]
-        displacement = (src_positions - src_positions[:1]) * _scale_ratio(source, target, pairs)
-        if root_motion == "vertical":   # in place, but the hips still rise and sink
-            displacement[:, [0, 2]] = 0.0
-        if j_root == 0:
-            root_positions = root_positions + displacement
-        else:
-            p = int(target.parents[j_root])
-            translations = np.repeat(target.offsets[None], frames, axis=0)
-            translations[:, j_root] += rot.quat_apply(rot.quat_inv(g_tgt[:, slot[p]]), displacement)
-    return Motion(target, rotations, root_positions, float(source_motion.fps), translations)
+
+def _chained_joints(source, target, target_from_source: dict, order: list, corrected: set, read: set) -> dict:
+    """The joints of `order` (target joints the transfer needs) whose world rotations nothing
+    reads, so that retarget_motion gets the mapped ones' local rotations from the source's own
+    local ones (a finger bone: its parent's mapped source joint is its own's source parent, and
+    neither is aimed): {mapped joint: (its mapped target ancestor, product (4,) of the rest
+    rotations of the unmapped joints in between)}, {unmapped joint: None}. `corrected`: the
+    aimed source joints; `read`: target joints whose world rotation or position is used."""
+    from . import rotations as rot
+
+    identity = np.array([0.0, 0.0, 0.0, 1.0])
+    links = {}
+    for j, i in target_from_source.items():
+        between, p = identity, int(target.parents[j])
+        while p >= 0 and p not in target_from_source:
+            between = rot.quat_mul(target.rest_rotations[p], between)
+            p = int(target.parents[p])
+        if p >= 0 and i not in corrected and target_from_source[p] not in corrected \
+                and int(source.parents[i]) == target_from_source[p]:
+            links[j] = (p, between)
+    children = {j: [] for j in order}
+    for j in order:
+        if int(target.parents[j]) in children:
+            children[int(target.parents[j])].append(j)
+    chained = {}
+    for j in reversed(order):   # children first: a joint is chained when all of its are
+        if j not in read and (j in links or j not in target_from_source) and all(c in chained for c in children[j]):
+            chained[j] = links.get(j)
+    return chained
 
 
 # --- rotation channels of Blender pose bones ---------------------------------------------------
 
 def bone_channels(rotations_expmap, mode: str) -> np.ndarray:
     """Local rotations (T, 3) exp-map -> channel values continuous in time:
-    'QUATERNION' (T, 4) w, x, y, z; 'AXIS_ANGLE' (T, 4) angle, x, y, z; euler modes (T, 3) x, y, z."""
+    'QUATERNION' (T, 4) w, x, y, z; 'AXIS_ANGLE' (T, 4) angle, x, y, z; euler modes (T, 3) x, y, z.
+    (T, n, 3): n bones of the same mode at once -> (T, n, 4|3)."""
     from scipy.spatial.transform import Rotation
 
     from . import rotations as rot
 
-    r = np.asarray(rotations_expmap, dtype=np.float64).reshape(-1, 3)
+    r = np.asarray(rotations_expmap, dtype=np.float64)
+    if r.ndim == 3:
+        if mode == "QUATERNION":   # the same arithmetic for all of them, in one conversion
+            return rot.quat_continuity(rot.expmap_to_quat(r), axis=0)[..., [3, 0, 1, 2]]
+        return np.stack([bone_channels(r[:, k], mode) for k in range(r.shape[1])], axis=1)
+    r = r.reshape(-1, 3)
     if mode == "QUATERNION":
         q = rot.quat_continuity(rot.expmap_to_quat(r), axis=0)
         return q[:, [3, 0, 1, 2]]

@@ -55,11 +55,15 @@ class Skeleton:
         return Skeleton(list(self.names), self.parents.copy(), self.offsets.copy(),
                         self.rest_rotations.copy(), {k: v.copy() for k, v in self.end_sites.items()})
 
+    def rest_key(self) -> tuple:
+        """What the rest pose is made of, as a dictionary key (caches of rest-pose work)."""
+        return (tuple(self.names), self.parents.tobytes(), self.offsets.tobytes(), self.rest_rotations.tobytes())
+
     def rest_globals(self):
         """Global positions (1, J, 3) and rotations (1, J, 4) of the rest pose (all rotations zero).
         Kept for the last few skeletons seen: a transfer asks for them a dozen times, and a
         rig's FK of its hundreds of bones takes 10-40 ms."""
-        key = (tuple(self.names), self.parents.tobytes(), self.offsets.tobytes(), self.rest_rotations.tobytes())
+        key = self.rest_key()
         if key not in _REST_CACHE:
             if len(_REST_CACHE) >= 8:
                 _REST_CACHE.pop(next(iter(_REST_CACHE)))
@@ -184,9 +188,10 @@ def mirror_expmap(r):
     return r
 
 
-def fk_arrays(skeleton: Skeleton, rotations_expmap, root_positions, translations=None):
+def fk_arrays(skeleton: Skeleton, rotations_expmap, root_positions, translations=None, with_locals: bool = False):
     """FK on raw arrays: exp-maps (T, J, 3), root positions (T, 3), optional local offsets (T, J, 3).
-    Returns global positions (T, J, 3) and global rotations (T, J, 4 xyzw)."""
+    Returns global positions (T, J, 3) and global rotations (T, J, 4 xyzw); with_locals: also
+    the local rotations (T, J, 4) it composed (rest rotation times the joint's own)."""
     local = rot.quat_mul(skeleton.rest_rotations[None], rot.expmap_to_quat(rotations_expmap))
     frames, joints = local.shape[:2]
     positions = np.zeros((frames, joints, 3))
@@ -198,12 +203,13 @@ def fk_arrays(skeleton: Skeleton, rotations_expmap, root_positions, translations
         offset = skeleton.offsets[j] if translations is None else translations[:, j]
         positions[:, j] = positions[:, p] + rot.quat_apply(globals_[:, p], offset)
         globals_[:, j] = rot.quat_mul(globals_[:, p], local[:, j])
-    return positions, globals_
+    return (positions, globals_, local) if with_locals else (positions, globals_)
 
 
-def fk(motion):
-    """(global_positions (T, J, 3), global_rotations (T, J, 4 xyzw)) of a Motion."""
-    return fk_arrays(motion.skeleton, motion.rotations, motion.root_positions, motion.translations)
+def fk(motion, with_locals: bool = False):
+    """(global_positions (T, J, 3), global_rotations (T, J, 4 xyzw)) of a Motion (and the local
+    rotations, see fk_arrays)."""
+    return fk_arrays(motion.skeleton, motion.rotations, motion.root_positions, motion.translations, with_locals)
 
 
 def fk_torch(skeleton: Skeleton, rotations_expmap, root_positions):
