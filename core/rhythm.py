@@ -61,19 +61,15 @@ class SpeechRhythm:
         return hold_clock(self.pause, fps, amount) if amount > 0 and np.any(self.pause > 0) else None
 
     def map(self, pause_calm: float, emphasis: float, fps: float) -> "RhythmMap":
-        return RhythmMap(self.gain(pause_calm, emphasis), self.clock(pause_calm, fps),
-                         np.clip(float(pause_calm) * self.pause, 0.0, 1.0))
+        return RhythmMap(self.gain(pause_calm, emphasis), self.clock(pause_calm, fps))
 
 
 @dataclass
 class RhythmMap:
     """What the rhythm does to a pose sequence (apply_rhythm): the gestures around the slow
-    component scaled by `gain`, the slow component read at the frame times `clock` (None: as it is).
-    `calm`: how far each frame's gestures are calmed for a pause (pause weight x pause_calm), which
-    the style correction keeps apart from quiet speech (core.style.rhythm_holds)."""
-    gain: np.ndarray                 # (T,)
-    clock: np.ndarray | None         # (T,)
-    calm: np.ndarray | None = None   # (T,) 0..1
+    component scaled by `gain`, the slow component read at the frame times `clock` (None: as it is)."""
+    gain: np.ndarray            # (T,)
+    clock: np.ndarray | None    # (T,)
 
 
 def hold_clock(pause: np.ndarray, fps: float, amount: float) -> np.ndarray:

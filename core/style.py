@@ -57,9 +57,12 @@ BALANCE_FLOOR = 0.05
 # a target may ask for calm motion but not for none: speed and range targets keep this fraction
 # of the plain output's value (a frozen arm is a failure of the model, not a style)
 CALM_FLOOR = 0.15
-# where the speech rhythm calms a pause (core.rhythm.RhythmMap.calm), or its clock reads the posture
-# a frame or more behind time (the catch-up after a pause), its pause hold is on; ramped over
-# HOLD_RAMP_S (the style correction scales an arm's speed there and in the speech alike)
+# where the speech rhythm's gain (core.rhythm) is below this (a pause, or a quiet aside), or its
+# clock reads the posture a frame or more behind time (the catch-up after a pause), its hold is on;
+# ramped over HOLD_RAMP_S (the style correction scales an arm's speed there and in the speech
+# alike; counting only the pauses, the flow's styled pause ratio on unseen voices rose 13-19 %
+# instead of 3 %)
+HOLD_GAIN = 0.7
 HOLD_RAMP_S = 0.4
 # the correction's fallback steps (StyleCorrection.apply): damping x 1, then 100 and 10,000
 DAMPINGS = (1.0, 1e2, 1e4)
@@ -272,7 +275,6 @@ class PoseDecoder:
         self.kernel = gaussian_kernel(self.smoothing_frames) if self.smoothing_frames > 0 else None
         # the speech rhythm after the smoothing (core.rhythm.apply_rhythm, the same linear map)
         self.gain = None if rhythm is None else torch.as_tensor(np.asarray(rhythm.gain), dtype=torch.float64)
-        self.calm = None if rhythm is None or rhythm.calm is None else torch.as_tensor(rhythm.calm, dtype=torch.float64)
         self.clock = None
         if rhythm is not None:
             from .rhythm import SLOW_S
@@ -532,15 +534,14 @@ class SpeedBudget:
 
 
 def rhythm_holds(decoder: PoseDecoder):
-    """(T,) 0..1 where the speech rhythm holds: the gestures calmed for a pause (not merely quiet
-    speech, whose gain may be as low: the speed direction scales it with the rest of the speech)
-    or its clock a frame or more behind (the posture held, then caught up as the next phrase
-    begins), ramped over HOLD_RAMP_S; zeros without a rhythm."""
+    """(T,) 0..1 where the speech rhythm holds: its gain below HOLD_GAIN (the gestures calmed in
+    the pauses and on quiet asides) or its clock a frame or more behind (the posture held, then
+    caught up as the next phrase begins), ramped over HOLD_RAMP_S; zeros without a rhythm."""
     import torch
 
-    if decoder.calm is None:
+    if decoder.gain is None:
         return torch.zeros(1, dtype=torch.float64)
-    hold = decoder.calm.clone()
+    hold = (1 - decoder.gain / HOLD_GAIN).clamp(0.0, 1.0)
     if decoder.clock is not None:   # the posture read a frame or more behind its time
         lower, _, weight = decoder.clock
         lag = torch.arange(len(hold), dtype=torch.float64) - (lower + weight[:, 0])

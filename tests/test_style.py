@@ -192,19 +192,3 @@ def test_a_style_keeps_the_pauses_as_calm_as_the_speech(generators, kind):
     # and the speech: a median change of 0.10 for diffusion, 0.06 for the flow)
     assert np.median(changes) < 0.05, np.round(changes, 3)
 
-
-def test_the_holds_are_the_pauses_not_quiet_speech(generators):
-    """The style correction scales quiet speech with the rest of the speech; only the rhythm's
-    pauses (and the posture's catch-up after them) are holds, whose share of the speed it keeps."""
-    from core.rhythm import SpeechRhythm
-    from core.style import rhythm_holds
-    from core.style_guidance import decoder_of
-
-    generator = generators["diffusion"]
-    pause, loudness = np.zeros(100), np.zeros(100)
-    pause[10:20] = 1.0
-    loudness[50:] = -1.5                       # a quiet aside, 15 dB below the speech level
-    mapped = SpeechRhythm(pause, loudness).map(1.0, 1.0, generator.fps)
-    assert mapped.gain[60:90].max() < 0.5      # calmed as much as a pause's ramp
-    hold = rhythm_holds(decoder_of(generator, mapped)).numpy()
-    assert hold[12:18].min() > 0.5 and hold[60:90].max() < 0.05
