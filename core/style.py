@@ -64,7 +64,10 @@ CALM_FLOOR = 0.15
 # instead of 3 %)
 HOLD_GAIN = 0.7
 HOLD_RAMP_S = 0.4
-# the correction's fallback steps (StyleCorrection.apply): damping x 1, then 100 and 10,000
+# the correction's fallback steps (StyleCorrection.apply): damping x 1, then 100 and 10,000. Without
+# them 3 of the 14 Bandai references left the flow's raised hand where it was (wave-left-hand_active:
+# height -0.54 against -0.25 arm lengths); with them those reach the height and follow the speed less
+# (docs/STYLE_TRANSFER.md: the speed's median fraction 0.87 -> 0.50, all cells' 0.90 -> 0.88)
 DAMPINGS = (1.0, 1e2, 1e4)
 # the styled output's jerk budget (core.style_guidance): an arm's wrist jerk may grow to this
 # multiple of the plain output's, and a faster reference is followed as far as that allows (the Bandai
