@@ -59,9 +59,9 @@ BALANCE_FLOOR = 0.05
 CALM_FLOOR = 0.15
 # where the speech rhythm's gain (core.rhythm) is below this (a pause, or a quiet aside), or its
 # clock reads the posture a frame or more behind time (the catch-up after a pause), its hold is on;
-# ramped over HOLD_RAMP_S (the style correction scales an arm's speed there and in the speech
-# alike; counting only the pauses, the flow's styled pause ratio on unseen voices rose 13-19 %
-# instead of 3 %)
+# ramped over HOLD_RAMP_S (the style correction keeps each arm's share of its speed there,
+# PAUSE_STATISTICS; counting only the pauses, the flow's styled pause ratio on unseen voices rose
+# 13-19 % instead of 3 %)
 HOLD_GAIN = 0.7
 HOLD_RAMP_S = 0.4
 # the correction's fallback steps (StyleCorrection.apply): damping x 1, then 100 and 10,000. Without
@@ -366,8 +366,9 @@ class StyleCorrection:
                 height  a constant pose offset (the time mean of the height gradient): the arm
                         sits higher or lower and moves as before;
                 speed   the gestures outside the speech rhythm's holds (rhythm_holds: its
-                        pauses and the posture's catch-up after them), the band between
-                        `gesture_low_s` and the rhythm's slow component (core.rhythm.SLOW_S);
+                        pauses and quiet asides, and the posture's catch-up after a pause),
+                        the band between `gesture_low_s` and the rhythm's slow component
+                        (core.rhythm.SLOW_S);
         pause speed     (PAUSE_STATISTICS, with a rhythm) the gestures and the slow drift inside
                         the holds, aimed at the target speed times the share of the arm's speed
                         that lay in the holds before: a faster or calmer style is as much faster
