@@ -352,21 +352,6 @@ def reduce_keys(values, kind: str, tolerance: float, reference: np.ndarray | Non
     return reduce_key_groups([values], kind, [tolerance], [reference])[0]
 
 
-def _slopes(rows: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """np.gradient along the frames of each group of columns of rows (k, frames of all groups),
-    the same values, in one pass: central differences, one-sided at each group's ends, zero for a
-    group of one frame."""
-    out = np.empty_like(rows)
-    out[:, 1:-1] = (rows[:, 2:] - rows[:, :-2]) / 2.0
-    ends = np.cumsum(lengths) - 1
-    starts = ends - lengths + 1
-    longer = lengths > 1
-    out[:, starts[longer]] = rows[:, starts[longer] + 1] - rows[:, starts[longer]]
-    out[:, ends[longer]] = rows[:, ends[longer]] - rows[:, ends[longer] - 1]
-    out[:, starts[~longer]] = 0.0
-    return out
-
-
 def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[ReducedKeys]:
     """reduce_keys of several channel groups of one kind and width at once (each with its own
     tolerance and reference), the same keys as one call each: the groups' segments are split in
@@ -380,7 +365,7 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
     # rows (with a channel axis of length 3 or 4 last, numpy's loops cost several times as much);
     # made group by group, so that no frame-major copy of them all exists alongside
     value_rows = np.concatenate([v.T for v in groups], axis=1)
-    slope_rows = _slopes(value_rows, lengths)
+    slope_rows = np.concatenate([(np.gradient(v, axis=0) if len(v) > 1 else np.zeros_like(v)).T for v in groups], axis=1)
     rotation_rows = None
     if kind in ROTATION_KINDS:
         # quaternion channels are w, x, y, z: their references are compared in that order
@@ -409,16 +394,17 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
         strides = np.where(checked, 1, np.maximum(spans // _SAMPLES, 1))
         counts = (spans - 1) // strides
         first = np.cumsum(counts) - counts   # each segment's first frame among the evaluated ones
-        segment = np.repeat(np.arange(len(starts)), counts)   # each evaluated frame's segment
-        a, span = starts[segment], spans[segment]
-        frames = a + strides[segment] * (np.arange(len(a)) - first[segment] + 1)
+        a, span = np.repeat(starts, counts), np.repeat(spans, counts)
+        frames = a + np.repeat(strides, counts) * (np.arange(len(a)) - np.repeat(first, counts) + 1)
         h00, h10, h01, h11 = _hermite_basis((frames - a) / span)
-        approx = (h00 * value_rows[:, starts][:, segment] + h10 * (slope_rows[:, starts] * spans)[:, segment]
-                  + h01 * value_rows[:, ends][:, segment] + h11 * (slope_rows[:, ends] * spans)[:, segment])
+        approx = np.empty((len(value_rows), len(frames)))
+        for c, (v, m) in enumerate(zip(value_rows, slope_rows)):   # hermite, one channel at a time
+            approx[c] = (h00 * np.repeat(v[starts], counts) + h10 * np.repeat(m[starts] * spans, counts)
+                         + h01 * np.repeat(v[ends], counts) + h11 * np.repeat(m[ends] * spans, counts))
         error = _misfits(approx, np.take(value_rows, frames, axis=1) if rotation_rows is None else None, kind,
                          np.take(rotation_rows, frames, axis=1) if rotation_rows is not None else None)
         # each segment's worst frame (the first of equal ones): its largest error, found again
-        largest = np.maximum.reduceat(error, first)[segment]
+        largest = np.repeat(np.maximum.reduceat(error, first), counts)
         worst = np.minimum.reduceat(np.where(error == largest, np.arange(len(error)), len(error)), first)
         split = error[worst] > limit[frames[worst]]
         unchecked = ~split & (strides > 1)

@@ -201,11 +201,3 @@ def test_numpy_rotations_agree_with_scipy(mode):
     back = curves._euler_values(q, mode)
     assert np.degrees(curves.rotation_between(curves.channel_rotations(back, mode), q)).max() < 1e-4
     assert np.allclose(curves.quat_rotvec(rotation.as_quat()), rotation.as_rotvec())
-
-
-def test_the_slopes_of_concatenated_groups_are_each_groups_gradient():
-    rng = np.random.default_rng(3)
-    groups = [rng.normal(size=(n, 4)) for n in (7, 1, 2, 30)]
-    rows = np.concatenate([g.T for g in groups], axis=1)
-    expected = np.concatenate([(np.gradient(g, axis=0) if len(g) > 1 else np.zeros_like(g)).T for g in groups], axis=1)
-    assert np.array_equal(curves._slopes(rows, np.array([len(g) for g in groups])), expected)
