@@ -64,6 +64,14 @@ CALM_FLOOR = 0.15
 # 13-19 % instead of 3 %)
 HOLD_GAIN = 0.7
 HOLD_RAMP_S = 0.4
+# the head, which the model skeleton lacks: a sphere on the hips->chest line, HEAD_ABOVE_CHEST torso
+# lengths above the chest (the ZEGGS skeleton: Spine3 -> the middle of Head and HeadEnd), that the
+# forearm and hand keep HEAD_CLEARANCE torso lengths away from (head radius 0.1 m plus the forearm's
+# 0.05 m: a raised-hand reference had put the forearm through the head, 24 frames of 366 on the demo rig)
+HEAD_ABOVE_CHEST = 0.83
+HEAD_CLEARANCE = 0.36
+CLEARANCE_STATISTICS = ("right_clearance", "left_clearance")
+CLEARANCE_WEIGHT = 30.0
 # the correction's fallback steps (StyleCorrection.apply): damping x 1, then 100 and 10,000. Without
 # them 3 of the 14 Bandai references left the flow's raised hand where it was (wave-left-hand_active:
 # height -0.54 against -0.25 arm lengths); with them those reach the height and follow the speed less
@@ -150,6 +158,26 @@ def part_statistics(positions, fps: float, parts: BodyParts, pause=None) -> dict
     _, speed, out["torso_range"] = moving(
         positions[..., parts.chest, :] - positions[..., parts.hips, :], parts.torso_length)
     out["torso_speed"] = speed.mean(-1) * fps
+    return out
+
+
+def head_clearance(positions, parts: BodyParts) -> dict:
+    """{side}_clearance: how far each forearm (elbow to wrist) reaches into the head's sphere
+    (HEAD_ABOVE_CHEST, HEAD_CLEARANCE), root mean square over the frames, in arm lengths; 0 for an
+    arm that stays clear. numpy or torch, as part_statistics."""
+    hips, chest = positions[..., parts.hips, :], positions[..., parts.chest, :]
+    head = chest + HEAD_ABOVE_CHEST * (chest - hips)
+    reach = HEAD_CLEARANCE * parts.torso_length
+    out = {}
+    for side, (_s, w, length) in parts.arms.items():
+        elbow, wrist = positions[..., parts.chains[side][-1], :], positions[..., w, :]
+        along, to_head = wrist - elbow, head - elbow
+        t = (to_head * along).sum(-1) / ((along * along).sum(-1) + 1e-12)
+        t = (abs(t) - abs(t - 1) + 1) / 2                      # clipped to the segment, in either library
+        gap = to_head - t[..., None] * along
+        inside = reach - ((gap * gap).sum(-1) + 1e-12) ** 0.5
+        inside = (inside + abs(inside)) / 2                     # only where the forearm is in the sphere
+        out[f"{side}_clearance"] = ((inside * inside).mean(-1) + 1e-12) ** 0.5 / length
     return out
 
 
@@ -403,13 +431,17 @@ class StyleCorrection:
             self.hold = rhythm_holds(decoder)
         # with a rhythm that holds, each arm's speed in the pauses is a statistic of its own
         self.pause = self.hold if bool((self.hold > 0).any()) else None
-        self.names = GUIDED_STATISTICS + (PAUSE_STATISTICS if self.pause is not None else ())
+        self.names = GUIDED_STATISTICS + (PAUSE_STATISTICS if self.pause is not None else ()) + CLEARANCE_STATISTICS
         self.pause_share = None                   # (B, 2) set by apply() from its starting sequence
         self.damping = damping
 
     def values(self, x):
-        """(B, K') the statistics the correction solves for: GUIDED_STATISTICS, then PAUSE_STATISTICS."""
-        stats = self.decoder.statistics(x, self.pause)
+        """(B, K') the statistics the correction solves for: GUIDED_STATISTICS, PAUSE_STATISTICS
+        (with a rhythm), CLEARANCE_STATISTICS."""
+        positions = self.decoder.positions(x)
+        stats = part_statistics(positions, self.decoder.fps, self.decoder.parts, self.pause)
+        # weighted far above the style's statistics: a forearm in the head is never a style
+        stats.update({k: CLEARANCE_WEIGHT * v for k, v in head_clearance(positions, self.decoder.parts).items()})
         return statistic_vector(stats, self.names)
 
     def full_target(self):
@@ -417,10 +449,11 @@ class StyleCorrection:
         its speed that the starting sequence had in the pauses (the pause/speech proportion stays)."""
         import torch
 
+        clear = torch.zeros(len(self.target), len(CLEARANCE_STATISTICS), dtype=self.target.dtype)
         if self.pause is None:
-            return self.target
+            return torch.cat([self.target, clear], -1)
         speeds = self.target[:, [GUIDED_STATISTICS.index(f"{side}_speed") for side in ARMS]]
-        return torch.cat([self.target, speeds * self.pause_share], -1)
+        return torch.cat([self.target, speeds * self.pause_share, clear], -1)
 
     def delta(self, x, dampings=(1.0,)) -> list:
         """x (B, T, C) -> the change (B, T, C) (float64), one linearised step, for each of
@@ -466,6 +499,8 @@ class StyleCorrection:
                 columns.append((1 - hold) * gestures * mask)
             elif stat == "pause_speed":
                 columns.append(hold * (gestures + drift) * mask)
+            elif stat == "clearance":   # away from the head where the forearm is in it, smoothly
+                columns.append(smooth_time(jac[:, i], self.band_kernels[0]) * mask)
             else:
                 columns.append((1 - hold) * drift * mask)
         return torch.stack(columns, 1)

@@ -1,4 +1,6 @@
 """Style statistics and style guidance for both generators (core/style.py, core/style_guidance.py)."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -112,11 +114,24 @@ def test_strength_zero_is_the_plain_output_and_strength_moves_toward_the_referen
             assert abs(full[stat] - ref[stat]) < 0.25, (stat, full[stat], ref[stat])
             continue
         moved_half, moved_full = (half[stat] - base[stat]) / gap, (full[stat] - base[stat]) / gap
-        # both follow a faster hand (the left one waves, and balance follows the speeds) as far
-        # as the jerk budget allows; at the budget half and full strength reach the same speed
-        budget = stat in ("left_speed", "balance") and at_jerk_budget(styled, plain, "left")
-        assert moved_full > (0.3 if budget else 0.5), (stat, moved_full)
-        assert 0.1 < moved_half < (1.1 * moved_full if budget else moved_full), (stat, moved_half, moved_full)
+        # both follow a faster hand (the left one waves above the shoulder, and balance follows the
+        # speeds) as far as the jerk budget and the head's clearance allow: the hand raised higher
+        # at full strength may wave no faster than at half strength
+        limited = stat in ("left_speed", "balance") and (at_jerk_budget(styled, plain, "left") or near_head(styled, "left"))
+        assert moved_full > (0.25 if limited else 0.5), (stat, moved_full)
+        assert 0.1 < moved_half < (1.2 * moved_full if limited else moved_full), (stat, moved_half, moved_full)
+
+
+def near_head(motion, side: str) -> bool:
+    """Whether the arm's wrist comes within twice the style correction's head clearance of the head."""
+    from core.skeleton import fk
+    from core.style import HEAD_ABOVE_CHEST, HEAD_CLEARANCE, BodyParts
+
+    positions, parts = fk(motion)[0], BodyParts(motion.skeleton)
+    hips, chest = positions[:, parts.hips], positions[:, parts.chest]
+    head = chest + HEAD_ABOVE_CHEST * (chest - hips)
+    distance = np.linalg.norm(positions[:, parts.arms[side][1]] - head, axis=-1)
+    return bool(distance.min() < 2 * HEAD_CLEARANCE * parts.torso_length)
 
 
 def at_jerk_budget(styled, plain, side: str) -> bool:
@@ -151,7 +166,7 @@ def test_a_styled_take_reports_its_plain_statistics_and_the_target_they_give(gen
         plain_motion = generator.generate(speech, seed=2)[0]
         for name in ("height", "speed"):
             if name == "speed" and at_jerk_budget(styled, plain_motion, "left"):
-                assert plain[name] + 0.2 * (expected[name] - plain[name]) < out[name] < expected[name], (kind, name)
+                assert plain[name] + 0.2 * (expected[name] - plain[name]) < out[name] <= expected[name] + 1e-6, (kind, name)
                 continue
             assert abs(out[name] - expected[name]) <= 0.2 * abs(ref[name] - plain[name]) + 0.03, (kind, name)
 
@@ -192,3 +207,23 @@ def test_a_style_keeps_the_pauses_as_calm_as_the_speech(generators, kind):
     # and the speech: a median change of 0.10 for diffusion, 0.06 for the flow)
     assert np.median(changes) < 0.05, np.round(changes, 3)
 
+
+
+@pytest.mark.parametrize("kind", ["diffusion", "flow"])
+def test_a_raised_hand_keeps_the_forearm_out_of_the_head(generators, kind):
+    """A reference that raises the right hand above the head: the styled hand goes up, and its
+    forearm passes beside the head, not through it (it went through for 24 of 366 frames on the
+    demo rig before the clearance)."""
+    from core.audio import load_audio
+    from core.bvh import read_bvh
+    from core.skeleton import fk
+    from core.style import BodyParts, head_clearance
+
+    generator = generators[kind]
+    speech = load_audio(str(Path(__file__).resolve().parents[1] / "assets" / "speech_sample.wav"))
+    reference = read_bvh(shared_path("bandai2", "dataset-2_raise-up-right-hand_active_001.bvh"))
+    plain = generator.generate(speech, seed=0)[0]
+    styled = generator.generate(speech, seed=0, style=reference, style_strength=1.0)[0]
+    assert style_statistics(styled)["right_height"] > style_statistics(plain)["right_height"] + 0.3
+    clearance = head_clearance(fk(styled)[0], BodyParts(styled.skeleton))
+    assert clearance["right_clearance"] < 0.005, clearance
