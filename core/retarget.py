@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -473,10 +473,32 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
     return Motion(target, rotations, root_positions, float(source_motion.fps), translations)
 
 
+class TransferPlan(NamedTuple):
+    """What retarget_motion needs of the two rest poses and the mapping alone (_transfer_plan)."""
+    src_rest_pos: np.ndarray      # (Js, 3) source rest positions
+    s_src: np.ndarray             # (Js, 4) source rest world rotations
+    s_tgt: np.ndarray             # (Jt, 4) target rest world rotations
+    tgt_rest_pos: np.ndarray      # (Jt, 3) target rest positions
+    align: dict                   # target joint -> rest alignment rotation (4,)
+    aims: dict                    # source joint -> its mapped descendants the target joint aims at
+    aim_rest: dict                # source joint -> rest direction to those descendants
+    target_from_source: dict      # target joint -> mapped source joint
+    i_root: int                   # topmost mapped source joint
+    j_anchor: int                 # target joint the midline aims are measured from
+    midline: dict                 # source joint -> reach factors of the spine's aims
+    order: list                   # the target joints the transfer fills, parents first
+    slot: dict                    # target joint -> its column in the transfer's arrays
+    placed: set                   # target joints whose positions an aim reads
+    depth: dict                   # target joint -> hierarchy level
+    corrected: set                # the aimed source joints
+    j_root: int                   # target joint of i_root
+    chained: dict                 # _chained_joints
+
+
 _PLANS = {}   # the last few transfers' rest-pose plans (_transfer_plan)
 
 
-def _transfer_plan(source, target, pairs: dict, align_rest: bool, anchor, rigid_ok: bool) -> tuple:
+def _transfer_plan(source, target, pairs: dict, align_rest: bool, anchor, rigid_ok: bool) -> TransferPlan:
     """What retarget_motion needs of the two rest poses and the mapping alone (alignments, aims,
     the target joints it fills and in which order): kept for the last few, since every take of
     a Generate and every Generate on the same rig asks for the same (a rig of hundreds of bones
@@ -534,8 +556,8 @@ def _make_plan(source, target, pairs, align_rest, anchor, rigid_ok):
     j_root = pairs[i_root]
     chained = _chained_joints(source, target, target_from_source, order, corrected,
                               placed | {int(target.parents[j_root])})
-    return (src_rest_pos, s_src, s_tgt, tgt_rest_pos, align, aims, aim_rest, target_from_source, i_root, j_anchor,
-            midline, order, slot, placed, depth, corrected, j_root, chained)
+    return TransferPlan(src_rest_pos, s_src, s_tgt, tgt_rest_pos, align, aims, aim_rest, target_from_source, i_root,
+                        j_anchor, midline, order, slot, placed, depth, corrected, j_root, chained)
 
 
 def _chained_joints(source, target, target_from_source: dict, order: list, corrected: set, read: set) -> dict:

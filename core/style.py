@@ -161,12 +161,18 @@ def part_statistics(positions, fps: float, parts: BodyParts, pause=None) -> dict
     return out
 
 
+def head_centre(positions, parts: BodyParts):
+    """(..., T, 3) where the head is (the model skeleton has none): HEAD_ABOVE_CHEST torso lengths
+    above the chest on the hips->chest line. numpy or torch."""
+    hips, chest = positions[..., parts.hips, :], positions[..., parts.chest, :]
+    return chest + HEAD_ABOVE_CHEST * (chest - hips)
+
+
 def head_clearance(positions, parts: BodyParts) -> dict:
     """{side}_clearance: how far each forearm (elbow to wrist) reaches into the head's sphere
     (HEAD_ABOVE_CHEST, HEAD_CLEARANCE), root mean square over the frames, in arm lengths; 0 for an
     arm that stays clear. numpy or torch, as part_statistics."""
-    hips, chest = positions[..., parts.hips, :], positions[..., parts.chest, :]
-    head = chest + HEAD_ABOVE_CHEST * (chest - hips)
+    head = head_centre(positions, parts)
     reach = HEAD_CLEARANCE * parts.torso_length
     out = {}
     for side, (_s, w, length) in parts.arms.items():

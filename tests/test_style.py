@@ -125,12 +125,10 @@ def test_strength_zero_is_the_plain_output_and_strength_moves_toward_the_referen
 def near_head(motion, side: str) -> bool:
     """Whether the arm's wrist comes within twice the style correction's head clearance of the head."""
     from core.skeleton import fk
-    from core.style import HEAD_ABOVE_CHEST, HEAD_CLEARANCE, BodyParts
+    from core.style import HEAD_CLEARANCE, BodyParts, head_centre
 
     positions, parts = fk(motion)[0], BodyParts(motion.skeleton)
-    hips, chest = positions[:, parts.hips], positions[:, parts.chest]
-    head = chest + HEAD_ABOVE_CHEST * (chest - hips)
-    distance = np.linalg.norm(positions[:, parts.arms[side][1]] - head, axis=-1)
+    distance = np.linalg.norm(positions[:, parts.arms[side][1]] - head_centre(positions, parts), axis=-1)
     return bool(distance.min() < 2 * HEAD_CLEARANCE * parts.torso_length)
 
 
