@@ -1,6 +1,9 @@
 """A stock Blender's Python for tests and benchmarks: a venv with only bpy==VERSION and numpy (plus
 bpy's own small dependencies), no torch, scipy or soundfile. Created once under .cache/bpy-only/
-from this interpreter's base Python (the first time downloads Blender, ~400 MB), then reused.
+from this interpreter's base Python, then reused. Blender itself (~1 GB installed) is linked from
+the project environment that has the same bpy (.venv, .venv-blender42) rather than installed a
+second time, which keeps the test suite's disk use down; without one it is installed (~400 MB
+download).
 
     .venv/bin/python scripts/bpy_only_env.py 5.0.1     # prints the environment's python
 """
@@ -19,6 +22,20 @@ from build_extension import EXIT_UNREACHABLE, REPO, BuildError, RegistryUnreacha
 NUMPY = {"4.2": "numpy==1.24.3", "5.0": "numpy==1.26.4"}
 
 
+def link_installed_bpy(version: str, site_packages: Path) -> bool:
+    """Symlink bpy==VERSION's package from a project environment into SITE_PACKAGES; whether one
+    had it. pip then counts bpy as installed and adds only numpy and bpy's small dependencies."""
+    for source in (REPO / ".venv", REPO / ".venv-blender42"):
+        found = list(source.glob(f"lib/python3.*/site-packages/bpy-{version}.dist-info"))
+        if found and (found[0].parent / "bpy").is_dir():
+            for name in ("bpy", found[0].name):
+                link = site_packages / name
+                if not link.exists():
+                    link.symlink_to(found[0].parent / name, target_is_directory=True)
+            return True
+    return False
+
+
 def bpy_only_python(version: str) -> Path:
     env = REPO / ".cache" / "bpy-only" / version
     python, stamp = env / "bin" / "python", env / ".ready"
@@ -28,6 +45,7 @@ def bpy_only_python(version: str) -> Path:
     print(f"== installing {want} into {env}", file=sys.stderr, flush=True)
     if not python.exists():
         subprocess.run([sys._base_executable, "-m", "venv", str(env)], check=True)
+    link_installed_bpy(version, next(env.glob("lib/python3.*/site-packages")))
     result = subprocess.run([str(python), "-m", "pip", "install", "-q", "--disable-pip-version-check", *want.split()],
                             capture_output=True, text=True)
     check_pip(result, f"installing {want}")
