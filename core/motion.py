@@ -93,6 +93,27 @@ class Motion:
             translations = None
         return Motion(skeleton, rotations, root, self.fps, translations)
 
+    def pruned(self, keep) -> "Motion":
+        """The same motion without the joints that neither are in `keep` (names) nor lie above one
+        of them (end sites, toes and fingertips a rig does not map): columns dropped, every kept
+        joint's pose as it was. The root always stays."""
+        sk = self.skeleton
+        wanted = {0}
+        for name in keep:
+            j = sk.index(name)
+            while j not in wanted:
+                wanted.add(j)
+                j = int(sk.parents[j])
+        if len(wanted) == sk.num_joints:
+            return self
+        kept = sorted(wanted)
+        column = {j: k for k, j in enumerate(kept)}
+        skeleton = Skeleton([sk.names[j] for j in kept], [column.get(int(sk.parents[j]), -1) for j in kept],
+                            sk.offsets[kept], sk.rest_rotations[kept],
+                            {column[j]: v for j, v in sk.end_sites.items() if j in column})
+        return Motion(skeleton, self.rotations[:, kept], self.root_positions, self.fps,
+                      None if self.translations is None else self.translations[:, kept])
+
     def subset(self, names) -> "Motion":
         """Motion on the joints `names` with the same global positions and rotations per frame.
         Local offsets to the nearest kept ancestor vary over time when joints in between rotate;

@@ -379,10 +379,11 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
     target = target_skeleton
     pairs = resolve_mapping(source, target, mapping)
     frames = source_motion.num_frames
-    src_pos_t, g_src, local_src = fk(source_motion, with_locals=True)   # (T, Js, 3), (T, Js, 4) x 2
     (src_rest_pos, s_src, s_tgt, tgt_rest_pos, align, aims, aim_rest, target_from_source, i_root, j_anchor,
-     midline, order, slot, placed, depth, corrected, j_root, chained) = _transfer_plan(
+     midline, order, slot, placed, depth, corrected, j_root, chained, src_read) = _transfer_plan(
         source, target, pairs, align_rest, anchor, source_motion.translations is None)
+    # (T, Js, 3), (T, Js, 4) x 2: world poses of the source joints read below (NaN elsewhere)
+    src_pos_t, g_src, local_src = fk(source_motion, with_locals=True, joints=src_read)
 
     def _aim_correction(i, j, delta, g_j):
         """Rotation (T, 4) that points target joint j where source joint i's mapped descendants
@@ -493,6 +494,7 @@ class TransferPlan(NamedTuple):
     corrected: set                # the aimed source joints
     j_root: int                   # target joint of i_root
     chained: dict                 # _chained_joints
+    src_read: list                # source joints whose world pose the transfer reads
 
 
 _PLANS = {}   # the last few transfers' rest-pose plans (_transfer_plan)
@@ -556,8 +558,12 @@ def _make_plan(source, target, pairs, align_rest, anchor, rigid_ok):
     j_root = pairs[i_root]
     chained = _chained_joints(source, target, target_from_source, order, corrected,
                               placed | {int(target.parents[j_root])})
+    # the source's world poses retarget_motion reads: the mapped joints not chained, the aimed
+    # ones and what they aim at, the root (chained joints take the source's local rotations)
+    src_read = {target_from_source[j] for j in order if j in target_from_source and j not in chained}
+    src_read |= {i_root} | corrected | {k for i in corrected for k in aims[i]}
     return TransferPlan(src_rest_pos, s_src, s_tgt, tgt_rest_pos, align, aims, aim_rest, target_from_source, i_root,
-                        j_anchor, midline, order, slot, placed, depth, corrected, j_root, chained)
+                        j_anchor, midline, order, slot, placed, depth, corrected, j_root, chained, sorted(src_read))
 
 
 def _chained_joints(source, target, target_from_source: dict, order: list, corrected: set, read: set) -> dict:

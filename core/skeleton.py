@@ -1,4 +1,5 @@
 """Skeleton (joint hierarchy with rest offsets) and forward kinematics. Metres, y up, faces +z."""
+import functools
 import re
 from dataclasses import dataclass, field
 
@@ -188,28 +189,52 @@ def mirror_expmap(r):
     return r
 
 
-def fk_arrays(skeleton: Skeleton, rotations_expmap, root_positions, translations=None, with_locals: bool = False):
+def fk_arrays(skeleton: Skeleton, rotations_expmap, root_positions, translations=None, with_locals: bool = False,
+              joints=None):
     """FK on raw arrays: exp-maps (T, J, 3), root positions (T, 3), optional local offsets (T, J, 3).
     Returns global positions (T, J, 3) and global rotations (T, J, 4 xyzw); with_locals: also
-    the local rotations (T, J, 4) it composed (rest rotation times the joint's own)."""
+    the local rotations (T, J, 4) it composed (rest rotation times the joint's own).
+    joints: the joints whose global pose is wanted (default all); only they and their ancestors
+    are computed, the others' entries are NaN (a transfer reads a few of a whole body's joints)."""
     local = rot.quat_mul(skeleton.rest_rotations[None], rot.expmap_to_quat(rotations_expmap))
-    frames, joints = local.shape[:2]
-    positions = np.zeros((frames, joints, 3))
-    globals_ = np.zeros((frames, joints, 4))
+    frames, count = local.shape[:2]
+    fill = np.empty if joints is None else functools.partial(np.full, fill_value=np.nan)
+    positions = fill((frames, count, 3))
+    globals_ = fill((frames, count, 4))
     positions[:, 0] = root_positions
     globals_[:, 0] = local[:, 0]
-    for j in range(1, joints):
-        p = skeleton.parents[j]
-        offset = skeleton.offsets[j] if translations is None else translations[:, j]
-        positions[:, j] = positions[:, p] + rot.quat_apply(globals_[:, p], offset)
-        globals_[:, j] = rot.quat_mul(globals_[:, p], local[:, j])
+    # a hierarchy level at a time (the fingers of both hands in one batch): the same per-element
+    # arithmetic as joint by joint, in a few calls instead of two per joint
+    for js, ps in _levels(skeleton.parents, joints):
+        offset = skeleton.offsets[js][None] if translations is None else translations[:, js]
+        parent = globals_[:, ps]
+        positions[:, js] = positions[:, ps] + rot.quat_apply(parent, offset)
+        globals_[:, js] = rot.quat_mul(parent, local[:, js])
     return (positions, globals_, local) if with_locals else (positions, globals_)
 
 
-def fk(motion, with_locals: bool = False):
+def _levels(parents, joints=None) -> list:
+    """[(joints, their parents)] of each hierarchy level below the root, top down, over `joints`
+    and their ancestors (default: every joint)."""
+    wanted = set(range(len(parents))) if joints is None else set()
+    for j in () if joints is None else joints:
+        while j > 0 and j not in wanted:
+            wanted.add(int(j))
+            j = int(parents[j])
+    depth = [0] * len(parents)
+    levels = {}
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+        if j in wanted:
+            levels.setdefault(depth[j], []).append(j)
+    return [(js, [int(parents[j]) for j in js]) for _, js in sorted(levels.items())]
+
+
+def fk(motion, with_locals: bool = False, joints=None):
     """(global_positions (T, J, 3), global_rotations (T, J, 4 xyzw)) of a Motion (and the local
-    rotations, see fk_arrays)."""
-    return fk_arrays(motion.skeleton, motion.rotations, motion.root_positions, motion.translations, with_locals)
+    rotations; `joints`: only those wanted, see fk_arrays)."""
+    return fk_arrays(motion.skeleton, motion.rotations, motion.root_positions, motion.translations, with_locals,
+                     joints)
 
 
 def fk_torch(skeleton: Skeleton, rotations_expmap, root_positions):

@@ -262,7 +262,9 @@ def take_channels(job: Job, motion, target=None, audio=None, take: int = 0) -> d
     if not mapping:
         raise GestureError("none of the model joints is mapped onto a bone of the armature. "
                            "Use 'Detect Mapping' in the Gesture panel or fill in the bone mapping.")
-    resampled = full.resample(job.scene_fps, frames=job.frame_count)
+    # the joints no bone maps (fingertips, toes, end sites) go before the resampling: about a
+    # third of the whole body's joints, none of which the transfer reads
+    resampled = full.pruned(mapping).resample(job.scene_fps, frames=job.frame_count)
     result = body_on_rig(resampled, target, mapping, legs=job.legs,
                          head=job.head, hands=job.hands, root=job.root_motion,
                          drive_hips=job.body_parts == "ALL", ik_legs=bool(job.ik_controls),

@@ -3,8 +3,10 @@
 On the demo rig (Rigify meta-rig, 30 fps) with 60 s of speech (the bundled sample repeated):
 Generate end to end with the default settings, then the parts of one take: the body model (neck,
 head, clavicles, fingers: core.body), the conversion and key writing of the whole body (the
-default: planted legs, head, hands) and of the 9 model joints alone (as before these layers). Appends a section to
-docs/BENCHMARK_ADDON.md (a command, not a test: timings depend on the machine).
+default: planted legs, head, hands) and of the generator's 9 joints alone, as before these
+layers (no body model: the 9-joint motion itself transferred, legs untouched). The layers' cost
+is the difference. Appends a section to docs/BENCHMARK_ADDON.md (a command, not a test: timings
+depend on the machine).
 """
 import argparse
 import importlib
@@ -13,6 +15,7 @@ import platform
 import sys
 import tempfile
 import time
+from unittest import mock
 from dataclasses import replace
 from pathlib import Path
 
@@ -63,19 +66,6 @@ def _fingertip_error(bpy, rig, scene, keyframes, compat, times, channels, option
     return (float(np.median(error)), float(np.percentile(error, 99)), float(error.max())), (general, count)
 
 
-def _baseline_whole_body_work(job_module, joints, skeleton, job, motion) -> float:
-    """CPU seconds the 9-joint baseline spends on the whole-body motion's other joints: resampling
-    to the scene's frame rate and the transfer's FK of the source (every joint), against the same
-    on the 9 model joints alone (the least of 5 each)."""
-    full = job_module.whole_body(motion, job.audio, 0)
-    upper = full.subset([n for n in full.skeleton.names if n in joints.UPPER9_NAMES])
-
-    def work(source):
-        skeleton.fk(source.resample(job.scene_fps, frames=job.frame_count))
-
-    return _cpu_seconds(lambda: work(full), 5) - _cpu_seconds(lambda: work(upper), 5)
-
-
 def _hand(rig, bone):
     """The finger's hand: the first ancestor that is not a finger or palm bone."""
     pose_bone = rig.pose.bones[bone].parent
@@ -107,7 +97,6 @@ def main(argv=None) -> int:
     job_module = importlib.import_module(f"{package}.gesture_addon.job")
     retarget = importlib.import_module(f"{package}.core.retarget")
     joints = importlib.import_module(f"{package}.core.joints")
-    skeleton = importlib.import_module(f"{package}.core.skeleton")
     scene, rig = demo.new_metarig_scene(fps=30)
     if not compat.can_create_sound_strips():
         print("no Audaspace in this build: use the Blender 5.0 environment (.venv)", file=sys.stderr)
@@ -134,10 +123,16 @@ def main(argv=None) -> int:
         target = retarget.armature_skeleton(job.rig)
         body = _cpu_seconds(lambda: job_module.whole_body(motion, job.audio, 0), 5)
         full = _cpu_seconds(lambda: job_module.take_channels(job, motion, target, job.audio), 5)
-        # the upper body alone, as before the whole-body layers: the 9 model joints mapped, no legs
+        # as before the whole-body layers: the generator's 9 joints transferred as they come (the
+        # job's body model replaced by the motion itself), mapped as on the rig, legs untouched
         upper = {j: b for j, b in job.mapping.items() if j in joints.UPPER9_NAMES}
         bare_job = replace(job, mapping=upper, legs="UNTOUCHED", head=False, hands=False, ik_controls=[])
-        bare = _cpu_seconds(lambda: job_module.take_channels(bare_job, motion, target, job.audio), 5)
+
+        def bare_channels():
+            with mock.patch.object(job_module, "whole_body", lambda upper_body, audio, seed=0: upper_body):
+                return job_module.take_channels(bare_job, motion, target, job.audio)
+
+        bare = _cpu_seconds(bare_channels, 5)
         frames = job.frame_count
         times = np.arange(frames, dtype=np.float64)
 
@@ -150,13 +145,12 @@ def main(argv=None) -> int:
             return _cpu_seconds(once, 5)
 
         keys_full = write(job_module.take_channels(job, motion, target, job.audio), prepared.options)
-        keys_bare = write(job_module.take_channels(bare_job, motion, target, job.audio),
-                          replace(prepared.options, chain_bones=(), finger_bones=()))
+        keys_bare = write(bare_channels(), replace(prepared.options, chain_bones=(), finger_bones=()))
         rounds.append(dict(total=total, wall=wall, body=body, full=full, bare=bare, keys_full=keys_full,
                            keys_bare=keys_bare))
 
     def layers_of(r):
-        return r["body"] + max(r["full"] - r["bare"], 0.0) + max(r["keys_full"] - r["keys_bare"], 0.0)
+        return max(r["full"] - r["bare"], 0.0) + max(r["keys_full"] - r["keys_bare"], 0.0)
 
     # the least over the rounds (Generate: over the warm ones; the first also loads the model): the
     # machine is shared, and a single Generate's CPU time varied 1.2-1.7 s with the other jobs
@@ -164,28 +158,24 @@ def main(argv=None) -> int:
     least = {k: min(r[k] for r in (warm if k in ("total", "wall") else rounds)) for k in rounds[0]}
     total, body, full, bare = least["total"], least["body"], least["full"], least["bare"]
     keys_full, keys_bare = least["keys_full"], least["keys_bare"]
-    layers = body + max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
+    layers = max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
     shares = [100 * layers_of(r) / r["total"] for r in rounds]
     tip_error, finger_keys = _fingertip_error(bpy, rig, scene, keyframes, compat, times,
                                               job_module.take_channels(job, motion, target, job.audio),
                                               prepared.options)
-    hidden = _baseline_whole_body_work(job_module, joints, skeleton, job, motion)
     rows = [
         f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech -> {frames} frames: the least "
         f"of {len(warm)} warm runs ({least['wall']:.2f} s wall clock; the first run, loading the model: "
         f"{rounds[0]['total']:.2f} s) | {total:.2f} s | 100 % |",
-        f"| body model (neck, head, clavicles, fingers; core.body) | {body:.3f} s | {100 * body / total:.1f} % |",
-        f"| one take's conversion, whole body (planted legs, head, hands) | {full:.3f} s | {100 * full / total:.1f} % |",
-        f"| one take's conversion, the 9 model joints only (no legs, head, hands) | {bare:.3f} s | {100 * bare / total:.1f} % |",
-        f"| writing the keys as Generate does (reduced), whole body / 9 joints only | {keys_full:.3f} / {keys_bare:.3f} s | |",
-        f"| **IK and head/hand layers** (body model + both differences) | **{layers:.3f} s** | **{100 * layers / total:.1f} %** |",
+        f"| the body model alone (neck, head, clavicles, fingers; core.body; part of the next row) | {body:.3f} s | {100 * body / total:.1f} % |",
+        f"| one take's conversion, whole body (body model, planted legs, head, hands) | {full:.3f} s | {100 * full / total:.1f} % |",
+        f"| one take's conversion, the generator's 9 joints alone (no body model, no legs) | {bare:.3f} s | {100 * bare / total:.1f} % |",
+        f"| writing the keys as Generate does (reduced), whole body / 9 joints alone | {keys_full:.3f} / {keys_bare:.3f} s | |",
+        f"| **IK and head/hand layers** (both differences) | **{layers:.3f} s** | **{100 * layers / total:.1f} %** |",
         f"| finger keys as written (tolerance {curves.FINGER_TOLERANCE_SCALE * prepared.options.tolerance_deg:g} deg): {finger_keys[1]:,} keys "
         f"({finger_keys[0]:,} at the general {prepared.options.tolerance_deg:g} deg); fingertips in the hand's frame "
         f"against keys on every frame, median / 99th percentile / largest | "
         f"{tip_error[0]:.2f} / {tip_error[1]:.2f} / {tip_error[2]:.2f} mm | |",
-        f"| not counted above: the 9-joint conversion still resamples the whole-body motion (75 joints) to the "
-        f"scene's frame rate and runs FK on all of it; on the 9 model joints alone that takes {hidden:.3f} s less "
-        f"| ({hidden:.3f} s) | ({100 * hidden / total:.1f} %) |",
         f"| the layers' share in each round, each with its own Generate (the first: cold) | | "
         f"{', '.join(f'{share:.1f}' for share in shares)} % |",
     ]
