@@ -160,12 +160,16 @@ def _continuous_exact(rotation, mode: str) -> np.ndarray:
         return np.abs((change + np.pi) % (2 * np.pi) - np.pi).max(axis=1)
 
     # after frame t-1 chose triple s, frame t takes the second triple where it is strictly nearer
-    takes_second = [(step(triples[s], second) < step(triples[s], first)).tolist() for s in (0, 1)]
-    state, chosen = False, [False]
-    for after_first, after_second in zip(*takes_second):
-        state = after_second if state else after_first
-        chosen.append(state)
-    return np.unwrap(np.where(np.array(chosen)[:, None], second, first), axis=0)
+    after_first, after_second = (step(triples[s], second) < step(triples[s], first) for s in (0, 1))
+    # the walk without a loop: where both choices agree the state is set whatever came before;
+    # elsewhere it stays (second after second, first after first) or flips, so the state is the
+    # last set value, flipped once per flip since
+    setting = np.concatenate([[True], after_first == after_second])
+    flips = np.cumsum(np.concatenate([[False], after_first & ~after_second]))
+    value = np.concatenate([[False], after_first])
+    last_set = np.maximum.accumulate(np.where(setting, np.arange(len(setting)), 0))
+    chosen = value[last_set] ^ ((flips - flips[last_set]) % 2 == 1)
+    return np.unwrap(np.where(chosen[:, None], second, first), axis=0)
 
 
 def _errors(angles: np.ndarray, target: np.ndarray, mode: str) -> np.ndarray:
@@ -322,22 +326,22 @@ def evaluate_keys(keys: ReducedKeys, count: int) -> np.ndarray:
 
 def _misfits(approx, exact, kind: str, reference) -> np.ndarray:
     """Per-frame misfit of `approx` (k, n) channel rows, ordered as curve_error is: for rotation
-    kinds minus the cosine of half the rotation angle to `reference` (4, n) rows of unit
+    kinds minus the squared cosine of half the rotation angle to `reference` (4, n) rows of unit
     quaternions (w x y z for 'QUATERNION' as its channels are, else x y z w), without an arccos
-    per frame; else curve_error against `exact` (k, n)."""
+    or a square root per frame; else curve_error against `exact` (k, n)."""
     if kind not in ROTATION_KINDS:
         return curve_error(approx.T, exact.T, kind)
     q = approx if kind == "QUATERNION" else _euler_quaternion(approx, kind) if kind in EULER_MODES \
         else channel_rotations(approx.T, kind).T
-    dot = np.abs(q[0] * reference[0] + q[1] * reference[1] + q[2] * reference[2] + q[3] * reference[3])
-    if kind != "QUATERNION":
-        return -dot
-    return -dot / np.maximum(np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1e-12)
+    dot = q[0] * reference[0] + q[1] * reference[1] + q[2] * reference[2] + q[3] * reference[3]
+    if kind != "QUATERNION":   # unit quaternions
+        return -(dot * dot)
+    return -(dot * dot) / np.maximum(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3], 1e-24)
 
 
 def _misfit_limit(kind: str, tolerance: float) -> float:
     """The misfit (`_misfits`) of an error of `tolerance` (curve_error's units)."""
-    return -np.cos(0.5 * np.radians(tolerance)) if kind in ROTATION_KINDS else tolerance
+    return -np.cos(0.5 * np.radians(tolerance)) ** 2 if kind in ROTATION_KINDS else tolerance
 
 
 def reduce_keys(values, kind: str, tolerance: float, reference: np.ndarray | None = None) -> ReducedKeys:
@@ -350,6 +354,21 @@ def reduce_keys(values, kind: str, tolerance: float, reference: np.ndarray | Non
     approximate them (gimbal-safe Euler angles). Handle slopes are the dense curve's own
     derivative at each kept frame."""
     return reduce_key_groups([values], kind, [tolerance], [reference])[0]
+
+
+def _gradient_rows(rows, offsets) -> np.ndarray:
+    """np.gradient along each group's frames of `rows` (k, frames of all groups; group g spans
+    offsets[g] .. offsets[g + 1] - 1), in one pass: central differences inside, one-sided at
+    each group's ends, zero for a group of one frame."""
+    out = np.empty_like(rows)
+    out[:, 1:-1] = (rows[:, 2:] - rows[:, :-2]) / 2.0
+    first, last = offsets[:-1], offsets[1:] - 1
+    single = first == last
+    first, last = first[~single], last[~single]
+    out[:, first] = rows[:, first + 1] - rows[:, first]
+    out[:, last] = rows[:, last] - rows[:, last - 1]
+    out[:, offsets[:-1][single]] = 0.0
+    return out
 
 
 def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[ReducedKeys]:
@@ -365,7 +384,8 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
     # rows (with a channel axis of length 3 or 4 last, numpy's loops cost several times as much);
     # made group by group, so that no frame-major copy of them all exists alongside
     value_rows = np.concatenate([v.T for v in groups], axis=1)
-    slope_rows = np.concatenate([(np.gradient(v, axis=0) if len(v) > 1 else np.zeros_like(v)).T for v in groups], axis=1)
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    slope_rows = _gradient_rows(value_rows, offsets)
     rotation_rows = None
     if kind in ROTATION_KINDS:
         # quaternion channels are w, x, y, z: their references are compared in that order
@@ -373,7 +393,6 @@ def reduce_key_groups(groups, kind: str, tolerances, references=None) -> list[Re
         rotation_rows = np.concatenate([(r if r is not None else channel_rotations(v, kind))[:, order].T
                                         for v, r in zip(groups, references)], axis=1)
     limit = np.repeat([_misfit_limit(kind, t) for t in tolerances], lengths)
-    offsets = np.concatenate([[0], np.cumsum(lengths)])
     keep = np.zeros(value_rows.shape[1], dtype=bool)
     starts, ends = offsets[:-1], offsets[1:] - 1
     keep[starts] = keep[ends] = True

@@ -157,9 +157,14 @@ def catmull_rom(values: np.ndarray, source: np.ndarray, block: int = 8192) -> np
     for begin in range(0, len(source), block):
         s = source[begin:begin + block]
         i = np.floor(s).astype(np.int64)
-        w = (s - i).reshape(-1, *([1] * (values.ndim - 1)))
-        p0, p1, p2, p3 = (values[np.clip(i + k, 0, last)] for k in (-1, 0, 1, 2))
+        w = s - i
         w2, w3 = w * w, w * w * w
-        out[begin:begin + block] = ((2 * w3 - 3 * w2 + 1) * p1 + (w3 - 2 * w2 + w) * (0.5 * (p2 - p0))
-                                    + (3 * w2 - 2 * w3) * p2 + (w3 - w2) * (0.5 * (p3 - p1)))
+        # the spline is linear in its four points: one weight per point and output frame (the
+        # Hermite basis with tangents (p2 - p0) / 2 and (p3 - p1) / 2), four products per value
+        h10, h11 = 0.5 * (w3 - 2 * w2 + w), 0.5 * (w3 - w2)
+        weights = (-h10, 2 * w3 - 3 * w2 + 1 - h11, 3 * w2 - 2 * w3 + h10, h11)
+        shape = (-1,) + (1,) * (values.ndim - 1)
+        p0, p1, p2, p3 = (values[np.clip(i + k, 0, last)] for k in (-1, 0, 1, 2))
+        out[begin:begin + block] = (weights[0].reshape(shape) * p0 + weights[1].reshape(shape) * p1
+                                    + weights[2].reshape(shape) * p2 + weights[3].reshape(shape) * p3)
     return out

@@ -196,7 +196,9 @@ def fk_arrays(skeleton: Skeleton, rotations_expmap, root_positions, translations
     the local rotations (T, J, 4) it composed (rest rotation times the joint's own).
     joints: the joints whose global pose is wanted (default all); only they and their ancestors
     are computed, the others' entries are NaN (a transfer reads a few of a whole body's joints)."""
-    local = rot.quat_mul(skeleton.rest_rotations[None], rot.expmap_to_quat(rotations_expmap))
+    local = rot.expmap_to_quat(rotations_expmap)
+    if (skeleton.rest_rotations != [0.0, 0.0, 0.0, 1.0]).any():   # BVH skeletons rest at identity
+        local = rot.quat_mul(skeleton.rest_rotations[None], local)
     frames, count = local.shape[:2]
     fill = np.empty if joints is None else functools.partial(np.full, fill_value=np.nan)
     positions = fill((frames, count, 3))
