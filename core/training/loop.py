@@ -106,11 +106,12 @@ def _distributed_setup(device_pref):
         device = torch.device("cuda", local_rank if world > 1 else 0)
     else:
         device = torch.device("cpu")
-    if world > 1 and not dist.is_initialized():
+    created = world > 1 and not dist.is_initialized()
+    if created:
         dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
     if device.type == "cuda":
         torch.cuda.set_device(device)
-    return world, rank, device
+    return world, rank, device, created
 
 
 def _num_rows(windows: dict) -> int:
@@ -278,7 +279,7 @@ def fit(model: nn.Module, train_windows: dict, val_windows: dict | None, train_c
         out_dir, checkpoint_config: dict, log=print) -> FitResult:
     cfg = train_config
     out_dir = Path(out_dir)
-    world, rank, device = _distributed_setup(cfg.device)
+    world, rank, device, created_group = _distributed_setup(cfg.device)
     is_main = rank == 0
     if cfg.num_threads:
         torch.set_num_threads(cfg.num_threads)
@@ -374,6 +375,10 @@ def fit(model: nn.Module, train_windows: dict, val_windows: dict | None, train_c
         log_file.close()
     if world > 1:
         dist.barrier()
+    if created_group:
+        # a process that exits with the group's threads alive aborts now and then ("terminate
+        # called without an active exception"), failing the whole torchrun
+        dist.destroy_process_group()
     result = FitResult(steps=step, train_loss=train_loss, val_loss=val_loss,
                        seconds=elapsed_before + time.time() - t0, samples_seen=samples_seen,
                        val_history=val_history, model_path=out_dir / "model.safetensors")
