@@ -1,5 +1,4 @@
 """Skeleton (joint hierarchy with rest offsets) and forward kinematics. Metres, y up, faces +z."""
-import functools
 import re
 from dataclasses import dataclass, field
 
@@ -200,9 +199,8 @@ def fk_arrays(skeleton: Skeleton, rotations_expmap, root_positions, translations
     if (skeleton.rest_rotations != [0.0, 0.0, 0.0, 1.0]).any():   # BVH skeletons rest at identity
         local = rot.quat_mul(skeleton.rest_rotations[None], local)
     frames, count = local.shape[:2]
-    fill = np.empty if joints is None else functools.partial(np.full, fill_value=np.nan)
-    positions = fill((frames, count, 3))
-    globals_ = fill((frames, count, 4))
+    positions = np.empty((frames, count, 3)) if joints is None else np.full((frames, count, 3), np.nan)
+    globals_ = np.empty((frames, count, 4)) if joints is None else np.full((frames, count, 4), np.nan)
     positions[:, 0] = root_positions
     globals_[:, 0] = local[:, 0]
     # a hierarchy level at a time (the fingers of both hands in one batch): the same per-element

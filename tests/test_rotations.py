@@ -214,3 +214,37 @@ def test_quat_log_unsigned_gives_the_same_bits_in_any_memory_layout():
         moved[:] = q
         assert np.array_equal(rot.quat_log_unsigned(moved), first)
         assert np.array_equal(rot.quat_log_unsigned(np.ascontiguousarray(moved)), first)
+
+
+def test_fk_of_some_joints_is_the_full_fk_there_and_nan_elsewhere():
+    skeleton = small_skeleton()
+    motion = random_motion(skeleton)
+    positions, globals_ = fk(motion)
+    leaf = skeleton.num_joints - 1
+    wanted = {leaf, 0}
+    j = leaf
+    while j > 0:
+        j = int(skeleton.parents[j])
+        wanted.add(j)
+    some_positions, some_globals = fk(motion, joints=[leaf])
+    for j in range(skeleton.num_joints):
+        if j in wanted:
+            assert np.array_equal(some_positions[:, j], positions[:, j])
+            assert np.array_equal(some_globals[:, j], globals_[:, j])
+        else:
+            assert np.isnan(some_positions[:, j]).all() and np.isnan(some_globals[:, j]).all()
+
+
+def test_pruned_motion_keeps_the_kept_joints_poses():
+    skeleton = small_skeleton()
+    motion = random_motion(skeleton)
+    leaf = skeleton.names[-1]
+    pruned = motion.pruned([leaf])
+    kept = [skeleton.names.index(n) for n in pruned.skeleton.names]
+    assert pruned.skeleton.names[0] == skeleton.names[0] and leaf in pruned.skeleton.names
+    assert len(kept) < skeleton.num_joints
+    positions, globals_ = fk(motion)
+    pruned_positions, pruned_globals = fk(pruned)
+    np.testing.assert_array_equal(pruned_positions, positions[:, kept])
+    np.testing.assert_array_equal(pruned_globals, globals_[:, kept])
+    assert motion.pruned(skeleton.names) is motion
