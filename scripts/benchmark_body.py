@@ -110,11 +110,31 @@ def main(argv=None) -> int:
 
     keyframes = importlib.import_module(f"{package}.gesture_addon.keyframes")
     curves = importlib.import_module(f"{package}.core.curves")
+    settings = scene.gesture
+    take_channels = job_module.take_channels
+
+    def generate_without_layers():
+        """Generate as before the layers: Legs Untouched, Head and Hands off, and each take the
+        generator's 9 joints transferred as they come (no body model)."""
+        def nine_joints(job, motion, target=None, audio=None, take=0):
+            upper = {j: b for j, b in job.mapping.items() if j in joints.UPPER9_NAMES}
+            with mock.patch.object(job_module, "whole_body", lambda upper_body, audio, seed=0: upper_body):
+                return take_channels(replace(job, mapping=upper), motion, target, audio, take)
+
+        switches = settings.legs, settings.head, settings.hands
+        settings.legs, settings.head, settings.hands = "UNTOUCHED", False, False
+        try:
+            with mock.patch.object(job_module, "take_channels", nine_joints):
+                bpy.ops.anim.gesture_generate(armature=rig.name)
+        finally:
+            settings.legs, settings.head, settings.hands = switches
+
     rounds = []   # per round: Generate (CPU s, wall s) and the parts (each the least of 5)
     for _round in range(max(2, args.rounds)):
         wall = time.perf_counter()
         total = _cpu_seconds(lambda: bpy.ops.anim.gesture_generate(armature=rig.name))
         wall = time.perf_counter() - wall
+        without = _cpu_seconds(generate_without_layers)
 
         prepared = generate.prepare(bpy.context, generate.Request(armature=rig.name, strip=strip.name))
         job = prepared.job
@@ -146,8 +166,8 @@ def main(argv=None) -> int:
 
         keys_full = write(job_module.take_channels(job, motion, target, job.audio), prepared.options)
         keys_bare = write(bare_channels(), replace(prepared.options, chain_bones=(), finger_bones=()))
-        rounds.append(dict(total=total, wall=wall, body=body, full=full, bare=bare, keys_full=keys_full,
-                           keys_bare=keys_bare))
+        rounds.append(dict(total=total, wall=wall, without=without, body=body, full=full, bare=bare,
+                           keys_full=keys_full, keys_bare=keys_bare))
 
     def layers_of(r):
         return max(r["full"] - r["bare"], 0.0) + max(r["keys_full"] - r["keys_bare"], 0.0)
@@ -155,7 +175,8 @@ def main(argv=None) -> int:
     # the least over the rounds (Generate: over the warm ones; the first also loads the model): the
     # machine is shared, and a single Generate's CPU time varied 1.2-1.7 s with the other jobs
     warm = rounds[1:]
-    least = {k: min(r[k] for r in (warm if k in ("total", "wall") else rounds)) for k in rounds[0]}
+    least = {k: min(r[k] for r in (warm if k in ("total", "wall", "without") else rounds)) for k in rounds[0]}
+    paired = sorted(r["total"] - r["without"] for r in warm)   # each round's two Generates
     total, body, full, bare = least["total"], least["body"], least["full"], least["bare"]
     keys_full, keys_bare = least["keys_full"], least["keys_bare"]
     layers = max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
@@ -176,6 +197,11 @@ def main(argv=None) -> int:
         f"({finger_keys[0]:,} at the general {prepared.options.tolerance_deg:g} deg); fingertips in the hand's frame "
         f"against keys on every frame, median / 99th percentile / largest | "
         f"{tip_error[0]:.2f} / {tip_error[1]:.2f} / {tip_error[2]:.2f} mm | |",
+        f"| end to end: Generate as before the layers (Legs Untouched, Head and Hands off, the 9 joints without "
+        f"the body model), the least of {len(warm)} warm runs, each beside a default one | {least['without']:.2f} s | "
+        f"{100 * least['without'] / total:.1f} % |",
+        f"| end to end: default Generate minus the one before it, per round (warm), median | "
+        f"**{np.median(paired):.3f} s** | **{100 * np.median(paired) / total:.1f} %** |",
         f"| the layers' share in each round, each with its own Generate (the first: cold) | | "
         f"{', '.join(f'{share:.1f}' for share in shares)} % |",
     ]
