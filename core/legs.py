@@ -17,7 +17,7 @@ import numpy as np
 from . import rotations as rot
 from .bone_mapping import canonical
 from .motion import Motion
-from .skeleton import Skeleton
+from .skeleton import Skeleton, with_ancestors
 
 UP = np.array([0.0, 1.0, 0.0])
 # longest hip-ankle distance as a fraction of thigh + shin: a fully straight knee has no bend
@@ -99,11 +99,7 @@ def _fk_of(motion, joints):
     ancestors only: a rig's hundreds of other bones need no FK here (and a (T, J) array of them
     would be 0.9 GB for the ZEGGS skeleton at the 3-hour limit)."""
     skeleton = motion.skeleton
-    needed = set()
-    for j in joints:
-        while j >= 0 and j not in needed:
-            needed.add(j)
-            j = int(skeleton.parents[j])
+    needed = with_ancestors(skeleton.parents, joints)
     positions, globals_ = {}, {}
     for j in sorted(needed):   # parents first
         local = rot.quat_mul(skeleton.rest_rotations[j][None], rot.expmap_to_quat(motion.rotations[:, j]))

@@ -4,7 +4,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import rotations as rot
-from .skeleton import MIRROR, Skeleton, fk, mirror_expmap
+from .skeleton import MIRROR, Skeleton, fk, mirror_expmap, with_ancestors
 
 
 @dataclass
@@ -98,12 +98,7 @@ class Motion:
         of them (end sites, toes and fingertips a rig does not map): columns dropped, every kept
         joint's pose as it was. The root always stays."""
         sk = self.skeleton
-        wanted = {0}
-        for name in keep:
-            j = sk.index(name)
-            while j not in wanted:
-                wanted.add(j)
-                j = int(sk.parents[j])
+        wanted = with_ancestors(sk.parents, [0] + [sk.index(name) for name in keep])
         if len(wanted) == sk.num_joints:
             return self
         kept = sorted(wanted)

@@ -515,6 +515,8 @@ def _transfer_plan(source, target, pairs: dict, align_rest: bool, anchor, rigid_
 
 def _make_plan(source, target, pairs, align_rest, anchor, rigid_ok):
     """_transfer_plan's work."""
+    from .skeleton import with_ancestors
+
     src_rest_pos, s_src = _rest_globals(source)
     _, s_tgt = _rest_globals(target)
     align = rest_alignment(source, target, pairs) if align_rest else {}
@@ -534,22 +536,14 @@ def _make_plan(source, target, pairs, align_rest, anchor, rigid_ok):
              for i, kids in aims.items()}
     # only mapped joints and their ancestors matter: a rig's other bones (face, palm, twist
     # helpers) keep their rest and take no part in the transfer
-    needed = set()
-    for j in list(target_from_source) + [j_anchor]:
-        while j >= 0 and j not in needed:
-            needed.add(j)
-            j = int(target.parents[j])
+    needed = with_ancestors(target.parents, list(target_from_source) + [j_anchor])
     # arrays over the needed joints only (slot[j]: joint j's column), filled a hierarchy level at
     # a time: the joints of one depth (the fingers of both hands, say) in one batch of the same
     # per-element arithmetic as joint by joint
     order = sorted(needed)
     slot = {j: k for k, j in enumerate(order)}
     # positions only where an aim reads them (the midline joints, the anchor) and above
-    placed = set()
-    for j in [pairs[i] for i in midline] + [j_anchor]:
-        while j >= 0 and j not in placed:
-            placed.add(j)
-            j = int(target.parents[j])
+    placed = with_ancestors(target.parents, [pairs[i] for i in midline] + [j_anchor])
     depth = {}
     for j in order:
         depth[j] = depth[int(target.parents[j])] + 1 if target.parents[j] >= 0 else 0

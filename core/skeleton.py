@@ -213,14 +213,21 @@ def fk_arrays(skeleton: Skeleton, rotations_expmap, root_positions, translations
     return (positions, globals_, local) if with_locals else (positions, globals_)
 
 
+def with_ancestors(parents, joints) -> set:
+    """The joints (indices) and every joint above them."""
+    wanted = set()
+    for j in joints:
+        j = int(j)
+        while j >= 0 and j not in wanted:
+            wanted.add(j)
+            j = int(parents[j])
+    return wanted
+
+
 def _levels(parents, joints=None) -> list:
     """[(joints, their parents)] of each hierarchy level below the root, top down, over `joints`
     and their ancestors (default: every joint)."""
-    wanted = set(range(len(parents))) if joints is None else set()
-    for j in () if joints is None else joints:
-        while j > 0 and j not in wanted:
-            wanted.add(int(j))
-            j = int(parents[j])
+    wanted = set(range(len(parents))) if joints is None else with_ancestors(parents, joints)
     depth = [0] * len(parents)
     levels = {}
     for j in range(1, len(parents)):
