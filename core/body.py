@@ -43,7 +43,7 @@ FINGERS = tuple(f"{finger}{k}" for finger in ("Thumb", "Index", "Middle", "Ring"
                 for k in range(1, JOINTS_PER_FINGER + 1))
 ONSET_LAGS = tuple(range(-4, 5))   # frames (20 fps): a nod lands around the syllable's onset
 CHEST_SMOOTHING = 20.0             # frames: chest motion relative to its 1 s running posture
-LOUDNESS_BLOCK = 1200              # frames per block of the loudness sums (1 minute at 20 fps)
+LOUDNESS_BLOCK = 100               # frames per block of the loudness sums (5 s at 20 fps)
 
 
 # --- speech and motion features (shared by fitting and prediction) ---------------------------
@@ -54,12 +54,12 @@ def loudness(audio16k: np.ndarray, frames: int, fps: float) -> np.ndarray:
     same curve."""
     edges = np.minimum(np.round(np.arange(frames + 1) * 16000.0 / fps).astype(np.int64), len(audio16k))
     power = np.zeros(frames)
-    for first in range(0, frames, LOUDNESS_BLOCK):  # blocks of frames: no float64 copies of hours of speech
+    for first in range(0, frames, LOUDNESS_BLOCK):  # blocks of frames: their float64 squares stay in the cache
         block = edges[first:min(first + LOUDNESS_BLOCK, frames) + 1]
-        # each frame's sum of squares; a zero after the speech: frames past its end sum to nothing
-        squares = np.zeros(block[-1] - block[0] + 1)
-        np.square(audio16k[block[0]:block[-1]], out=squares[:-1], dtype=np.float64)
         counts = np.diff(block)
+        squares = np.square(audio16k[block[0]:block[-1]], dtype=np.float64)
+        if counts[-1] == 0:   # frames past the end of the speech: they sum a zero, then count as silence
+            squares = np.append(squares, 0.0)
         power[first:first + len(counts)] = np.where(counts > 0, np.add.reduceat(squares, block[:-1] - block[0]), 0.0) \
             / np.maximum(counts, 1)
     # math.log10 per frame: numpy's vectorised logarithm differs in the last bit with the memory
@@ -242,10 +242,12 @@ class BodyModel:
         return (finger(k) for k in range(len(FINGERS) // JOINTS_PER_FINGER))
 
     def whole_body(self, upper: Motion, audio16k: np.ndarray | None = None, *, seed: int = 0,
-                   level: np.ndarray | None = None) -> Motion:
+                   level: np.ndarray | None = None, joints=None) -> Motion:
         """The generated 9-joint motion (model skeleton, model fps) -> full ZEGGS-skeleton Motion.
         The head follows the speech's loudness: `audio16k`, or its `loudness` per frame as `level`
-        (computed early, so that hours of speech need not stay in memory)."""
+        (computed early, so that hours of speech need not stay in memory). joints: names a caller
+        uses (a rig's mapped joints); the fingers' other joints (fingertips a rig lacks) stay at
+        rest, with the same random draws, so the joints computed are the same either way."""
         if abs(upper.fps - self.fps) > 1e-6:
             raise GestureError(f"the body model runs at {self.fps:g} fps; got motion at {upper.fps:g} fps")
         names = self.skeleton.names
@@ -260,7 +262,10 @@ class BodyModel:
             # of local quaternions (0.5 GB for 3 hours)
             rotations[:, [names.index(name) for name in joints]] = rot.quat_to_expmap_continuous(q, axis=0)
 
-        put(("Hips", "Spine3"), q_up[:, [up.index("Hips"), up.index("Spine3")]])
+        def keep(joints):   # the generated local rotations themselves (continuous exp-maps already)
+            rotations[:, [names.index(name) for name in joints]] = upper.rotations[:, [up.index(name) for name in joints]]
+
+        keep(("Hips", "Spine3"))
         # Spine, Spine1 and Spine2 turn alike: converted once
         third = rot.expmap_to_quat(upper.rotations[:, up.index("Spine2")] / 3.0)
         rotations[:, [names.index(name) for name in ("Spine", "Spine1", "Spine2")]] = \
@@ -275,19 +280,21 @@ class BodyModel:
         head = self.head_deviation(chest, level, rng).reshape(frames, len(HEAD_JOINTS), 3)
         put(HEAD_JOINTS, rot.quat_mul(self._array("head", "means")[None], rot.expmap_to_quat(head)))
 
+        wanted = None if joints is None else set(joints)
         for side in SIDES:
             direction = arm_directions(positions, chest, up.index(f"{side}Arm"), up.index(f"{side}ForeArm"))
             shrug = with_bias(direction) @ self._array("clavicle", side, "weights")
             q_shoulder = rot.quat_mul(self._array("clavicle", side, "mean")[None], rot.expmap_to_quat(shrug))
             # the upper arm keeps its generated world rotation under the moved clavicle
             q_arm = rot.quat_mul(rot.quat_inv(rot.quat_mul(chest, q_shoulder)), g[:, up.index(f"{side}Arm")])
-            put([f"{side}{part}" for part in ("Shoulder", "Arm", "ForeArm", "Hand")],
-                np.stack([q_shoulder, q_arm, q_up[:, up.index(f"{side}ForeArm")], q_up[:, up.index(f"{side}Hand")]],
-                         axis=1))
+            put([f"{side}Shoulder", f"{side}Arm"], np.stack([q_shoulder, q_arm], axis=1))
+            keep([f"{side}ForeArm", f"{side}Hand"])
             fingers = self.finger_deviations(side, q_up[:, up.index(f"{side}Hand")], rng)
             means = self._array("fingers", side, "means").reshape(-1, JOINTS_PER_FINGER, 4)
             for k, deviations in enumerate(fingers):
-                joints = FINGERS[JOINTS_PER_FINGER * k:JOINTS_PER_FINGER * (k + 1)]
-                put([f"{side}Hand{joint}" for joint in joints],
-                    rot.quat_mul(means[k][None], rot.expmap_to_quat(deviations)))
+                finger = [f"{side}Hand{joint}" for joint in FINGERS[JOINTS_PER_FINGER * k:JOINTS_PER_FINGER * (k + 1)]]
+                used = [c for c, name in enumerate(finger) if wanted is None or name in wanted]
+                if used:
+                    put([finger[c] for c in used],
+                        rot.quat_mul(means[k][used][None], rot.expmap_to_quat(deviations[:, used])))
         return Motion(self.skeleton, rotations, upper.root_positions.copy(), upper.fps)

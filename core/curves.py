@@ -35,9 +35,11 @@ _EULER_WINDOW = 8
 CHAIN_TOLERANCE_DEG = 0.1
 # Fingers are keyed within this many times the general rotation tolerance: their bones are short
 # (a 10 cm finger against a 60 cm arm), so the same angle moves the fingertip far less than the
-# wrist; at the default 0.5 degree the fingertips stay within 1.7 mm (99th percentile, 2.8 mm at
-# most) of keys on every frame, in the hand's frame (scripts/benchmark_body.py).
-FINGER_TOLERANCE_SCALE = 2.0
+# wrist. At the default 0.5 degree (3 on the fingers) the fingertips stay within 5.1 mm (99th
+# percentile, 7.8 mm at most) of keys on every frame in the hand's frame, less than the general
+# tolerance lets the hand itself move in the world (its knuckles: 7-8 mm at the 99th percentile,
+# 9-10 mm at most); the fingers keep 98 % of their angular speed (scripts/benchmark_body.py).
+FINGER_TOLERANCE_SCALE = 6.0
 # Tolerance for curves that are not rotations: lengths (armature units) and plain values.
 LOCATION_TOLERANCE = 1e-3
 SCALAR_TOLERANCE = 1e-6

@@ -71,13 +71,18 @@ class Motion:
         straight pieces put a kink at every one: wrist jerk +55 % from 20 to 30 fps, measured).
         Output frame k is the pose at time k / fps; default length round(T * fps / self.fps).
         Input frames are met exactly; times past the last one hold the last pose."""
+        source = self.sample_times(fps, frames)
+        return Motion(self.skeleton, catmull_rom(self.rotations, source), catmull_rom(self.root_positions, source),
+                      float(fps), None if self.translations is None else catmull_rom(self.translations, source))
+
+    def sample_times(self, fps: float, frames: int | None = None) -> np.ndarray:
+        """Fractional frame indices of this motion at which `resample` samples its output frames
+        (for `catmull_rom` of values derived from it)."""
         if frames is None:
             frames = int(round(self.num_frames * fps / self.fps))
         if frames < 1:
             raise ValueError("resampling would leave no frames")
-        source = np.clip(np.arange(frames) * (self.fps / fps), 0.0, self.num_frames - 1)
-        return Motion(self.skeleton, catmull_rom(self.rotations, source), catmull_rom(self.root_positions, source),
-                      float(fps), None if self.translations is None else catmull_rom(self.translations, source))
+        return np.clip(np.arange(frames) * (self.fps / fps), 0.0, self.num_frames - 1)
 
     def mirrored(self, keep_skeleton: bool = False) -> "Motion":
         """Left/right mirror: reflect x and swap sides by joint name.

@@ -208,10 +208,11 @@ def prepare(context, request: Request) -> Prepared:
         body_parts=settings.body_parts, root_motion=settings.root_motion, constants=constants,
         legs=settings.legs, head=settings.head, hands=settings.hands, ik_controls=ik_controls)
     options = write_options(settings, request.write)
-    if planted:  # the feet stay put only if the hips and legs are keyed close to the solved ones
+    if planted:  # the feet stay put only if the hips, thighs and shins are keyed close to the solved ones
+        # (the foot's own rotation does not move the ankle: it keeps the general tolerance)
         options.chain_bones = tuple(mapping[j] for j in ["Hips"] + [f"{side}{part}" for side in mapped_legs(mapping)
-                                                                    for part in LEG_BONES] if j in mapping)
-    # short bones: a looser tolerance (core.curves.FINGER_TOLERANCE_SCALE) moves the fingertips by tenths of a mm
+                                                                    for part in LEG_BONES[:2]] if j in mapping)
+    # short bones: a looser tolerance (core.curves.FINGER_TOLERANCE_SCALE) moves the fingertips by millimetres
     options.finger_bones = tuple(bone for joint, bone in mapping.items() if joint in FINGER_JOINTS)
     if options.placement == "LAYER":
         job.settle_frames = keyframes.blend_frames(options, job.scene_fps, job.frame_count - 1)

@@ -6,6 +6,7 @@ No bpy here: only numpy and the add-on's core.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -233,9 +234,10 @@ def take_statistics(motion) -> dict | None:
 _body_model = {}  # {file identity: core.body.BodyModel}, the last loaded
 
 
-def whole_body(motion, audio, seed: int):
+def whole_body(motion, audio, seed: int, joints=None):
     """The generated take with neck, head, clavicles, fingers and legs around it (core.body), at
-    the body model's frame rate; a motion on another skeleton passes unchanged."""
+    the body model's frame rate; a motion on another skeleton passes unchanged. joints: the
+    names the rig maps (core.body computes no other finger joints)."""
     from ..core.body import DEFAULT_MODEL, BodyModel
     from ..core.joints import UPPER9_NAMES
 
@@ -248,32 +250,37 @@ def whole_body(motion, audio, seed: int):
     model = _body_model[key]
     if abs(motion.fps - model.fps) > 1e-9:
         motion = motion.resample(model.fps)
-    return model.whole_body(motion, audio, seed=seed)
+    return model.whole_body(motion, audio, seed=seed, joints=joints)
 
 
 def take_channels(job: Job, motion, target=None, audio=None, take: int = 0) -> dict:
     """One generated take (model skeleton) -> channel arrays for the rig's bones: the whole body
     (core.body, seeded by the job's seed and the take) transferred by core.transfer."""
+    from ..core.motion import catmull_rom
     from ..core.transfer import body_on_rig
 
     target = target or rt.armature_skeleton(job.rig)
-    full = whole_body(motion, audio, seed=int(job.seed) * 1000 + take)
+    full = whole_body(motion, audio, seed=int(job.seed) * 1000 + take, joints=job.mapping)
     mapping = {j: b for j, b in job.mapping.items() if b in job.rig.names and j in full.skeleton.names}
     if not mapping:
         raise GestureError("none of the model joints is mapped onto a bone of the armature. "
                            "Use 'Detect Mapping' in the Gesture panel or fill in the bone mapping.")
-    # the joints no bone maps (fingertips, toes, end sites) go before the resampling: about a
-    # third of the whole body's joints, none of which the transfer reads
-    resampled = full.pruned(mapping).resample(job.scene_fps, frames=job.frame_count)
-    result = body_on_rig(resampled, target, mapping, legs=job.legs,
+    # the joints no bone maps (fingertips, toes, end sites) go first: about a third of the whole
+    # body's joints, none of which the transfer reads
+    model = full.pruned(mapping)
+    # the transfer runs at the generator's rate (its frames carry all of the motion, a third fewer
+    # than a 30 fps scene's), then the keyed channels are resampled to the scene's frames
+    step = model.fps / job.scene_fps
+    result = body_on_rig(model, target, mapping, legs=job.legs,
                          head=job.head, hands=job.hands, root=job.root_motion,
                          drive_hips=job.body_parts == "ALL", ik_legs=bool(job.ik_controls),
-                         settle=tuple(job.settle_frames))
+                         settle=tuple(float(f) * step for f in job.settle_frames))
     out, names = result.motion, job.rig.names
+    times = out.sample_times(job.scene_fps, job.frame_count)
 
-    def at_rest(k):   # one frame converted, repeated (the euler conversion walks frame by frame)
+    def at_rest(k):
         mode = job.rotation_modes[k]
-        return {rotation_path(mode): np.repeat(rt.bone_channels(np.zeros((1, 3)), mode), job.frame_count, axis=0)}
+        return {rotation_path(mode): np.repeat(_rest_channels(mode), job.frame_count, axis=0)}
 
     channels = {}
     # unmapped bones between keyed ones are keyed at rest: the transfer assumes their rest pose,
@@ -286,20 +293,28 @@ def take_channels(job: Job, motion, target=None, audio=None, take: int = 0) -> d
         by_mode.setdefault(job.rotation_modes[j - 1], []).append(j)
     rotation_of = {}
     for mode, bones in by_mode.items():
-        converted = rt.bone_channels(out.rotations[:, bones], mode)
+        converted = rt.bone_channels(catmull_rom(out.rotations[:, bones], times), mode)
         rotation_of.update((j, converted[:, k]) for k, j in enumerate(bones))
     for j in result.rotated:
         channels[names[j - 1]] = {rotation_path(job.rotation_modes[j - 1]): rotation_of[j]}
     for j in result.located:
         location = rt.bone_location(out, j, job.rig.object_scale)
-        if location is not None:
-            channels[names[j - 1]]["location"] = location
+        if location is not None:   # linear in the motion's translations: resampled after
+            channels[names[j - 1]]["location"] = catmull_rom(location, times)
     for bone in job.ik_controls if job.legs == "PLANTED" and job.body_parts == "ALL" else ():
         channels[bone] = {**at_rest(names.index(bone)), "location": np.zeros((job.frame_count, 3))}
     for bone, values in job.constants.items():
         for path, value in values.items():
             channels.setdefault(bone, {})[path] = np.full((job.frame_count, 1), float(value))
     return channels
+
+
+@functools.lru_cache(maxsize=None)
+def _rest_channels(mode: str) -> np.ndarray:
+    """(1, k) channel values of the rest pose in rotation `mode` (the same for every bone)."""
+    values = rt.bone_channels(np.zeros((1, 3)), mode)
+    values.flags.writeable = False
+    return values
 
 
 def between_bones(rig: rt.ArmatureRest, mapped: set, ancestors: bool = False) -> list:

@@ -28,9 +28,11 @@ The API (everything else here is internal):
   core.curves); 'EVERY_FRAME': a linear key on every frame. Euler channels are gimbal-safe
   (core.curves.gimbal_safe_euler) in both modes.
 """
+import functools
 from dataclasses import dataclass
 
 import bpy
+
 import numpy as np
 
 from . import compat
@@ -59,7 +61,7 @@ class WriteOptions:
     blend_in: float = 0.5      # seconds
     blend_out: float = 0.5     # seconds
     keep_previous: bool = False
-    chain_bones: tuple = ()    # bones keyed within core.curves.CHAIN_TOLERANCE_DEG (planted legs, hips)
+    chain_bones: tuple = ()    # bones keyed within core.curves.CHAIN_TOLERANCE_DEG (hips, planted thighs, shins)
     finger_bones: tuple = ()   # bones keyed within core.curves.FINGER_TOLERANCE_SCALE x tolerance_deg
 
 
@@ -172,11 +174,12 @@ def _fill(obj, action, frames, channels, options):
             kind = _curve_kind(obj, bone, path)
             reference = None
             if kind in cv.EULER_MODES:
-                still = len(values) > 1 and (values == values[0]).all()   # a bone keyed at rest
-                reference = cv.channel_rotations(values[:1] if still else values, kind)
-                if still:
-                    reference = np.repeat(reference, len(values), axis=0)
-                values = cv.gimbal_safe_euler(reference, kind, slack_deg=_euler_slack(options.keys, tolerance_deg))
+                if len(values) > 1 and (values == values[0]).all():   # a bone keyed at rest: one triple
+                    reference, triple = _still_euler(tuple(values[0]), kind)
+                    reference, values = (np.repeat(a, len(values), axis=0) for a in (reference, triple))
+                else:
+                    reference = cv.channel_rotations(values, kind)
+                    values = cv.gimbal_safe_euler(reference, kind, slack_deg=_euler_slack(options.keys, tolerance_deg))
             entries.append((bone, path, kind, values, reference, cv.default_tolerance(kind, tolerance_deg)))
     keys = curve_count = 0
     for (bone, path, _kind, values, _reference, _tolerance), reduced in zip(entries, _reduce(entries, options)):
@@ -189,6 +192,17 @@ def _fill(obj, action, frames, channels, options):
         keys += len(key_frames) * len(curves)
         curve_count += len(curves)
     return writer.slot, keys, curve_count
+
+
+@functools.lru_cache(maxsize=64)
+def _still_euler(values: tuple, kind: str):
+    """(1, 4) rotation and (1, 3) gimbal-safe Euler triple of one held Euler triple (the same for
+    every bone keyed at rest, and for each of them in every take)."""
+    reference = cv.channel_rotations(np.array([values]), kind)
+    triple = cv.gimbal_safe_euler(reference, kind)
+    for a in (reference, triple):
+        a.flags.writeable = False
+    return reference, triple
 
 
 def _reduce(entries, options):

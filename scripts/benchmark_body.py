@@ -46,24 +46,31 @@ def _fingertip_error(bpy, rig, scene, keyframes, compat, times, channels, option
     tips = [b for b in options.finger_bones if b in channels and not any(
         c.name in options.finger_bones for c in rig.pose.bones[b].children)]
 
+    hands = sorted({_hand(rig, b).name for b in tips})
+
     def pose(options_):
         action, slot, *_ = keyframes._write_take(rig, "bench", times, channels, options_)
         compat.assign_action(rig, action, slot)
-        out = []
+        out, knuckles = [], []
         for frame in times[::3]:
             scene.frame_set(int(frame))
             out.append([np.array(_hand(rig, b).matrix.inverted() @ rig.pose.bones[b].tail) for b in tips])
+            knuckles.append([np.array(rig.matrix_world @ rig.pose.bones[b].tail) for b in hands])
         count = sum(len(c.keyframe_points) for c in compat.slot_fcurves(action, slot)
                     if c.data_path.split('"')[1] in options.finger_bones)
         rig.animation_data.action = None
         bpy.data.actions.remove(action)
-        return np.array(out), count
+        return np.array(out), np.array(knuckles), count
 
-    exact, _ = pose(replace(options, keys="EVERY_FRAME"))
-    written, count = pose(options)
-    _, general = pose(replace(options, finger_bones=()))
+    def spread(error):
+        return float(np.median(error)), float(np.percentile(error, 99)), float(error.max())
+
+    exact, exact_hands, _ = pose(replace(options, keys="EVERY_FRAME"))
+    written, written_hands, count = pose(options)
+    *_, general = pose(replace(options, finger_bones=()))
     error = 1000 * np.linalg.norm(written - exact, axis=2) * rig.matrix_world.to_scale()[0]
-    return (float(np.median(error)), float(np.percentile(error, 99)), float(error.max())), (general, count)
+    hand_error = 1000 * np.linalg.norm(written_hands - exact_hands, axis=2)
+    return spread(error), (general, count), spread(hand_error)
 
 
 def _hand(rig, bone):
@@ -118,7 +125,7 @@ def main(argv=None) -> int:
         generator's 9 joints transferred as they come (no body model)."""
         def nine_joints(job, motion, target=None, audio=None, take=0):
             upper = {j: b for j, b in job.mapping.items() if j in joints.UPPER9_NAMES}
-            with mock.patch.object(job_module, "whole_body", lambda upper_body, audio, seed=0: upper_body):
+            with mock.patch.object(job_module, "whole_body", lambda upper_body, audio, seed=0, joints=None: upper_body):
                 return take_channels(replace(job, mapping=upper), motion, target, audio, take)
 
         switches = settings.legs, settings.head, settings.hands
@@ -141,7 +148,7 @@ def main(argv=None) -> int:
         generator = job_module.load_generator_hook(job.generator, job.checkpoint)
         motion = generator.generate(job.audio, seed=0)[0]
         target = retarget.armature_skeleton(job.rig)
-        body = _cpu_seconds(lambda: job_module.whole_body(motion, job.audio, 0), 5)
+        body = _cpu_seconds(lambda: job_module.whole_body(motion, job.audio, 0, job.mapping), 5)
         full = _cpu_seconds(lambda: job_module.take_channels(job, motion, target, job.audio), 5)
         # as before the whole-body layers: the generator's 9 joints transferred as they come (the
         # job's body model replaced by the motion itself), mapped as on the rig, legs untouched
@@ -149,7 +156,7 @@ def main(argv=None) -> int:
         bare_job = replace(job, mapping=upper, legs="UNTOUCHED", head=False, hands=False, ik_controls=[])
 
         def bare_channels():
-            with mock.patch.object(job_module, "whole_body", lambda upper_body, audio, seed=0: upper_body):
+            with mock.patch.object(job_module, "whole_body", lambda upper_body, audio, seed=0, joints=None: upper_body):
                 return job_module.take_channels(bare_job, motion, target, job.audio)
 
         bare = _cpu_seconds(bare_channels, 5)
@@ -181,7 +188,7 @@ def main(argv=None) -> int:
     keys_full, keys_bare = least["keys_full"], least["keys_bare"]
     layers = max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
     shares = [100 * layers_of(r) / r["total"] for r in rounds]
-    tip_error, finger_keys = _fingertip_error(bpy, rig, scene, keyframes, compat, times,
+    tip_error, finger_keys, hand_error = _fingertip_error(bpy, rig, scene, keyframes, compat, times,
                                               job_module.take_channels(job, motion, target, job.audio),
                                               prepared.options)
     rows = [
@@ -197,6 +204,8 @@ def main(argv=None) -> int:
         f"({finger_keys[0]:,} at the general {prepared.options.tolerance_deg:g} deg); fingertips in the hand's frame "
         f"against keys on every frame, median / 99th percentile / largest | "
         f"{tip_error[0]:.2f} / {tip_error[1]:.2f} / {tip_error[2]:.2f} mm | |",
+        f"| the hands themselves (tails of the hand bones, the general tolerance on the arms) in the world, the same "
+        f"way | {hand_error[0]:.2f} / {hand_error[1]:.2f} / {hand_error[2]:.2f} mm | |",
         f"| end to end: Generate as before the layers (Legs Untouched, Head and Hands off, the 9 joints without "
         f"the body model), the least of {len(warm)} warm runs, each beside a default one | {least['without']:.2f} s | "
         f"{100 * least['without'] / total:.1f} % |",
