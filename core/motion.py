@@ -151,20 +151,23 @@ def catmull_rom(values: np.ndarray, source: np.ndarray, block: int = 8192) -> np
     """values (T, ...) sampled at the fractional frame indices `source` (in [0, T - 1]) on the
     Catmull-Rom spline through them (tangents from the neighbours; one-sided at the ends). Local:
     block by block, so hours of motion need no copies of the whole array."""
+    from scipy.sparse import csr_matrix
+
     values = np.asarray(values, dtype=np.float64)
     last = len(values) - 1
-    out = np.empty((len(source),) + values.shape[1:])
+    flat = values.reshape(len(values), -1)
+    out = np.empty((len(source), flat.shape[1]))
     for begin in range(0, len(source), block):
         s = source[begin:begin + block]
         i = np.floor(s).astype(np.int64)
         w = s - i
         w2, w3 = w * w, w * w * w
         # the spline is linear in its four points: one weight per point and output frame (the
-        # Hermite basis with tangents (p2 - p0) / 2 and (p3 - p1) / 2), four products per value
+        # Hermite basis with tangents (p2 - p0) / 2 and (p3 - p1) / 2), applied as a sparse
+        # matrix with four entries a row (the same sums, in the same order, as four products)
         h10, h11 = 0.5 * (w3 - 2 * w2 + w), 0.5 * (w3 - w2)
-        weights = (-h10, 2 * w3 - 3 * w2 + 1 - h11, 3 * w2 - 2 * w3 + h10, h11)
-        shape = (-1,) + (1,) * (values.ndim - 1)
-        p0, p1, p2, p3 = (values[np.clip(i + k, 0, last)] for k in (-1, 0, 1, 2))
-        out[begin:begin + block] = (weights[0].reshape(shape) * p0 + weights[1].reshape(shape) * p1
-                                    + weights[2].reshape(shape) * p2 + weights[3].reshape(shape) * p3)
-    return out
+        weights = np.stack((-h10, 2 * w3 - 3 * w2 + 1 - h11, 3 * w2 - 2 * w3 + h10, h11), axis=1)
+        points = np.clip(i[:, None] + np.arange(-1, 3), 0, last)
+        spline = csr_matrix((weights.ravel(), points.ravel(), np.arange(0, 4 * len(s) + 1, 4)), shape=(len(s), len(values)))
+        out[begin:begin + block] = spline @ flat
+    return out.reshape((len(source),) + values.shape[1:])

@@ -357,6 +357,23 @@ def _midline_reach(source: Skeleton, target: Skeleton, pairs: dict, i_root: int,
     return result
 
 
+class LocalTransfer(NamedTuple):
+    """retarget_motion's result before its exp-maps: the moved target joints' local rotations."""
+    moved: list                   # target joints the transfer rotates
+    local: np.ndarray             # (T, len(moved), 4) their local rotations, xyzw
+    root_positions: np.ndarray    # (T, 3)
+    translations: np.ndarray | None   # (T, Jt, 3) or None: rest offsets
+
+    def motion(self, target: Skeleton, fps: float) -> Motion:
+        """The Motion on `target`: the unmoved joints at rest, exp-maps continuous in time."""
+        from . import rotations as rot
+        from .motion import Motion
+
+        rotations = np.zeros((len(self.local), target.num_joints, 3))
+        rotations[:, self.moved] = rot.quat_to_expmap_continuous(self.local, axis=0)
+        return Motion(target, rotations, self.root_positions, float(fps), self.translations)
+
+
 def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=None, *,
                     align_rest: bool = True, root_motion: bool | str = True, anchor: str | None = None) -> Motion:
     """Transfer `source_motion` onto `target_skeleton` (same fps and frame count).
@@ -371,8 +388,16 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
     torso's lean is matched (default: the one mapped from it; Upper Body maps the source hips
     onto a spine bone and anchors at the rig's unmoved hips).
     """
+    transferred = retarget_locals(source_motion, target_skeleton, mapping, align_rest=align_rest,
+                                  root_motion=root_motion, anchor=anchor)
+    return transferred.motion(target_skeleton, source_motion.fps)
+
+
+def retarget_locals(source_motion: Motion, target_skeleton: Skeleton, mapping=None, *, align_rest: bool = True,
+                    root_motion: bool | str = True, anchor: str | None = None) -> LocalTransfer:
+    """retarget_motion without its last step, the exp-maps (a third of its time): the moved
+    joints' local quaternions, for callers that want rotations as quaternions anyway."""
     from . import rotations as rot
-    from .motion import Motion
     from .skeleton import fk
 
     source = source_motion.skeleton
@@ -455,9 +480,6 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
         before = rot.quat_inv(rot.quat_mul(k_of([chained[j][0] for j in shortcut]), above))
         local[:, [moved.index(j) for j in shortcut]] = rot.quat_sandwich(
             before, local_src[:, [target_from_source[j] for j in shortcut]], k_of(shortcut))
-    rotations = np.zeros((frames, target.num_joints, 3))   # unmapped joints keep their rest
-    rotations[:, moved] = rot.quat_to_expmap_continuous(local, axis=0)
-
     root_positions = np.repeat(tgt_rest_pos[None, 0], frames, axis=0)
     translations = None
     if root_motion:
@@ -471,7 +493,7 @@ def retarget_motion(source_motion: Motion, target_skeleton: Skeleton, mapping=No
             p = int(target.parents[j_root])
             translations = np.repeat(target.offsets[None], frames, axis=0)
             translations[:, j_root] += rot.quat_apply(rot.quat_inv(g_tgt[:, slot[p]]), displacement)
-    return Motion(target, rotations, root_positions, float(source_motion.fps), translations)
+    return LocalTransfer(moved, local, root_positions, translations)
 
 
 class TransferPlan(NamedTuple):
@@ -596,26 +618,29 @@ def bone_channels(rotations_expmap, mode: str) -> np.ndarray:
     """Local rotations (T, 3) exp-map -> channel values continuous in time:
     'QUATERNION' (T, 4) w, x, y, z; 'AXIS_ANGLE' (T, 4) angle, x, y, z; euler modes (T, 3) x, y, z.
     (T, n, 3): n bones of the same mode at once -> (T, n, 4|3)."""
+    from . import rotations as rot
+
+    return quaternion_channels(rot.expmap_to_quat(np.asarray(rotations_expmap, dtype=np.float64)), mode)
+
+
+def quaternion_channels(quaternions, mode: str) -> np.ndarray:
+    """bone_channels of local rotations given as (T, 4) or (T, n, 4) xyzw quaternions."""
     from scipy.spatial.transform import Rotation
 
     from . import rotations as rot
 
-    r = np.asarray(rotations_expmap, dtype=np.float64)
-    if r.ndim == 3:
-        if mode == "QUATERNION":   # the same arithmetic for all of them, in one conversion
-            return rot.quat_continuity(rot.expmap_to_quat(r), axis=0)[..., [3, 0, 1, 2]]
-        return np.stack([bone_channels(r[:, k], mode) for k in range(r.shape[1])], axis=1)
-    r = r.reshape(-1, 3)
-    if mode == "QUATERNION":
-        q = rot.quat_continuity(rot.expmap_to_quat(r), axis=0)
-        return q[:, [3, 0, 1, 2]]
+    q = np.asarray(quaternions, dtype=np.float64)
+    if mode == "QUATERNION":   # the same arithmetic for all bones at once
+        return rot.quat_continuity(q, axis=0)[..., [3, 0, 1, 2]]
+    if q.ndim == 3:
+        return np.stack([quaternion_channels(q[:, k], mode) for k in range(q.shape[1])], axis=1)
     if mode == "AXIS_ANGLE":
-        r = rot.expmap_continuity(r, axis=0)
+        r = rot.quat_to_expmap_continuous(q, axis=0)
         angle = np.linalg.norm(r, axis=-1)
         axis = np.where(angle[:, None] > 1e-9, r / np.maximum(angle, 1e-12)[:, None], [0.0, 1.0, 0.0])
         return np.concatenate([angle[:, None], axis], axis=1)
     if mode in EULER_MODES:
-        return _continuous_euler(Rotation.from_rotvec(r), mode)
+        return _continuous_euler(Rotation.from_quat(q), mode)
     raise RetargetError(f"unknown rotation mode {mode!r}")
 
 

@@ -13,6 +13,7 @@ core Skeleton. It decides which target joints get keys:
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,8 +22,9 @@ from . import body as bd
 from . import bone_mapping
 from . import legs as lg
 from . import retarget as rt
+from . import rotations as rot
 from .motion import Motion
-from .skeleton import Skeleton
+from .skeleton import Skeleton, with_ancestors
 
 LEG_MODES = ("PLANTED", "FOLLOW", "UNTOUCHED")
 ROOT_MODES = ("IN_PLACE", "KEEP")
@@ -32,16 +34,30 @@ FINGER_JOINTS = tuple(f"{side}Hand{finger}" for side in bd.SIDES for finger in b
 
 @dataclass
 class RigTake:
-    motion: Motion     # on the target skeleton
+    pose: Motion       # on the target skeleton: root, translations and the rotations of `posed`
     rotated: list      # target joints whose rotation is keyed
     located: list      # target joints whose location is keyed (the hips)
     legs: list         # the mapped legs (core.legs.Leg); empty = none mapped, legs untouched
+    quaternions: np.ndarray        # (T, len(rotated), 4) local rotations of `rotated`, sign-continuous
+    transferred: rt.LocalTransfer  # every joint the transfer moved, as it moved them
+    posed: frozenset   # joints whose rotation is `pose`'s (the hips, what is above them, the legs):
+                       # the leg layers read and change those as exp-maps
+
+    @functools.cached_property
+    def motion(self) -> Motion:
+        """The whole take as a Motion on the target skeleton (its exp-maps made on first use: the
+        add-on keys `quaternions`)."""
+        moved = self.transferred.moved
+        others = [k for k, j in enumerate(moved) if j not in self.posed]
+        rotations = self.pose.rotations.copy()
+        rotations[:, [moved[k] for k in others]] = rot.quat_to_expmap_continuous(self.transferred.local[:, others], axis=0)
+        return Motion(self.pose.skeleton, rotations, self.pose.root_positions, self.pose.fps, self.pose.translations)
 
 
 def body_on_rig(full: Motion, target: Skeleton, mapping: dict, *, legs: str = "PLANTED", head: bool = True,
                 hands: bool = True, root: str = "IN_PLACE", drive_hips: bool = True,
                 ik_legs: bool = False, settle: tuple = (0.0, 0.0)) -> RigTake:
-    """`full`: whole-body motion (core.body skeleton) at the target's frame rate; `mapping`:
+    """`full`: whole-body motion (core.body skeleton), the take keeps its frame rate; `mapping`:
     {body joint: target joint name}. drive_hips=False leaves the hips joint alone (Body Parts =
     Upper Body). ik_legs: the rig's own IK holds the feet (a generated Rigify rig's IK chain):
     "PLANTED" then keys nothing on the legs here, the caller keys the IK controls at rest.
@@ -58,14 +74,23 @@ def body_on_rig(full: Motion, target: Skeleton, mapping: dict, *, legs: str = "P
     if drive_hips and hips_name in transfer:
         root_motion = True if root == "KEEP" else "vertical"
     anchor = None if drive_hips or hips_name not in mapping else mapping[hips_name]
-    out = rt.retarget_motion(full, target, transfer, root_motion=root_motion, anchor=anchor)
+    transferred = rt.retarget_locals(full, target, transfer, root_motion=root_motion, anchor=anchor)
     rotated = sorted(target.index(transfer[j]) for j in keep)
     hips = target.index(transfer[hips_name]) if drive_hips and hips_name in transfer else None
-    if hips is not None:
-        out = lg.settle_hips(out, hips, *settle)
     found = _mapped_legs(target, mapping) if drive_hips and hips is not None and legs != "UNTOUCHED" else []
     # only legs below the driven hips: a rig whose legs hang elsewhere keeps them as they are
     found = [leg for leg in found if _below(target, leg.thigh, hips)]
+    # the leg layers below read and change the hips, what is above them and the legs as exp-maps;
+    # every other joint keeps the transfer's quaternions (no exp-maps of the fingers and the head)
+    posed = frozenset(with_ancestors(target.parents, [hips] + [j for leg in found for j in (leg.thigh, leg.shin, leg.foot)])
+                      if hips is not None else ())
+    column = {j: k for k, j in enumerate(transferred.moved)}
+    rotations = np.zeros((full.num_frames, target.num_joints, 3))
+    converted = [j for j in sorted(posed) if j in column]
+    rotations[:, converted] = rot.quat_to_expmap_continuous(transferred.local[:, [column[j] for j in converted]], axis=0)
+    out = Motion(target, rotations, transferred.root_positions, full.fps, transferred.translations)
+    if hips is not None:
+        out = lg.settle_hips(out, hips, *settle)
     if found and root == "IN_PLACE":
         out = lg.hold_pelvis(out, found, hips)
     if found and legs == "PLANTED" and not ik_legs:
@@ -83,7 +108,13 @@ def body_on_rig(full: Motion, target: Skeleton, mapping: dict, *, legs: str = "P
         else:
             moved = out.translations is not None and np.abs(out.translations[:, hips] - target.offsets[hips]).max() > 0
         located = [hips] if moved else []
-    return RigTake(out, sorted(set(rotated)), located, found)
+    rotated = sorted(set(rotated))
+    quaternions = np.empty((full.num_frames, len(rotated), 4))
+    from_pose = [k for k, j in enumerate(rotated) if j in posed or j not in column]
+    as_moved = [k for k, j in enumerate(rotated) if j not in posed and j in column]
+    quaternions[:, from_pose] = rot.expmap_to_quat(out.rotations[:, [rotated[k] for k in from_pose]])
+    quaternions[:, as_moved] = transferred.local[:, [column[rotated[k]] for k in as_moved]]
+    return RigTake(out, rotated, located, found, rot.quat_continuity(quaternions, axis=0), transferred, posed)
 
 
 def _mapped_legs(target: Skeleton, mapping: dict) -> list:

@@ -275,8 +275,12 @@ def take_channels(job: Job, motion, target=None, audio=None, take: int = 0) -> d
                          head=job.head, hands=job.hands, root=job.root_motion,
                          drive_hips=job.body_parts == "ALL", ik_legs=bool(job.ik_controls),
                          settle=tuple(float(f) * step for f in job.settle_frames))
-    out, names = result.motion, job.rig.names
-    times = out.sample_times(job.scene_fps, job.frame_count)
+    names = job.rig.names
+    times = result.pose.sample_times(job.scene_fps, job.frame_count)
+    # the local quaternions on the scene's frames: a cubic through the sign-continuous ones
+    # (within 0.1 degree of one through their exp-maps; between the generator's frames a little
+    # shorter than unit, as Blender and the conversions take them: normalised)
+    quaternions = catmull_rom(result.quaternions, times)
 
     def at_rest(k):
         mode = job.rotation_modes[k]
@@ -288,17 +292,15 @@ def take_channels(job: Job, motion, target=None, audio=None, take: int = 0) -> d
     keyed = {names[j - 1] for j in result.rotated}
     for k in between_bones(job.rig, keyed, ancestors=job.body_parts == "ALL"):
         channels[names[k]] = at_rest(k)
-    by_mode = {}   # the bones of one rotation mode converted together
-    for j in result.rotated:
-        by_mode.setdefault(job.rotation_modes[j - 1], []).append(j)
-    rotation_of = {}
-    for mode, bones in by_mode.items():
-        converted = rt.bone_channels(catmull_rom(out.rotations[:, bones], times), mode)
-        rotation_of.update((j, converted[:, k]) for k, j in enumerate(bones))
-    for j in result.rotated:
-        channels[names[j - 1]] = {rotation_path(job.rotation_modes[j - 1]): rotation_of[j]}
+    by_mode = {}   # the bones of one rotation mode converted together: {mode: columns of `rotated`}
+    for k, j in enumerate(result.rotated):
+        by_mode.setdefault(job.rotation_modes[j - 1], []).append(k)
+    for mode, columns in by_mode.items():
+        converted = rt.quaternion_channels(quaternions[:, columns], mode)
+        for c, k in enumerate(columns):
+            channels[names[result.rotated[k] - 1]] = {rotation_path(mode): converted[:, c]}
     for j in result.located:
-        location = rt.bone_location(out, j, job.rig.object_scale)
+        location = rt.bone_location(result.pose, j, job.rig.object_scale)
         if location is not None:   # linear in the motion's translations: resampled after
             channels[names[j - 1]]["location"] = catmull_rom(location, times)
     for bone in job.ik_controls if job.legs == "PLANTED" and job.body_parts == "ALL" else ():
