@@ -10,7 +10,6 @@ import argparse
 import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -61,14 +60,13 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="torch threads, in process and in the worker")
     parser.add_argument("--report", default=str(REPO / "docs" / "BENCHMARK_ADDON.md"))
     args = parser.parse_args(argv)
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-bench-user-"))
+    import demo  # no bpy: Blender's user folder is set first
+    os.environ.setdefault("BLENDER_USER_RESOURCES", str(demo.scratch_dir("gesture-bench-user-")))
     import importlib
 
     import bpy
     import numpy as np
     import soundfile as sf
-
-    import demo
 
     module = demo.enable_extension()
     package = module.__name__
@@ -93,7 +91,7 @@ def main(argv=None) -> int:
     speech, rate = sf.read(str(demo.SAMPLE), dtype="float32")
     need = int(args.seconds * rate)
     audio = np.concatenate([speech] * (need // len(speech) + 1))[:need]
-    wav = Path(tempfile.mkdtemp()) / "speech20.wav"
+    wav = demo.scratch_dir("gesture-speech-") / "speech20.wav"
     sf.write(str(wav), audio, rate)
     if not compat.can_create_sound_strips():
         print("no Audaspace in this build: skipping Generate timings", file=sys.stderr)

@@ -13,7 +13,6 @@ import importlib
 import os
 import platform
 import sys
-import tempfile
 import time
 from unittest import mock
 from dataclasses import replace
@@ -88,13 +87,12 @@ def main(argv=None) -> int:
                         help="repeat the whole measurement, at least twice (the first Generate also loads the model)")
     parser.add_argument("--report", default=str(REPO / "docs" / "BENCHMARK_ADDON.md"))
     args = parser.parse_args(argv)
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-bench-user-"))
+    import demo  # no bpy: Blender's user folder is set first
+    os.environ.setdefault("BLENDER_USER_RESOURCES", str(demo.scratch_dir("gesture-bench-user-")))
     import bpy
     import numpy as np
     import soundfile as sf
     import torch
-
-    import demo
 
     torch.set_num_threads(1)   # timings comparable while other jobs share the CPU
 
@@ -111,7 +109,7 @@ def main(argv=None) -> int:
     speech, rate = sf.read(str(demo.SAMPLE), dtype="float32")
     need = int(args.seconds * rate)
     audio = np.concatenate([speech] * (need // len(speech) + 1))[:need]
-    wav = Path(tempfile.mkdtemp()) / "speech.wav"
+    wav = demo.scratch_dir("gesture-speech-") / "speech.wav"
     sf.write(str(wav), audio, rate)
     strip = compat.new_sound_strip(scene, "speech", str(wav), 1, 1)
 

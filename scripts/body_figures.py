@@ -9,7 +9,6 @@ plot the ankles' and hips' positions over the clip from the evaluated pose. Prin
 import argparse
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -152,7 +151,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=str(REPO / "docs" / "body"))
     parser.add_argument("--generator", default="diffusion", choices=("diffusion", "flow"))
     args = parser.parse_args(argv)
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-figures-user-"))
+    os.environ.setdefault("BLENDER_USER_RESOURCES", str(demo.scratch_dir("gesture-figures-user-")))
     import bpy
 
     out = Path(args.out)

@@ -13,9 +13,19 @@ import tempfile
 import time
 from pathlib import Path
 
+_SCRATCH = []   # this process's temporary folders: removed when it exits
+
 REPO = Path(__file__).resolve().parent.parent
 SAMPLE = REPO / "assets" / "speech_sample.wav"
 PACKAGE_FILES = ("__init__.py", "blender_manifest.toml", "core", "gesture_addon", "operators", "ui", "assets")
+
+
+def scratch_dir(prefix: str) -> Path:
+    """A temporary folder that goes when this process exits (Blender's user folder, the copy of
+    the extension, a WAV): runs leave nothing behind in /tmp."""
+    folder = tempfile.TemporaryDirectory(prefix=prefix)
+    _SCRATCH.append(folder)
+    return Path(folder.name)
 
 
 def enable_extension():
@@ -23,7 +33,7 @@ def enable_extension():
     folder) and enable it, as the packaged zip would be."""
     import bpy
 
-    root = Path(tempfile.mkdtemp(prefix="gesture-demo-ext-"))
+    root = scratch_dir("gesture-demo-ext-")
     target = root / "gesture_addon"
     target.mkdir()
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
@@ -107,7 +117,7 @@ def main(argv=None) -> int:
     parser.add_argument("--render-frames", type=int, default=0, help="render only the first N frames")
     parser.add_argument("--resolution", type=int, nargs=2, default=(480, 360))
     args = parser.parse_args(argv)
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-demo-user-"))
+    os.environ.setdefault("BLENDER_USER_RESOURCES", str(scratch_dir("gesture-demo-user-")))
     import bpy
 
     out = Path(args.out)

@@ -7,7 +7,6 @@ Each bar is an NLA strip with its frame range, muted strips hatched, blend in/ou
 """
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -69,10 +68,9 @@ def draw(anim, scene, path):
 
 
 def main():
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-diagram-user-"))
+    import demo  # no bpy: Blender's user folder is set first
+    os.environ.setdefault("BLENDER_USER_RESOURCES", str(demo.scratch_dir("gesture-diagram-user-")))
     import bpy
-
-    import demo
 
     module = demo.enable_extension()
     compat = __import__(f"{module.__name__}.gesture_addon.compat", fromlist=["compat"])

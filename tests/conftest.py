@@ -10,8 +10,9 @@ REPO = Path(__file__).resolve().parent.parent
 SHARED_DATA = (REPO / ".." / "shared" / "data").resolve()
 
 # Must happen before `import bpy` anywhere in this process: keeps the user's real Blender
-# preferences and extensions out of the tests.
-os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="gesture-blender-user-"))
+# preferences and extensions out of the tests (a folder removed when the process exits).
+_USER_FOLDER = tempfile.TemporaryDirectory(prefix="gesture-blender-user-")
+os.environ.setdefault("BLENDER_USER_RESOURCES", _USER_FOLDER.name)
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 

@@ -37,11 +37,15 @@ def _ignore(_dir, names):
     return [n for n in names if n == "__pycache__" or n.endswith(".pyc")]
 
 
+_EXTENSION_FOLDERS = []   # the private extension repositories' folders, removed when the process exits
+
+
 def enable_addon():
     """Copy the add-on's files into a private extension repository and enable it. Returns the module."""
     if PACKAGE in sys.modules and PACKAGE in bpy.context.preferences.addons:
         return sys.modules[PACKAGE]
-    root = Path(tempfile.mkdtemp(prefix="gesture-ext-"))
+    _EXTENSION_FOLDERS.append(tempfile.TemporaryDirectory(prefix="gesture-ext-"))
+    root = Path(_EXTENSION_FOLDERS[-1].name)
     target = root / "gesture_addon"
     target.mkdir()
     for name in _COPIED:
