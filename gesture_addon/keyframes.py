@@ -134,7 +134,11 @@ def write_curves(curves, frames: np.ndarray, values: np.ndarray, slopes: np.ndar
             points.foreach_set("handle_left", handles[0, index].ravel())
             points.foreach_set("handle_right", handles[1, index].ravel())
         points.foreach_set("co", co[index].ravel())
-        curve.update()
+        if slopes is None:
+            curve.update()   # Blender's own handles for the linear keys (for later editing)
+        # else the keys are in order and the aligned handles are the curve's own: Blender's
+        # recalculation (FCurve.update) would only re-align their float32 rounding, by 1e-5, and
+        # took a fifth of the key writing
 
 
 def _bone_path(bone, path):

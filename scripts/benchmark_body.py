@@ -171,8 +171,21 @@ def main(argv=None) -> int:
 
         keys_full = write(job_module.take_channels(job, motion, target, job.audio), prepared.options)
         keys_bare = write(bare_channels(), replace(prepared.options, chain_bones=(), finger_bones=()))
+
+        class Replay:
+            """The generator's take of this round played back: the operator end to end without
+            the sampling, whose run-to-run variation (tenths of a second here) hides the layers'."""
+            skeleton, fps = generator.skeleton, generator.fps
+
+            def generate(self, audio, takes=1, **_options):
+                return [motion] * takes
+
+        with mock.patch.object(job_module, "load_generator_hook", lambda kind, checkpoint: Replay()):
+            replayed = _cpu_seconds(lambda: bpy.ops.anim.gesture_generate(armature=rig.name), 5)
+            replayed_without = _cpu_seconds(generate_without_layers, 5)
         rounds.append(dict(total=total, wall=wall, without=without, body=body, full=full, bare=bare,
-                           keys_full=keys_full, keys_bare=keys_bare))
+                           keys_full=keys_full, keys_bare=keys_bare, replayed=replayed,
+                           replayed_without=replayed_without))
 
     def layers_of(r):
         return max(r["full"] - r["bare"], 0.0) + max(r["keys_full"] - r["keys_bare"], 0.0)
@@ -181,6 +194,7 @@ def main(argv=None) -> int:
     # machine is shared, and a single Generate's CPU time varied 1.2-1.7 s with the other jobs
     warm = rounds[1:]
     least = {k: min(r[k] for r in (warm if k in ("total", "wall", "without") else rounds)) for k in rounds[0]}
+    replayed_layers = max(least["replayed"] - least["replayed_without"], 0.0)
     paired = sorted(r["total"] - r["without"] for r in warm)   # each round's two Generates
     total, body, full, bare = least["total"], least["body"], least["full"], least["bare"]
     keys_full, keys_bare = least["keys_full"], least["keys_bare"]
@@ -209,6 +223,9 @@ def main(argv=None) -> int:
         f"{100 * least['without'] / total:.1f} % |",
         f"| end to end: default Generate minus the one before it, per round (warm), median | "
         f"**{np.median(paired):.3f} s** | **{100 * np.median(paired) / total:.1f} %** |",
+        f"| end to end, the generator's take played back (the operator without the sampling, the least of 5 "
+        f"runs per round): default {least['replayed']:.3f} s, as before the layers {least['replayed_without']:.3f} s; "
+        f"the difference against the Generate above | **{replayed_layers:.3f} s** | **{100 * replayed_layers / total:.1f} %** |",
         f"| the layers' share in each round, each with its own Generate (the first: cold) | | "
         f"{', '.join(f'{share:.1f}' for share in shares)} % |",
     ]
