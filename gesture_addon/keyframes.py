@@ -99,8 +99,9 @@ def _curve_kind(obj, bone, path):
 
 
 def write_curve(curve, frames: np.ndarray, values: np.ndarray, slopes: np.ndarray | None = None) -> None:
-    """Keys (frames, values) on an empty F-curve: linear, or Bezier with aligned handles of
-    `slopes` (value per frame) at 1/3 of each neighbouring interval (core.curves' model)."""
+    """Keys (frames, values) on an empty F-curve, `frames` increasing: linear, or Bezier with
+    aligned handles of `slopes` (value per frame) at 1/3 of each neighbouring interval (core.curves'
+    model)."""
     write_curves([curve], frames, np.asarray(values)[:, None], None if slopes is None else np.asarray(slopes)[:, None])
 
 
