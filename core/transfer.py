@@ -47,10 +47,9 @@ class RigTake:
     def motion(self) -> Motion:
         """The whole take as a Motion on the target skeleton (its exp-maps made on first use: the
         add-on keys `quaternions`)."""
-        moved = self.transferred.moved
-        others = [k for k, j in enumerate(moved) if j not in self.posed]
-        rotations = self.pose.rotations.copy()
-        rotations[:, [moved[k] for k in others]] = rot.quat_to_expmap_continuous(self.transferred.local[:, others], axis=0)
+        rotations = self.transferred.motion(self.pose.skeleton, self.pose.fps).rotations
+        posed = sorted(self.posed)
+        rotations[:, posed] = self.pose.rotations[:, posed]
         return Motion(self.pose.skeleton, rotations, self.pose.root_positions, self.pose.fps, self.pose.translations)
 
 
