@@ -1,6 +1,6 @@
 """What the whole-body layers cost inside Generate: `.venv/bin/python scripts/benchmark_body.py`.
 
-On the demo rig (Rigify meta-rig, 30 fps) with 60 s of speech (the bundled sample repeated):
+On the demo rig (Rigify meta-rig, 30 fps) with 60 s of speech (the bundled sample repeated, or --speech):
 Generate end to end with the default settings, then the parts of one take: the body model (neck,
 head, clavicles, fingers: core.body), the conversion and key writing of the whole body (the
 default: planted legs, head, hands) and of the generator's 9 joints alone, as before these
@@ -83,6 +83,8 @@ def _hand(rig, bone):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--speech", nargs="+", default=None,
+                        help="WAV files played one after another (repeated to --seconds); default: the bundled sample")
     parser.add_argument("--rounds", type=int, default=4,
                         help="repeat the whole measurement, at least twice (the first Generate also loads the model)")
     parser.add_argument("--report", default=str(REPO / "docs" / "BENCHMARK_ADDON.md"))
@@ -106,7 +108,13 @@ def main(argv=None) -> int:
     if not compat.can_create_sound_strips():
         print("no Audaspace in this build: use the Blender 5.0 environment (.venv)", file=sys.stderr)
         return 1
-    speech, rate = sf.read(str(demo.SAMPLE), dtype="float32")
+    clips = [sf.read(str(path), dtype="float32") for path in (args.speech or [demo.SAMPLE])]
+    if len({rate for _clip, rate in clips}) != 1:
+        print("the --speech files need one sample rate", file=sys.stderr)
+        return 1
+    speech, rate = np.concatenate([clip if clip.ndim == 1 else clip.mean(axis=1) for clip, _rate in clips]), clips[0][1]
+    speech_name = ("the bundled sample" if not args.speech else
+                   f"{len(args.speech)} recordings: {', '.join(Path(p).stem for p in args.speech)}") + ", repeated"
     need = int(args.seconds * rate)
     audio = np.concatenate([speech] * (need // len(speech) + 1))[:need]
     wav = demo.scratch_dir("gesture-speech-") / "speech.wav"
@@ -204,7 +212,7 @@ def main(argv=None) -> int:
                                               job_module.take_channels(job, motion, target, job.audio),
                                               prepared.options)
     rows = [
-        f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech -> {frames} frames: the least "
+        f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech ({speech_name}) -> {frames} frames: the least "
         f"of {len(warm)} warm runs ({least['wall']:.2f} s wall clock; the first run, loading the model: "
         f"{rounds[0]['total']:.2f} s) | {total:.2f} s | 100 % |",
         f"| the body model alone (neck, head, clavicles, fingers; core.body; part of the next row) | {body:.3f} s | {100 * body / total:.1f} % |",
