@@ -61,8 +61,8 @@ class CheckpointGenerator:
 
     @classmethod
     def from_checkpoint(cls, path):
-        from .features import FeatureConfig
-        from .representation import PoseEncoding
+        from .speech.features import FeatureConfig
+        from .models.representation import PoseEncoding
 
         state, config = load_checkpoint(path)
         if not isinstance(config, dict) or config.get("kind") != cls.kind:
@@ -88,10 +88,10 @@ class CheckpointGenerator:
     smoothing_frames: float = 0.0  # config["smoothing_frames"]; 0 = off
 
     def rhythm_map(self, audio16k, frames: int, pause_calm=None, emphasis=None, features=None):
-        """The speech rhythm's map from the speech's pauses and loudness (core.rhythm.RhythmMap), or
-        None when both are 0. None settings: the checkpoint config's defaults, else core.rhythm's. Unnormalised
+        """The speech rhythm's map from the speech's pauses and loudness (core.pipeline.rhythm.RhythmMap), or
+        None when both are 0. None settings: the checkpoint config's defaults, else core.pipeline.rhythm's. Unnormalised
         `features` of this checkpoint (with VAD and prosody columns) save a second VAD pass."""
-        from . import rhythm
+        from .pipeline import rhythm
 
         config = getattr(self, "config", {})
         calm = config.get("default_pause_calm", rhythm.DEFAULT_PAUSE_CALM) if pause_calm is None else pause_calm
@@ -125,13 +125,13 @@ class CheckpointGenerator:
             if j >= 0:
                 arm_names.add(name)
         per_channel = np.array([gain if n.rsplit("_", 1)[0] in arm_names else 1.0 for n in self.channel_names()])
-        from .rhythm import RhythmMap
+        from .pipeline.rhythm import RhythmMap
         return self.apply_rhythm(poses, RhythmMap(np.broadcast_to(per_channel, poses.shape[-2:]), None))
 
     def apply_rhythm(self, poses, rhythm):
         """poses (takes, T, C) torch tensor, normalised pose vectors; rhythm from rhythm_map."""
         import torch
-        from .rhythm import apply_rhythm
+        from .pipeline.rhythm import apply_rhythm
 
         if rhythm is None:
             return poses

@@ -20,7 +20,7 @@ MAX_SEED = 2 ** 32 - 1
 MAX_TAKES = 100          # a batch this large already needs several GB for long speech
 # classifier-free guidance scale of the diffusion generator (1 = the plain model)
 SPEECH_ADHERENCE_RANGE = (0.0, 10.0)
-# speech rhythm on the motion (core.rhythm): 1 = hold still through pauses; emphasis is the
+# speech rhythm on the motion (core.pipeline.rhythm): 1 = hold still through pauses; emphasis is the
 # exponent on relative loudness (2 already doubles the gestures on speech 3.5 dB above its level)
 PAUSE_CALM_RANGE = (0.0, 1.0)
 EMPHASIS_RANGE = (0.0, 2.0)
@@ -98,7 +98,7 @@ def style_strength(value, name="style strength"):
 
 
 def generation_options(audio16k, max_steps=None, **options):
-    """The Python API's checks, shared by both generators (core.generator.Generator.generate):
+    """The Python API's checks, shared by both generators (core.models.generator.Generator.generate):
     the speech array (see audio_array) and any of seed, takes, steps (when max_steps is given),
     temperature, style_strength, threads, pause_calm, emphasis (None = the checkpoint's default).
     Returns (mono float32 speech, the checked options)."""
@@ -138,7 +138,7 @@ def audio_array(audio, name="the audio array") -> np.ndarray:
     scalars, empty arrays, other dimensions, complex or non-numeric values and NaN/inf."""
     if isinstance(audio, (str, bytes, Path)):
         raise AudioError(f"{name} is a {type(audio).__name__}, not samples; read files with "
-                         "core.audio.load_audio(path) and pass its result")
+                         "core.speech.audio.load_audio(path) and pass its result")
     try:
         array = np.asarray(audio)
     except Exception as error:   # ragged lists and objects numpy cannot convert

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 from . import keyframes, rig, sound, style_preview
 from .job import Job
 from ..core.errors import GestureError
-from ..core.joints import BODY_JOINTS, BODY_PARENTS
+from ..core.motion.joints import BODY_JOINTS, BODY_PARENTS
 
 LEG_BONES = ("UpLeg", "Leg", "Foot")
 FINGER_JOINTS = tuple(j for j in BODY_JOINTS if "Hand" in j and not j.endswith("Hand"))   # LeftHandIndex1 ...
@@ -49,7 +49,7 @@ def write_options(settings, overrides: dict) -> keyframes.WriteOptions:
 
 def model_skeleton():
     """Names and parents of the joints a rig is mapped to: the generators' upper body and the
-    whole body around it (core.body: neck, head, clavicles, fingers, legs)."""
+    whole body around it (core.rig.body: neck, head, clavicles, fingers, legs)."""
     return SimpleNamespace(names=list(BODY_JOINTS), parents=list(BODY_PARENTS))
 
 
@@ -212,7 +212,7 @@ def prepare(context, request: Request) -> Prepared:
         # (the foot's own rotation does not move the ankle: it keeps the general tolerance)
         options.chain_bones = tuple(mapping[j] for j in ["Hips"] + [f"{side}{part}" for side in mapped_legs(mapping)
                                                                     for part in LEG_BONES[:2]] if j in mapping)
-    # short bones: a looser tolerance (core.curves.FINGER_TOLERANCE_SCALE) moves the fingertips by millimetres
+    # short bones: a looser tolerance (gesture_addon.curves.FINGER_TOLERANCE_SCALE) moves the fingertips by millimetres
     options.finger_bones = tuple(bone for joint, bone in mapping.items() if joint in FINGER_JOINTS)
     if options.placement == "LAYER":
         job.settle_frames = keyframes.blend_frames(options, job.scene_fps, job.frame_count - 1)

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core import retarget as rt
-from ..core.audio import n_frames, visible_audio
+from ..core.rig import retarget as rt
+from ..core.speech.audio import n_frames, visible_audio
 from ..core.errors import GestureError, RetargetError
 
 ROTATION_PATH = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
@@ -31,7 +31,7 @@ _loaded = {}  # the last generator loaded: {(kind, checkpoint identity): generat
 
 
 def _cache_key(kind, checkpoint):
-    from ..core.generator import DEFAULT_CHECKPOINTS
+    from ..core.models.generator import DEFAULT_CHECKPOINTS
 
     path = checkpoint or DEFAULT_CHECKPOINTS.get(kind)
     return (kind, _checkpoint_identity(path)) if path else None
@@ -45,7 +45,7 @@ def generator_loaded(kind, checkpoint) -> bool:
 def _load_generator(kind, checkpoint):
     """The generator for `kind` and `checkpoint`, kept loaded between Generates (the same process
     loads it again only when the checkpoint file changes)."""
-    from ..core.generator import DEFAULT_CHECKPOINTS, load_generator
+    from ..core.models.generator import DEFAULT_CHECKPOINTS, load_generator
 
     bundled = DEFAULT_CHECKPOINTS.get(kind)
     if not checkpoint and bundled is not None and not bundled.is_file():
@@ -85,7 +85,7 @@ class StyleSource:
 def job_audio(job) -> np.ndarray:
     if job.audio is not None:
         return job.audio
-    from ..core.audio import load_audio
+    from ..core.speech.audio import load_audio
     from ..core.errors import AudioError
 
     try:
@@ -110,7 +110,7 @@ class Job:
     steps: int | None = None
     temperature: float | None = None
     speech_adherence: float | None = None  # diffusion: classifier-free guidance (None: checkpoint default)
-    pause_calm: float | None = None   # core.rhythm (None: the checkpoint's default)
+    pause_calm: float | None = None   # core.pipeline.rhythm (None: the checkpoint's default)
     emphasis: float | None = None
     style: StyleSource | None = None  # the style reference Action as read from the scene
     style_mapping: dict = field(default_factory=dict)  # {style bone: model joint}
@@ -122,13 +122,13 @@ class Job:
     style_strength: float = 1.0
     body_parts: str = "ALL"
     root_motion: str = "IN_PLACE"
-    legs: str = "PLANTED"             # "PLANTED" | "FOLLOW" | "UNTOUCHED" (core.transfer)
-    head: bool = True                 # neck and head from core.body
-    hands: bool = True                # fingers from core.body
+    legs: str = "PLANTED"             # "PLANTED" | "FOLLOW" | "UNTOUCHED" (core.rig.transfer)
+    head: bool = True                 # neck and head from core.rig.body
+    hands: bool = True                # fingers from core.rig.body
     ik_controls: list = field(default_factory=list)  # the rig's own leg IK controls, keyed at rest
                                       # (a generated Rigify rig: its IK holds the planted feet)
     settle_frames: tuple = (0.0, 0.0)  # frames at the start / end where the NLA strip blends with
-                                      # the rig's own pose: the hips hold it there (core.legs.settle_hips)
+                                      # the rig's own pose: the hips hold it there (core.rig.legs.settle_hips)
 
     # --- exchange with a worker process: arrays + JSON, no pickle --------------------------
     def to_arrays(self) -> dict:
@@ -185,7 +185,7 @@ class Job:
 class TakeResult:
     channels: dict      # {bone name: {data path: (frame_count, k) float array}}
     model_motion: object  # core Motion: the generator's output (None when made in a worker process)
-    statistics: dict | None = None        # core.style statistics of the take (model skeleton)
+    statistics: dict | None = None        # core.pipeline.style statistics of the take (model skeleton)
     plain_statistics: dict | None = None  # those of the same take without the style (= statistics
                                           # when it had none): what the style changed
 
@@ -211,10 +211,10 @@ def style_motion(source: StyleSource, mapping: dict, skeleton, fps: float):
 
 
 def reference_statistics(source: StyleSource, mapping: dict) -> dict:
-    """core.style statistics of a reference Action as the generators measure it (on the model
+    """core.pipeline.style statistics of a reference Action as the generators measure it (on the model
     skeleton at their rate). numpy only: the panel computes it without torch."""
-    from ..core import style
-    from ..core.zeggs import zeggs_upper9_skeleton
+    from ..core.pipeline import style
+    from ..core.motion.zeggs import zeggs_upper9_skeleton
 
     skeleton = zeggs_upper9_skeleton()
     return style.reference_statistics(style_motion(source, mapping, skeleton, style.STATISTICS_FPS),
@@ -222,8 +222,8 @@ def reference_statistics(source: StyleSource, mapping: dict) -> dict:
 
 
 def take_statistics(motion) -> dict | None:
-    """core.style statistics of a generated take; None for a motion without the model's arms."""
-    from ..core.style import style_statistics
+    """core.pipeline.style statistics of a generated take; None for a motion without the model's arms."""
+    from ..core.pipeline.style import style_statistics
 
     try:
         return style_statistics(motion)
@@ -231,15 +231,15 @@ def take_statistics(motion) -> dict | None:
         return None
 
 
-_body_model = {}  # {file identity: core.body.BodyModel}, the last loaded
+_body_model = {}  # {file identity: core.rig.body.BodyModel}, the last loaded
 
 
 def whole_body(motion, audio, seed: int, joints=None):
-    """The generated take with neck, head, clavicles, fingers and legs around it (core.body), at
+    """The generated take with neck, head, clavicles, fingers and legs around it (core.rig.body), at
     the body model's frame rate; a motion on another skeleton passes unchanged. joints: the
-    names the rig maps (core.body computes no other finger joints)."""
-    from ..core.body import DEFAULT_MODEL, BodyModel
-    from ..core.joints import UPPER9_NAMES
+    names the rig maps (core.rig.body computes no other finger joints)."""
+    from ..core.rig.body import DEFAULT_MODEL, BodyModel
+    from ..core.motion.joints import UPPER9_NAMES
 
     if not set(UPPER9_NAMES) <= set(motion.skeleton.names):
         return motion
@@ -255,9 +255,9 @@ def whole_body(motion, audio, seed: int, joints=None):
 
 def take_channels(job: Job, motion, target=None, audio=None, take: int = 0) -> dict:
     """One generated take (model skeleton) -> channel arrays for the rig's bones: the whole body
-    (core.body, seeded by the job's seed and the take) transferred by core.transfer."""
-    from ..core.motion import catmull_rom
-    from ..core.transfer import body_on_rig
+    (core.rig.body, seeded by the job's seed and the take) transferred by core.rig.transfer."""
+    from ..core.motion.motion import catmull_rom
+    from ..core.rig.transfer import body_on_rig
 
     target = target or rt.armature_skeleton(job.rig)
     full = whole_body(motion, audio, seed=int(job.seed) * 1000 + take, joints=job.mapping)

@@ -25,8 +25,8 @@ The API (everything else here is internal):
 - placement 'REPLACE': the active take becomes the active Action; the user's previous Action is
   kept (fake user) on a muted track "Before gestures: <name>"; other takes on muted tracks.
 - keys 'REDUCED' (default): Bezier keys within `tolerance_deg` degrees of actual rotation (see
-  core.curves); 'EVERY_FRAME': a linear key on every frame. Euler channels are gimbal-safe
-  (core.curves.gimbal_safe_euler) in both modes.
+  gesture_addon.curves); 'EVERY_FRAME': a linear key on every frame. Euler channels are gimbal-safe
+  (gesture_addon.curves.gimbal_safe_euler) in both modes.
 """
 import functools
 from dataclasses import dataclass
@@ -36,7 +36,7 @@ import bpy
 import numpy as np
 
 from . import compat
-from ..core import curves as cv
+from . import curves as cv
 
 PLACEMENTS = ("LAYER", "REPLACE")
 KEY_MODES = ("REDUCED", "EVERY_FRAME")
@@ -61,8 +61,8 @@ class WriteOptions:
     blend_in: float = 0.5      # seconds
     blend_out: float = 0.5     # seconds
     keep_previous: bool = False
-    chain_bones: tuple = ()    # bones keyed within core.curves.CHAIN_TOLERANCE_DEG (hips, planted thighs, shins)
-    finger_bones: tuple = ()   # bones keyed within core.curves.FINGER_TOLERANCE_SCALE x tolerance_deg
+    chain_bones: tuple = ()    # bones keyed within gesture_addon.curves.CHAIN_TOLERANCE_DEG (hips, planted thighs, shins)
+    finger_bones: tuple = ()   # bones keyed within gesture_addon.curves.FINGER_TOLERANCE_SCALE x tolerance_deg
 
 
 @dataclass
@@ -100,7 +100,7 @@ def _curve_kind(obj, bone, path):
 
 def write_curve(curve, frames: np.ndarray, values: np.ndarray, slopes: np.ndarray | None = None) -> None:
     """Keys (frames, values) on an empty F-curve, `frames` increasing: linear, or Bezier with
-    aligned handles of `slopes` (value per frame) at 1/3 of each neighbouring interval (core.curves'
+    aligned handles of `slopes` (value per frame) at 1/3 of each neighbouring interval (gesture_addon.curves'
     model)."""
     write_curves([curve], frames, np.asarray(values)[:, None], None if slopes is None else np.asarray(slopes)[:, None])
 
@@ -212,7 +212,7 @@ def _still_euler(values: tuple, kind: str):
 
 def _reduce(entries, options):
     """The reduced keys of each entry (None for every entry with keys on every frame): the
-    channels of one kind and width are reduced together (core.curves.reduce_key_groups)."""
+    channels of one kind and width are reduced together (gesture_addon.curves.reduce_key_groups)."""
     reduced = [None] * len(entries)
     if options.keys == "EVERY_FRAME":
         return reduced

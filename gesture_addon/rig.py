@@ -3,8 +3,8 @@ import numpy as np
 
 from . import compat
 from .job import StyleSource
-from ..core import retarget as rt
-from ..core.bone_mapping import auto_map
+from ..core.rig import retarget as rt
+from ..core.rig.bone_mapping import auto_map
 from ..core.errors import GestureError
 
 _DEFAULT_CHANNELS = {"rotation_quaternion": (1.0, 0.0, 0.0, 0.0), "rotation_axis_angle": (0.0, 0.0, 1.0, 0.0),

@@ -1,5 +1,5 @@
 """Reading the speech of a sound strip: the exact scene frames where its audio is visible and the
-audio samples for them (decoded with soundfile through core.audio, packed sounds from memory)."""
+audio samples for them (decoded with soundfile through core.speech.audio, packed sounds from memory)."""
 import os
 from dataclasses import dataclass
 
@@ -7,7 +7,7 @@ import bpy
 import numpy as np
 
 from . import compat
-from ..core.audio import SAMPLE_RATE, load_audio, visible_audio
+from ..core.speech.audio import SAMPLE_RATE, load_audio, visible_audio
 from ..core.errors import AudioError, GestureError
 
 

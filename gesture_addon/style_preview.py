@@ -1,4 +1,4 @@
-"""What the Style Reference panel shows: the reference Action's measured statistics (core.style)
+"""What the Style Reference panel shows: the reference Action's measured statistics (core.pipeline.style)
 next to those of the strip's last take and the target the current settings aim at.
 
 draw() never waits: it asks `references.lookup()`, which answers from a cache. A reference not
@@ -18,8 +18,8 @@ import numpy as np
 from . import compat, keyframes, rig
 from .job import reference_statistics
 from ..core.errors import GestureError
-from ..core.joints import BODY_JOINTS, BODY_PARENTS
-from ..core.style import BALANCE_FLOOR, STYLE_JERK_LIMIT, display_rows, expected_statistics
+from ..core.motion.joints import BODY_JOINTS, BODY_PARENTS
+from ..core.pipeline.style import BALANCE_FLOOR, STYLE_JERK_LIMIT, display_rows, expected_statistics
 
 TAG_STYLE = "gesture_style"   # on a take's Action: JSON of its statistics and the settings that made it
 ARM_CHAIN = ("RightArm", "RightForeArm", "RightHand")

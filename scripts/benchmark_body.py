@@ -2,7 +2,7 @@
 
 On the demo rig (Rigify meta-rig, 30 fps) with 60 s of speech (the bundled sample repeated, or --speech):
 Generate end to end with the default settings, then the parts of one take: the body model (neck,
-head, clavicles, fingers: core.body), the conversion and key writing of the whole body (the
+head, clavicles, fingers: core.rig.body), the conversion and key writing of the whole body (the
 default: planted legs, head, hands) and of the generator's 9 joints alone, as before these
 layers (no body model: the 9-joint motion itself transferred, legs untouched). The layers' cost
 is the difference. Appends a section to docs/BENCHMARK_ADDON.md (a command, not a test: timings
@@ -102,8 +102,8 @@ def main(argv=None) -> int:
     compat = importlib.import_module(f"{package}.gesture_addon.compat")
     generate = importlib.import_module(f"{package}.gesture_addon.generate")
     job_module = importlib.import_module(f"{package}.gesture_addon.job")
-    retarget = importlib.import_module(f"{package}.core.retarget")
-    joints = importlib.import_module(f"{package}.core.joints")
+    retarget = importlib.import_module(f"{package}.core.rig.retarget")
+    joints = importlib.import_module(f"{package}.core.motion.joints")
     scene, rig = demo.new_metarig_scene(fps=30)
     if not compat.can_create_sound_strips():
         print("no Audaspace in this build: use the Blender 5.0 environment (.venv)", file=sys.stderr)
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
     strip = compat.new_sound_strip(scene, "speech", str(wav), 1, 1)
 
     keyframes = importlib.import_module(f"{package}.gesture_addon.keyframes")
-    curves = importlib.import_module(f"{package}.core.curves")
+    curves = importlib.import_module(f"{package}.gesture_addon.curves")
     settings = scene.gesture
     take_channels = job_module.take_channels
 
@@ -215,7 +215,7 @@ def main(argv=None) -> int:
         f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech ({speech_name}) -> {frames} frames: the least "
         f"of {len(warm)} warm runs ({least['wall']:.2f} s wall clock; the first run, loading the model: "
         f"{rounds[0]['total']:.2f} s) | {total:.2f} s | 100 % |",
-        f"| the body model alone (neck, head, clavicles, fingers; core.body; part of the next row) | {body:.3f} s | {100 * body / total:.1f} % |",
+        f"| the body model alone (neck, head, clavicles, fingers; core.rig.body; part of the next row) | {body:.3f} s | {100 * body / total:.1f} % |",
         f"| one take's conversion, whole body (body model, planted legs, head, hands) | {full:.3f} s | {100 * full / total:.1f} % |",
         f"| one take's conversion, the generator's 9 joints alone (no body model, no legs) | {bare:.3f} s | {100 * bare / total:.1f} % |",
         f"| writing the keys as Generate does (reduced), whole body / 9 joints alone | {keys_full:.3f} / {keys_bare:.3f} s | |",

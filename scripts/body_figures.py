@@ -90,7 +90,7 @@ def figures(scene, rig, name, out, plot=False, generator="DIFFUSION"):
     from importlib import import_module
 
     rig_module = import_module(f"{PACKAGE}.gesture_addon.rig")
-    legs = import_module(f"{PACKAGE}.core.legs")
+    legs = import_module(f"{PACKAGE}.core.rig.legs")
     gen = import_module(f"{PACKAGE}.gesture_addon.generate")
     strip = generate(scene, rig, generator)
     mapping = rig_module.mapping_for(rig, gen.model_skeleton())

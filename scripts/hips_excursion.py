@@ -2,7 +2,7 @@
 
 Real ZEGGS hips (the three distinct takes in ../shared/data, 20 fps): their sway about a running
 centre for several centre widths, and how far they get from any start within 60 s; the
-constants of core.representation.settle_root come from these. Generated: 60 s clips of the
+constants of core.models.representation.settle_root come from these. Generated: 60 s clips of the
 unseen voices (../shared/data/voices, concatenated in seeded orders), each generator, the
 largest distance of the hips from their first frame within the clip, as decoded (before
 settle_root) and in the CLI's BVH (`python -m core generate`); then Generate in Blender with Keep
@@ -26,11 +26,11 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "scripts"))
 
-from core.audio import SAMPLE_RATE, load_audio  # noqa: E402
-from core.bvh import read_bvh  # noqa: E402
+from core.speech.audio import SAMPLE_RATE, load_audio  # noqa: E402
+from core.motion.bvh import read_bvh  # noqa: E402
 from core.paths import DEFAULT_DATA  # noqa: E402
-from core.representation import ROOT_SWAY_SECONDS  # noqa: E402
-from core.zeggs import load_upper9, read_zeggs_bvh  # noqa: E402
+from core.models.representation import ROOT_SWAY_SECONDS  # noqa: E402
+from core.motion.zeggs import load_upper9, read_zeggs_bvh  # noqa: E402
 
 FPS = 20.0
 WINDOW_S = 60.0
@@ -73,8 +73,8 @@ def voice_clips(data, count=CLIPS, seconds=WINDOW_S):
 
 
 def decoded_without_settling(generator, audio, seed):
-    """The generator's decoded root x/z before core.representation.settle_root (its default
-    smoothing and speech rhythm, core.rhythm, applied as generate does)."""
+    """The generator's decoded root x/z before core.models.representation.settle_root (its default
+    smoothing and speech rhythm, core.pipeline.rhythm, applied as generate does)."""
     import torch
 
     with torch.inference_mode():
@@ -125,7 +125,7 @@ def main(argv=None) -> int:
     import soundfile as sf
     import torch
 
-    from core.generator import load_generator
+    from core.models.generator import load_generator
 
     torch.set_num_threads(1)
     data = Path(args.data)

@@ -26,8 +26,8 @@ def main() -> int:
 
     import torch
 
-    from core.audio import SAMPLE_RATE, load_audio
-    from core.generator import load_generator
+    from core.speech.audio import SAMPLE_RATE, load_audio
+    from core.models.generator import load_generator
 
     speech = load_audio(args.audio)
     for kind in ("diffusion", "flow"):

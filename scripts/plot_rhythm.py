@@ -1,5 +1,5 @@
 """Figure for docs/VOICES_RHYTHM.md: wrist speed and height over one unseen voice, with and
-without the speech rhythm (core/rhythm.py), the VAD's pauses shaded.
+without the speech rhythm (core/pipeline/rhythm.py), the VAD's pauses shaded.
 
     .venv/bin/python scripts/plot_rhythm.py [VOICE.wav] [--out docs/evaluation/rhythm_wrists.png]
 """
@@ -11,9 +11,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core.audio import load_audio  # noqa: E402
+from core.speech.audio import load_audio  # noqa: E402
 from core.evaluation import voices as V  # noqa: E402
-from core.generator import load_generator  # noqa: E402
+from core.models.generator import load_generator  # noqa: E402
 from core.paths import DEFAULT_DATA  # noqa: E402
 
 

@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from core.evaluation import metrics as M  # noqa: E402
 from core.evaluation import voices as V  # noqa: E402
-from core.generator import load_generator  # noqa: E402
+from core.models.generator import load_generator  # noqa: E402
 
 EDGES = np.arange(0.0, V.SPEED_MAX + V.SPEED_BIN, V.SPEED_BIN)
 

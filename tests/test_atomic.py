@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from core.atomic import atomic_path, atomic_set, atomic_write, write_text
-from core.bvh import parse_bvh, write_bvh, write_bvh_takes
+from core.motion.bvh import parse_bvh, write_bvh, write_bvh_takes
 from core.errors import MotionFileError
-from core.motion import Motion
-from core.skeleton import Skeleton
+from core.motion.motion import Motion
+from core.motion.skeleton import Skeleton
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -105,13 +105,13 @@ def test_set_rolls_back_when_a_rename_fails(tmp_path, monkeypatch):
 
 
 def test_bvh_takes_written_as_a_set(tmp_path, monkeypatch):
-    import core.bvh
+    import core.motion.bvh
 
     paths = [tmp_path / "out.bvh", tmp_path / "out_take2.bvh"]
     for p in paths:
         write_bvh(p, small_motion(angle=0.1))
     before = [p.read_bytes() for p in paths]
-    real = core.bvh.write_bvh_to
+    real = core.motion.bvh.write_bvh_to
     written = []
 
     def disk_full_on_the_second(handle, motion, **options):
@@ -120,7 +120,7 @@ def test_bvh_takes_written_as_a_set(tmp_path, monkeypatch):
             raise OSError(28, "No space left on device")
         real(handle, motion, **options)
 
-    monkeypatch.setattr(core.bvh, "write_bvh_to", disk_full_on_the_second)
+    monkeypatch.setattr(core.motion.bvh, "write_bvh_to", disk_full_on_the_second)
     with pytest.raises(MotionFileError, match="No space left"):
         write_bvh_takes(paths, [small_motion(angle=0.3), small_motion(angle=0.4)])
     assert [p.read_bytes() for p in paths] == before
@@ -144,9 +144,9 @@ WRITER = textwrap.dedent("""
     import sys
     import numpy as np
     sys.path.insert(0, {repo!r})
-    from core.bvh import write_bvh
-    from core.motion import Motion
-    from core.skeleton import Skeleton
+    from core.motion.bvh import write_bvh
+    from core.motion.motion import Motion
+    from core.motion.skeleton import Skeleton
     skeleton = Skeleton(["Hips", "Spine", "Head"], [-1, 0, 1], np.array([[0, 1.0, 0], [0, 0.2, 0], [0, 0.3, 0]]))
     frames = int(sys.argv[2])
     motion = Motion(skeleton, np.full((frames, 3, 3), float(sys.argv[3])), np.tile([0.0, 1.0, 0.0], (frames, 1)), 20.0)

@@ -7,10 +7,16 @@ import soundfile as sf
 from scipy.signal import resample_poly
 
 from conftest import shared_path
-from core.audio import SAMPLE_RATE, load_audio, n_frames
+from core.speech.audio import SAMPLE_RATE, load_audio, n_frames
 from core.errors import AudioError
-from core.features import (FeatureConfig, FeatureError, cache_dir, compute_features, features_for_file,
-                           frame_centres)
+from core.speech.features import (
+    FeatureConfig,
+    FeatureError,
+    cache_dir,
+    compute_features,
+    features_for_file,
+    frame_centres,
+)
 
 
 def speechlike(seconds, rate, seed=0):
@@ -52,7 +58,7 @@ def test_load_audio_any_rate_and_channels_equals_one_shot_resampling(tmp_path, r
 
 
 def test_block_resampling_is_seamless_across_blocks(tmp_path, monkeypatch):
-    import core.audio as audio_module
+    import core.speech.audio as audio_module
 
     monkeypatch.setattr(audio_module, "_BLOCK_SECONDS", 1)  # many block borders in a short file
     mono = speechlike(5.7, 44100, seed=1)

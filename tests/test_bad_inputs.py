@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from core.bvh import parse_bvh, read_bvh, write_bvh
+from core.motion.bvh import parse_bvh, read_bvh, write_bvh
 from core.commands.cli import main
 from core.errors import GestureError
 
@@ -29,7 +29,7 @@ def files(tmp_path_factory):
     voiced = sum(np.sin(2 * np.pi * h * 130 * t) / h for h in range(1, 6))
     speech = (0.3 * voiced * np.clip(np.sin(2 * np.pi * 4 * t), 0, None)).astype(np.float32)
     sf.write(folder / "speech.wav", speech, rate)
-    from core.generator import load_generator
+    from core.models.generator import load_generator
     flow = load_generator("flow")
     style = flow.generate(speech[:rate], seed=3)[0]
     write_bvh(folder / "style.bvh", style)
@@ -38,7 +38,7 @@ def files(tmp_path_factory):
     head, _, rest = text.partition("Frames: ")
     (folder / "huge_frames.bvh").write_text(head + "Frames: 2.9e2292" + rest[rest.index("\n"):])
     from core.checkpoint import load_checkpoint, save_checkpoint
-    from core.generator import DEFAULT_CHECKPOINTS
+    from core.models.generator import DEFAULT_CHECKPOINTS
     state, config = load_checkpoint(DEFAULT_CHECKPOINTS["diffusion"])
     for key in ("model", "encoding", "features", "fps"):
         broken = {k: v for k, v in config.items() if k != key}
@@ -257,7 +257,7 @@ def test_commands_refuse_bad_values(files, tmp_path, capsys, argv, words):
 
 @pytest.fixture(scope="module")
 def generators():
-    from core.generator import load_generator
+    from core.models.generator import load_generator
     return {kind: load_generator(kind) for kind in ("diffusion", "flow")}
 
 

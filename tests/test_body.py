@@ -1,13 +1,13 @@
-"""core/body.py: the whole body (neck, head, clavicles, fingers) around the generated upper body."""
+"""core/rig/body.py: the whole body (neck, head, clavicles, fingers) around the generated upper body."""
 import numpy as np
 import pytest
 
-from core import body as bd
+from core.rig import body as bd
 from core.errors import GestureError
-from core import rotations as rot
-from core.motion import Motion
-from core.skeleton import fk
-from core.zeggs import UPPER9_NAMES, zeggs_upper9_skeleton
+from core.motion import rotations as rot
+from core.motion.motion import Motion
+from core.motion.skeleton import fk
+from core.motion.zeggs import UPPER9_NAMES, zeggs_upper9_skeleton
 
 from conftest import shared_path
 
@@ -51,7 +51,7 @@ def test_head_moves_on_the_chest_and_more_while_loud(model):
     rng = np.random.default_rng(3)
     quiet = model.whole_body(upper, _speech(20, rng, loud=0.0), seed=2)
     loud = model.whole_body(upper, _speech(20, rng), seed=2)
-    from core.body_fit import head_on_chest, head_speed
+    from core.training.body_fit import head_on_chest, head_speed
 
     assert (head_on_chest(loud).std(axis=0) > 1.0).all()      # degrees, every axis
     assert head_speed(loud).mean() > 1.1 * head_speed(quiet).mean()
@@ -105,9 +105,9 @@ def test_against_the_real_take(model):
     """The head on the chest varies like the real take's (std per axis 0.5-2x) and its speed goes
     with the loudness, on the take's real upper body and speech."""
     path = shared_path("zeggs", "067_Speech_2_x_1_0.bvh")
-    from core.audio import load_audio
-    from core.body_fit import measures
-    from core.zeggs import read_zeggs_bvh, zeggs_bvh_to_upper9
+    from core.speech.audio import load_audio
+    from core.training.body_fit import measures
+    from core.motion.zeggs import read_zeggs_bvh, zeggs_bvh_to_upper9
 
     full = read_zeggs_bvh(path).resample(20.0)
     audio = load_audio(path.with_suffix(".wav"))
@@ -120,9 +120,9 @@ def test_against_the_real_take(model):
 
 
 def test_mappable_joints_are_the_body_skeleton_without_its_ends(model):
-    """core.joints names the joints a rig is mapped to as plain data (Blender's main thread): they
+    """core.motion.joints names the joints a rig is mapped to as plain data (Blender's main thread): they
     are the body model's skeleton without end joints, fingertips and toes, with the same hierarchy."""
-    from core.joints import BODY_JOINTS, BODY_PARENTS, UPPER9_NAMES
+    from core.motion.joints import BODY_JOINTS, BODY_PARENTS, UPPER9_NAMES
 
     skeleton = model.skeleton
     _indices, parents = skeleton.subset_indices(list(BODY_JOINTS))

@@ -1,8 +1,8 @@
-"""core/bone_mapping.py: automatic joint mapping for the common rig naming conventions."""
+"""core/rig/bone_mapping.py: automatic joint mapping for the common rig naming conventions."""
 import pytest
 
-from core.bone_mapping import auto_map, canonical
-from core.joints import UPPER9_NAMES as MODEL, UPPER9_PARENTS as MODEL_PARENTS
+from core.rig.bone_mapping import auto_map, canonical
+from core.motion.joints import UPPER9_NAMES as MODEL, UPPER9_PARENTS as MODEL_PARENTS
 
 
 def _rig(spec):

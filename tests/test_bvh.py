@@ -3,12 +3,12 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from core import bvh as bvh_module
-from core import rotations as rot
-from core.bvh import read_bvh, read_bvh_with_info, write_bvh
+from core.motion import bvh as bvh_module
+from core.motion import rotations as rot
+from core.motion.bvh import read_bvh, read_bvh_with_info, write_bvh
 from core.errors import MotionFileError
-from core.motion import Motion
-from core.skeleton import Skeleton, fk
+from core.motion.motion import Motion
+from core.motion.skeleton import Skeleton, fk
 
 NON_CAPTURE = ("Baseball-Milling-Idle-edited-keyframes.bvh", "traj-example.bvh")
 

@@ -1,9 +1,10 @@
-"""core.curves: key reduction within a rotation tolerance and gimbal-safe Euler channels (no bpy)."""
+"""gesture_addon.curves: key reduction within a rotation tolerance and gimbal-safe Euler channels (no bpy)."""
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from core import curves, retarget
+from gesture_addon import curves
+from core.rig import retarget
 
 
 def _gesture_like(frames=240, seed=0):

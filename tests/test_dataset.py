@@ -6,13 +6,13 @@ import pytest
 import soundfile as sf
 
 from conftest import shared_path
-from core.audio import load_audio, n_frames
-from core.bvh import write_bvh
+from core.speech.audio import load_audio, n_frames
+from core.motion.bvh import write_bvh
 from core.commands.cli import main as cli_main
-from core.dataset import group_name, load_dataset, nine_joint_motion, windows
+from core.training.dataset import group_name, load_dataset, nine_joint_motion, windows
 from core.errors import DatasetError
-from core.representation import PoseEncoding
-from core.zeggs import UPPER9_NAMES, read_zeggs_bvh
+from core.models.representation import PoseEncoding
+from core.motion.zeggs import UPPER9_NAMES, read_zeggs_bvh
 
 
 @pytest.fixture(scope="module")
@@ -216,13 +216,13 @@ def test_info_command(tmp_path, capsys, monkeypatch):
 
 
 def test_nine_joint_motion_from_each_format():
-    from core.skeleton import fk
+    from core.motion.skeleton import fk
 
     bvh = nine_joint_motion(shared_path("zeggs", "067_Speech_2_x_1_0.bvh"), fps=20)
     assert bvh.skeleton.names == UPPER9_NAMES and bvh.fps == 20 and bvh.num_frames == 1377
     # the 067 correction is applied: the elbow-wrist link is the upper9 table's (0, 22.86 cm, 0)
     positions, globals_ = fk(bvh)
-    from core import rotations as rot
+    from core.motion import rotations as rot
     local = rot.quat_apply(rot.quat_inv(globals_[:, 4]), positions[:, 5] - positions[:, 4])
     np.testing.assert_allclose(local, np.tile([0, 0.228576, 0], (len(local), 1)), atol=1e-5)
     npy = nine_joint_motion(shared_path("zeggs_upper9", "003_Neutral_2_x_1_0.npy"))

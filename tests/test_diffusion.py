@@ -2,9 +2,19 @@
 import pytest
 import torch
 
-from core.diffusion import (AdaLNCausalBlock, CausalSelfAttention, DiffMotionV2, DiffusionConfig,
-                            FinalLayer, WindowedDenoiser, blend_weights, causal_mask, sample, window_starts)
-from core.samplers import NoiseSchedule, sampler_timesteps
+from core.models.diffusion import (
+    AdaLNCausalBlock,
+    CausalSelfAttention,
+    DiffMotionV2,
+    DiffusionConfig,
+    FinalLayer,
+    WindowedDenoiser,
+    blend_weights,
+    causal_mask,
+    sample,
+    window_starts,
+)
+from core.models.samplers import NoiseSchedule, sampler_timesteps
 from core.errors import GestureError
 
 
@@ -211,9 +221,9 @@ def test_training_hook_checkpoint_and_generator_on_the_shared_data(tmp_path):
     import numpy as np
 
     from conftest import shared_path
-    from core.audio import load_audio, n_frames
-    from core.dataset import load_dataset
-    from core.diffusion import DiffusionGenerator
+    from core.speech.audio import load_audio, n_frames
+    from core.training.dataset import load_dataset
+    from core.models.diffusion import DiffusionGenerator
     from core.training.diffusion import build_diffusion_for_training
     from core.training import TrainConfig, fit
 
@@ -241,7 +251,7 @@ def test_training_hook_checkpoint_and_generator_on_the_shared_data(tmp_path):
 
 def test_wrong_checkpoint_kind_is_a_clear_error(tmp_path):
     from core.checkpoint import save_checkpoint
-    from core.diffusion import DiffusionGenerator
+    from core.models.diffusion import DiffusionGenerator
     from core.errors import CheckpointError
 
     save_checkpoint(tmp_path / "flow.safetensors", {"x": torch.zeros(1)}, {"kind": "flow"})
@@ -254,9 +264,9 @@ def test_shipped_model_has_no_seam_at_window_joins():
     while windows sampled independently and cut together (the control) show their seams."""
     import numpy as np
 
-    from core.diffusion import DiffusionGenerator
-    from core.generator import DEFAULT_CHECKPOINTS
-    from core.skeleton import fk
+    from core.models.diffusion import DiffusionGenerator
+    from core.models.generator import DEFAULT_CHECKPOINTS
+    from core.motion.skeleton import fk
 
     generator = DiffusionGenerator.from_checkpoint(DEFAULT_CHECKPOINTS["diffusion"])
     t = np.arange(20 * 16000) / 16000
@@ -293,9 +303,9 @@ def test_shipped_model_has_no_seam_at_window_joins():
 def test_output_smoothing_of_the_shipped_model_lowers_jerk_only():
     import numpy as np
 
-    from core.diffusion import DiffusionGenerator
-    from core.generator import DEFAULT_CHECKPOINTS
-    from core.skeleton import fk
+    from core.models.diffusion import DiffusionGenerator
+    from core.models.generator import DEFAULT_CHECKPOINTS
+    from core.motion.skeleton import fk
 
     generator = DiffusionGenerator.from_checkpoint(DEFAULT_CHECKPOINTS["diffusion"])
     assert generator.smoothing_frames > 0

@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from core import flow
-from core.flow import (ActNorm, AffineCoupling, FlowConfig, FlowStep, GestureFlow, InvConv1x1LU,
-                       StudentT)
+from core.models import flow
+from core.models.flow import ActNorm, AffineCoupling, FlowConfig, FlowStep, GestureFlow, InvConv1x1LU, StudentT
 
 torch.set_num_threads(1)
 
@@ -197,17 +196,17 @@ def shipped_checkpoint():
 
 @pytest.fixture(scope="module")
 def speech():
-    from core.audio import load_audio
+    from core.speech.audio import load_audio
 
     return load_audio(shared_path("zeggs", "067_Speech_2_x_1_0.wav"))
 
 
 def test_training_hook_checkpoint_and_generator_on_real_data(tmp_path, speech):
-    from core.audio import n_frames
-    from core.bvh import read_bvh
-    from core.dataset import load_dataset
+    from core.speech.audio import n_frames
+    from core.motion.bvh import read_bvh
+    from core.training.dataset import load_dataset
     from core.errors import Cancelled, GestureError
-    from core.flow import FlowGenerator
+    from core.models.flow import FlowGenerator
     from core.training.flow import prepare_flow_training
     from core.training import TrainConfig, fit
 
@@ -250,8 +249,8 @@ def test_cli_generate_end_to_end_with_the_shipped_checkpoint(tmp_path, speech):
 
     import soundfile
 
-    from core.audio import n_frames
-    from core.bvh import read_bvh
+    from core.speech.audio import n_frames
+    from core.motion.bvh import read_bvh
 
     shipped_checkpoint()
     wav = tmp_path / "speech.wav"
@@ -279,7 +278,7 @@ def test_cli_generate_end_to_end_with_the_shipped_checkpoint(tmp_path, speech):
 
 
 def test_random_codes_are_truncated_at_latent_clip_times_temperature(monkeypatch):
-    from core.flow import FlowGenerator
+    from core.models.flow import FlowGenerator
 
     generator = FlowGenerator.from_checkpoint(shipped_checkpoint())
     seen = []

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from core.audio import n_frames
-from core.bvh import read_bvh
+from core.speech.audio import n_frames
+from core.motion.bvh import read_bvh
 from core.commands.cli import main
-from core.generator import DEFAULT_CHECKPOINTS
+from core.models.generator import DEFAULT_CHECKPOINTS
 
 REPO = Path(__file__).resolve().parent.parent
 ZEGGS_UPPER9 = ["Hips", "Spine2", "Spine3", "RightArm", "RightForeArm", "RightHand",
@@ -129,9 +129,9 @@ def test_benchmark_command_writes_its_table(speech_wav, tmp_path):
 def test_the_bvh_has_the_whole_body(speech_wav, tmp_path):
     """Head, neck, clavicles and fingers move on the full ZEGGS skeleton; the feet stay on the floor;
     --upper-body keeps the generators' 9 joints only."""
-    from core.body import FINGERS
-    from core.body_fit import head_on_chest
-    from core.skeleton import fk
+    from core.rig.body import FINGERS
+    from core.training.body_fit import head_on_chest
+    from core.motion.skeleton import fk
 
     whole, upper = tmp_path / "whole.bvh", tmp_path / "upper.bvh"
     assert main(["generate", "--audio", str(speech_wav), "--out", str(whole), "--steps", "3", "--quiet"]) == 0
@@ -167,7 +167,7 @@ def test_speech_adherence_is_diffusion_only(speech_wav, tmp_path, capsys):
 
 def _shipped_diffusion_is_guidable() -> bool:
     from core.checkpoint import load_checkpoint
-    from core.generator import DEFAULT_CHECKPOINTS
+    from core.models.generator import DEFAULT_CHECKPOINTS
 
     return load_checkpoint(DEFAULT_CHECKPOINTS["diffusion"])[1]["model"].get("speech_dropout", 0) > 0
 
@@ -179,12 +179,12 @@ def test_the_speech_is_freed_before_sampling(speech_wav, tmp_path, monkeypatch, 
     example, would keep them alive until generate returns)."""
     import weakref
 
-    import core.audio
-    from core.diffusion import DiffusionGenerator
-    from core.flow import FlowGenerator
+    import core.speech.audio
+    from core.models.diffusion import DiffusionGenerator
+    from core.models.flow import FlowGenerator
 
     loaded, alive_at_sampling = [], []
-    load_audio = core.audio.load_audio
+    load_audio = core.speech.audio.load_audio
 
     def tracked_load(*args, **kwargs):
         audio = load_audio(*args, **kwargs)
@@ -198,7 +198,7 @@ def test_the_speech_is_freed_before_sampling(speech_wav, tmp_path, monkeypatch, 
         alive_at_sampling.append(any(ref() is not None for ref in loaded))
         return sample_features(self, *args, **kwargs)
 
-    monkeypatch.setattr(core.audio, "load_audio", tracked_load)
+    monkeypatch.setattr(core.speech.audio, "load_audio", tracked_load)
     monkeypatch.setattr(cls, "sample_features", checked_sample)
     assert main(["generate", "--audio", str(speech_wav), "--out", str(tmp_path / "x.bvh"), "--generator",
                  generator, "--quiet"] + extra) == 0

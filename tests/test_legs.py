@@ -1,12 +1,12 @@
-"""core/legs.py: planted feet by analytic two-bone IK."""
+"""core/rig/legs.py: planted feet by analytic two-bone IK."""
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from core import legs as lg
-from core import rotations as rot
-from core.motion import Motion
-from core.skeleton import Skeleton, fk
+from core.rig import legs as lg
+from core.motion import rotations as rot
+from core.motion.motion import Motion
+from core.motion.skeleton import Skeleton, fk
 
 # a y-up skeleton facing +z with slightly bent rest knees (left leg) and a straight right leg
 NAMES = ["Hips", "Spine", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase",

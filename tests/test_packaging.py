@@ -26,7 +26,7 @@ def test_zip_has_the_add_on_and_no_dev_files(tmp_path):
     assert not leaked, leaked
     # the bundled models travel with the add-on; training state and evaluation-only models do not
     assert "checkpoints/diffusion/model.safetensors" in names and "checkpoints/flow/model.safetensors" in names
-    assert "checkpoints/body/body_model.json" in names     # neck, head, clavicles, fingers (core.body)
+    assert "checkpoints/body/body_model.json" in names     # neck, head, clavicles, fingers (core.rig.body)
     assert not [n for n in names if "resume." in n or n.startswith("checkpoints/fgd/")]
     assert all(not n.startswith("/") and ".." not in n.split("/") for n in names)
     # the built zip must itself pass validation (what a user installs)

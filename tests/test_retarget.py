@@ -1,13 +1,13 @@
-"""core/retarget.py: world-delta transfer, rest alignment, armature skeletons, rotation channels."""
+"""core/rig/retarget.py: world-delta transfer, rest alignment, armature skeletons, rotation channels."""
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from core import retarget as rt
-from core import rotations as rot
+from core.rig import retarget as rt
+from core.motion import rotations as rot
 from core.errors import RetargetError
-from core.motion import Motion
-from core.skeleton import Skeleton, fk
+from core.motion.motion import Motion
+from core.motion.skeleton import Skeleton, fk
 
 NAMES = ["Hips", "Spine2", "Spine3", "RightArm", "RightForeArm", "RightHand",
          "LeftArm", "LeftForeArm", "LeftHand"]

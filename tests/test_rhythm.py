@@ -1,4 +1,4 @@
-"""core.rhythm: the hands calm in the speech's pauses and move more on loud speech, both generators."""
+"""core.pipeline.rhythm: the hands calm in the speech's pauses and move more on loud speech, both generators."""
 import subprocess
 import sys
 
@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 
 from conftest import REPO
-from core.audio import SAMPLE_RATE, load_audio
+from core.speech.audio import SAMPLE_RATE, load_audio
 from core.errors import ArgumentError
 
 pytest.importorskip("silero_vad", reason="needs silero-vad==6.2.3 (requirements/common.txt)")
 pytest.importorskip("parselmouth", reason="needs praat-parselmouth==0.4.7 (requirements/common.txt)")
 
-from core import rhythm  # noqa: E402
-from core.generator import load_generator  # noqa: E402
-from core.skeleton import fk  # noqa: E402
+from core.pipeline import rhythm  # noqa: E402
+from core.models.generator import load_generator  # noqa: E402
+from core.motion.skeleton import fk  # noqa: E402
 
 FPS = 20.0
 PAUSE = (5.0, 6.5)   # seconds of the test speech: a silence cut into the bundled TTS sample
@@ -99,7 +99,7 @@ def test_a_held_posture_is_still_in_the_pause_and_the_same_while_speaking():
     assert np.array_equal(held[:30], calm_only[:30]) and np.allclose(held[100:], calm_only[100:], atol=1e-12)
     # the differentiable decoder of the style guidance applies the same map
     import torch
-    from core.style import PoseDecoder
+    from core.pipeline.style import PoseDecoder
     generator = load_generator("diffusion")
     decoder = PoseDecoder(generator.encoding, FPS, rhythm=mapped)
     x = torch.as_tensor(np.random.default_rng(0).normal(size=(1, 140, 4)))

@@ -1,13 +1,13 @@
-"""Where the generated speaker stands: core.representation.settle_root and the CLI's hips."""
+"""Where the generated speaker stands: core.models.representation.settle_root and the CLI's hips."""
 import numpy as np
 import pytest
 
 from conftest import shared_path
-from core.bvh import read_bvh
+from core.motion.bvh import read_bvh
 from core.commands.cli import main
-from core.motion import Motion
-from core.representation import ROOT_SWAY_KNEE, ROOT_SWAY_LIMIT, settle_root
-from core.zeggs import zeggs_upper9_skeleton
+from core.motion.motion import Motion
+from core.models.representation import ROOT_SWAY_KNEE, ROOT_SWAY_LIMIT, settle_root
+from core.motion.zeggs import zeggs_upper9_skeleton
 
 
 def test_settle_root_keeps_weight_shifts_and_removes_wander_and_lunges():
@@ -40,7 +40,7 @@ def test_settle_root_keeps_weight_shifts_and_removes_wander_and_lunges():
 def test_cli_hips_stay_where_the_speaker_stands_over_a_minute_of_unseen_voices(kind, tmp_path):
     import soundfile as sf
 
-    from core.audio import SAMPLE_RATE, load_audio
+    from core.speech.audio import SAMPLE_RATE, load_audio
 
     voices = shared_path("voices")
     parts = [load_audio(voices / f"{name}.wav") for name in

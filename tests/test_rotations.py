@@ -4,9 +4,9 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from core import rotations as rot
-from core.motion import Motion
-from core.skeleton import Skeleton, fk, fk_torch, mirror_name
+from core.motion import rotations as rot
+from core.motion.motion import Motion
+from core.motion.skeleton import Skeleton, fk, fk_torch, mirror_name
 
 
 def axis_matrix(axis, degrees):

@@ -1,4 +1,4 @@
-"""core.samplers against reference implementations written here, on Gaussian data whose exact
+"""core.models.samplers against reference implementations written here, on Gaussian data whose exact
 noise prediction (and probability-flow ODE solution) is known in closed form.
 
 For x0 ~ N(mu, s^2) and x_n = sqrt(a) x0 + sqrt(1 - a) eps (a = alpha_bar_n), the optimal noise
@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from core.errors import GestureError
-from core.samplers import NoiseSchedule, make_scheduler
+from core.models.samplers import NoiseSchedule, make_scheduler
 
 MU, S = 0.7, 0.5
 SCHEDULE = NoiseSchedule(500, 1e-4, 0.05)
@@ -33,7 +33,7 @@ def run(scheduler, x, noises=None):
     return x
 
 
-# ---- reference implementations (other algebra than core.samplers: posterior-mean DDPM,
+# ---- reference implementations (other algebra than core.models.samplers: posterior-mean DDPM,
 # ---- DDIM's x_t-coefficient form, DPM-Solver++(2M) as diffusers writes it)
 
 def reference_ddpm(x, noises):

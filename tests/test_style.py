@@ -1,4 +1,4 @@
-"""Style statistics and style guidance for both generators (core/style.py, core/style_guidance.py)."""
+"""Style statistics and style guidance for both generators (core/pipeline/style.py, core/pipeline/style_guidance.py)."""
 from pathlib import Path
 
 import numpy as np
@@ -7,8 +7,8 @@ import torch
 
 from conftest import shared_path
 from core.errors import GestureError
-from core.generator import load_generator
-from core.style import STYLE_STRENGTH_RANGE, check_strength, style_statistics
+from core.models.generator import load_generator
+from core.pipeline.style import STYLE_STRENGTH_RANGE, check_strength, style_statistics
 
 torch.set_num_threads(1)
 
@@ -20,13 +20,13 @@ def generators():
 
 @pytest.fixture(scope="module")
 def speech():
-    from core.audio import load_audio
+    from core.speech.audio import load_audio
 
     return load_audio(shared_path("voices", "en_m_jfk_inaugural1961.wav"))[:6 * 16000]
 
 
 def still_motion(skeleton, seconds=2.0, fps=20.0):
-    from core.motion import Motion
+    from core.motion.motion import Motion
 
     frames = int(seconds * fps)
     return Motion(skeleton, np.zeros((frames, skeleton.num_joints, 3)), np.tile([0, 0.9, 0], (frames, 1)), fps)
@@ -61,8 +61,8 @@ def test_the_strength_range_is_one_constant(generators, speech):
 
 def test_the_differentiable_decoder_matches_the_generators_output(generators, speech):
     """PoseDecoder = the generator's smoothing, speech rhythm and decoding, then FK."""
-    from core.skeleton import fk
-    from core.style_guidance import decoder_of
+    from core.motion.skeleton import fk
+    from core.pipeline.style_guidance import decoder_of
 
     audio = speech[:3 * 16000]
     for kind, generator in generators.items():
@@ -82,8 +82,8 @@ def test_the_differentiable_decoder_matches_the_generators_output(generators, sp
 def rig_like_reference():
     """A Bandai clip moved onto a Mixamo-named skeleton of other proportions (a user's rig), which
     the generators must map back onto the model skeleton themselves."""
-    from core.bvh import read_bvh
-    from core.retarget import retarget_motion
+    from core.motion.bvh import read_bvh
+    from core.rig.retarget import retarget_motion
 
     clip = read_bvh(shared_path("bandai2", "dataset-2_wave-left-hand_youthful_001.bvh"))
     rig = read_bvh(shared_path("retarget", "Joe", "Walk-In-Circle.bvh")).skeleton
@@ -92,7 +92,7 @@ def rig_like_reference():
 
 @pytest.mark.parametrize("kind", ["diffusion", "flow"])
 def test_strength_zero_is_the_plain_output_and_strength_moves_toward_the_reference(generators, speech, kind):
-    from core.style_guidance import reference_statistics
+    from core.pipeline.style_guidance import reference_statistics
 
     generator = generators[kind]
     reference = rig_like_reference()
@@ -124,8 +124,8 @@ def test_strength_zero_is_the_plain_output_and_strength_moves_toward_the_referen
 
 def near_head(motion, side: str) -> bool:
     """Whether the arm's wrist comes within twice the style correction's head clearance of the head."""
-    from core.skeleton import fk
-    from core.style import HEAD_CLEARANCE, BodyParts, head_centre
+    from core.motion.skeleton import fk
+    from core.pipeline.style import HEAD_CLEARANCE, BodyParts, head_centre
 
     positions, parts = fk(motion)[0], BodyParts(motion.skeleton)
     distance = np.linalg.norm(positions[:, parts.arms[side][1]] - head_centre(positions, parts), axis=-1)
@@ -133,10 +133,10 @@ def near_head(motion, side: str) -> bool:
 
 
 def at_jerk_budget(styled, plain, side: str) -> bool:
-    """Whether the styled arm reached its jerk budget (core.style.STYLE_JERK_LIMIT
+    """Whether the styled arm reached its jerk budget (core.pipeline.style.STYLE_JERK_LIMIT
     times the plain arm's wrist jerk, within a fifth: the budget is measured after the pose step)."""
-    from core.skeleton import fk
-    from core.style import STYLE_JERK_LIMIT, BodyParts, arm_jerk
+    from core.motion.skeleton import fk
+    from core.pipeline.style import STYLE_JERK_LIMIT, BodyParts, arm_jerk
 
     parts = BodyParts(plain.skeleton)
     ratio = arm_jerk(fk(styled)[0], styled.fps, parts)[side] / arm_jerk(fk(plain)[0], plain.fps, parts)[side]
@@ -144,7 +144,7 @@ def at_jerk_budget(styled, plain, side: str) -> bool:
 
 
 def test_a_styled_take_reports_its_plain_statistics_and_the_target_they_give(generators, speech):
-    from core.style import expected_statistics, reference_statistics
+    from core.pipeline.style import expected_statistics, reference_statistics
 
     reference = rig_like_reference()
     for kind, generator in generators.items():
@@ -175,11 +175,11 @@ def test_a_style_keeps_the_pauses_as_calm_as_the_speech(generators, kind):
     speech rhythm's pauses (and the posture's catch-up after them) as much as while speaking, so
     the pause/speech proportion stays the plain output's (issue 15: the voices evaluation's
     pause ratio no more than 10 % worse)."""
-    from core.audio import load_audio
-    from core.bvh import read_bvh
-    from core.skeleton import fk
-    from core.style import BodyParts, part_statistics, rhythm_holds
-    from core.style_guidance import decoder_of
+    from core.speech.audio import load_audio
+    from core.motion.bvh import read_bvh
+    from core.motion.skeleton import fk
+    from core.pipeline.style import BodyParts, part_statistics, rhythm_holds
+    from core.pipeline.style_guidance import decoder_of
 
     generator = generators[kind]
     audio = load_audio(shared_path("voices", "en_m_jfk_inaugural1961.wav"))
@@ -212,10 +212,10 @@ def test_a_raised_hand_keeps_the_forearm_out_of_the_head(generators, kind):
     """A reference that raises the right hand above the head: the styled hand goes up, and its
     forearm passes beside the head, not through it (it went through for 24 of 366 frames on the
     demo rig before the clearance)."""
-    from core.audio import load_audio
-    from core.bvh import read_bvh
-    from core.skeleton import fk
-    from core.style import BodyParts, head_clearance
+    from core.speech.audio import load_audio
+    from core.motion.bvh import read_bvh
+    from core.motion.skeleton import fk
+    from core.pipeline.style import BodyParts, head_clearance
 
     generator = generators[kind]
     speech = load_audio(str(Path(__file__).resolve().parents[1] / "assets" / "speech_sample.wav"))

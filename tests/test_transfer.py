@@ -1,12 +1,12 @@
-"""core/transfer.py: the whole body on another skeleton with planted feet and the hips in place."""
+"""core/rig/transfer.py: the whole body on another skeleton with planted feet and the hips in place."""
 import numpy as np
 import pytest
 
-from core import body as bd
-from core import transfer as tr
-from core.motion import Motion
-from core.skeleton import Skeleton, fk
-from core.zeggs import zeggs_upper9_skeleton
+from core.rig import body as bd
+from core.rig import transfer as tr
+from core.motion.motion import Motion
+from core.motion.skeleton import Skeleton, fk
+from core.motion.zeggs import zeggs_upper9_skeleton
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,7 @@
-"""core.audio.visible_audio: the samples a sound strip shows, zero where it reaches past its sound."""
+"""core.speech.audio.visible_audio: the samples a sound strip shows, zero where it reaches past its sound."""
 import numpy as np
 
-from core.audio import visible_audio
+from core.speech.audio import visible_audio
 
 
 def test_inside_the_sound_it_is_the_slice():

@@ -7,14 +7,14 @@ import pytest
 import torch
 
 from conftest import REPO, shared_path
-from core.audio import SAMPLE_RATE, load_audio
-from core.features import FeatureConfig, compute_features
+from core.speech.audio import SAMPLE_RATE, load_audio
+from core.speech.features import FeatureConfig, compute_features
 
 pytest.importorskip("silero_vad", reason="needs silero-vad==6.2.3 (requirements/common.txt)")
 pytest.importorskip("parselmouth", reason="needs praat-parselmouth==0.4.7 (requirements/common.txt)")
 pytest.importorskip("pedalboard", reason="needs pedalboard==0.9.26 (requirements/common.txt)")
 
-from core import augment, prosody, vad  # noqa: E402
+from core.speech import augment, prosody, vad  # noqa: E402
 from core.evaluation import voices as V  # noqa: E402
 
 
@@ -153,7 +153,7 @@ def test_noise_gain_and_time_stretch():
 # ------------------------------------------------------------------------------ guidance
 
 def test_guidance_one_is_the_plain_model_and_old_models_refuse_guidance():
-    from core.diffusion import DiffMotionV2, DiffusionConfig, sample
+    from core.models.diffusion import DiffMotionV2, DiffusionConfig, sample
     from core.errors import GestureError
 
     values = dict(pose_dim=4, speech_dim=3, subframes=2, hidden=16, blocks=1, heads=2, window=16,
@@ -212,8 +212,8 @@ def test_pause_ratio_loudness_coupling_drift_and_diversity():
 
 
 def test_take_of_measures_wrists_in_the_hips_frame():
-    from core.motion import Motion
-    from core.zeggs import zeggs_upper9_skeleton
+    from core.motion.motion import Motion
+    from core.motion.zeggs import zeggs_upper9_skeleton
 
     skeleton = zeggs_upper9_skeleton()
     frames = 40
@@ -229,10 +229,10 @@ def test_take_of_measures_wrists_in_the_hips_frame():
 def test_voices_style_styles_every_clip_with_each_reference_at_the_plain_rows_seeds(tmp_path):
     import argparse
 
-    from core.audio import n_frames
-    from core.bvh import write_bvh
-    from core.motion import Motion
-    from core.zeggs import zeggs_upper9_skeleton
+    from core.speech.audio import n_frames
+    from core.motion.bvh import write_bvh
+    from core.motion.motion import Motion
+    from core.motion.zeggs import zeggs_upper9_skeleton
 
     skeleton = zeggs_upper9_skeleton()
     paths = []
@@ -291,9 +291,9 @@ def test_section_replaces_only_itself(tmp_path):
 # ------------------------------------------------------------------------------ root encoding
 
 def test_offset_root_encoding_round_trips_and_cannot_drift():
-    from core.motion import Motion
-    from core.representation import PoseEncoding
-    from core.zeggs import zeggs_upper9_skeleton
+    from core.motion.motion import Motion
+    from core.models.representation import PoseEncoding
+    from core.motion.zeggs import zeggs_upper9_skeleton
 
     skeleton = zeggs_upper9_skeleton()
     rng = np.random.default_rng(0)

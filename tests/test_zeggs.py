@@ -3,11 +3,18 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from core import rotations as rot
+from core.motion import rotations as rot
 from core.errors import MotionFileError
-from core.skeleton import fk
-from core.zeggs import (UPPER9_NAMES, UPPER9_OFFSETS, load_upper9, read_zeggs_bvh, upper9_arrays,
-                        zeggs_bvh_to_upper9, zeggs_upper9_skeleton)
+from core.motion.skeleton import fk
+from core.motion.zeggs import (
+    UPPER9_NAMES,
+    UPPER9_OFFSETS,
+    load_upper9,
+    read_zeggs_bvh,
+    upper9_arrays,
+    zeggs_bvh_to_upper9,
+    zeggs_upper9_skeleton,
+)
 
 TAKES = ["001_Neutral_0_x_1_0", "001_Neutral_0_mirror_x_1_0", "003_Neutral_2_x_1_0", "003_Neutral_2_mirror_x_1_0"]
 BVH_067 = ("zeggs", "067_Speech_2_x_1_0.bvh")
@@ -110,8 +117,8 @@ def test_bad_upper9_arrays_raise(tmp_path):
 
 def test_arm_correction_only_for_the_zeggs_joint_set(tmp_path):
     """A T-pose skeleton with ZEGGS-like names but without ZEGGS's end joints is not 'corrected'."""
-    from core.bvh import read_bvh
-    from core.dataset import nine_joint_motion
+    from core.motion.bvh import read_bvh
+    from core.training.dataset import nine_joint_motion
 
     text = shared_path(*BVH_067).read_text()
     renamed = tmp_path / "trinity_like.bvh"

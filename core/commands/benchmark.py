@@ -17,7 +17,7 @@ import numpy as np
 
 from .. import validation as check
 from ..atomic import write_text
-from ..audio import SAMPLE_RATE
+from ..speech.audio import SAMPLE_RATE
 from ..errors import GestureError
 from ..evaluation.common import machine_description
 from ..paths import DEFAULT_DATA, REPO
@@ -87,7 +87,7 @@ def timed(function):
 
 
 def speech_clip(path, seconds):
-    from ..audio import load_audio
+    from ..speech.audio import load_audio
 
     audio = load_audio(path)
     needed = int(round(seconds * SAMPLE_RATE))
@@ -106,11 +106,11 @@ def default_audio():
 
 
 def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
-    from ..bvh import write_bvh
+    from ..motion.bvh import write_bvh
     import torch
 
-    from ..features import compute_features
-    from ..representation import settle_root
+    from ..speech.features import compute_features
+    from ..models.representation import settle_root
 
     rows = []
     # best of `repeats`, as the sampling: the first call also loads the VAD's weights
@@ -139,7 +139,7 @@ def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
     rows.append((seconds, label, "features", t_features, "", "", m_features))
     rows += [(seconds, label, f"&nbsp;&nbsp;features: {stage}", t, "", "", m_features) for stage, t in stages.items()]
     rows.append((seconds, label, "sampling", t_sampling, evals, 1000 * t_sampling / evals, m_sampling))
-    rows.append((seconds, label, "speech rhythm (pauses, loudness: core.rhythm)", t_rhythm, "", "", m_rhythm))
+    rows.append((seconds, label, "speech rhythm (pauses, loudness: core.pipeline.rhythm)", t_rhythm, "", "", m_rhythm))
     rows.append((seconds, label, "conversion", t_convert, "", "", m_convert))
     rows.append((seconds, label, "write", t_write, "", "", m_write))
     total = t_features + t_sampling + t_rhythm + t_convert + t_write
@@ -149,7 +149,7 @@ def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
 
 
 def _sample(generator, features, sampler, steps, stats):
-    from ..diffusion import sample
+    from ..models.diffusion import sample
     return sample(generator.model, features, sampler=sampler, steps=steps, stats=stats,
                   speech_adherence=generator.default_speech_adherence)
 
@@ -199,10 +199,10 @@ def quality_rows(generator, segments, settings, seeds):
 
 
 def run_quality(args) -> int:
-    from ..dataset import load_dataset
-    from ..diffusion import DiffusionGenerator
+    from ..training.dataset import load_dataset
+    from ..models.diffusion import DiffusionGenerator
     from ..evaluation.scoring import clip_audio
-    from ..generator import DEFAULT_CHECKPOINTS
+    from ..models.generator import DEFAULT_CHECKPOINTS
 
     checkpoint = Path(args.checkpoint) if args.checkpoint else DEFAULT_CHECKPOINTS["diffusion"]
     generator = DiffusionGenerator.from_checkpoint(checkpoint)
@@ -247,8 +247,8 @@ def run_quality(args) -> int:
 def run(args) -> int:
     import torch
 
-    from ..diffusion import WindowedDenoiser
-    from ..generator import DEFAULT_CHECKPOINTS, load_generator
+    from ..models.diffusion import WindowedDenoiser
+    from ..models.generator import DEFAULT_CHECKPOINTS, load_generator
 
     if args.audio:
         check.input_file(args.audio, "--audio")
@@ -283,7 +283,7 @@ def run(args) -> int:
         else:
             for seconds, audio in clips.items():
                 motions, t_gen, m_gen = timed(lambda: generator.generate(audio, seed=0))
-                from ..bvh import write_bvh
+                from ..motion.bvh import write_bvh
                 with tempfile.TemporaryDirectory() as folder:
                     _, t_write, m_write = timed(lambda: write_bvh(Path(folder) / "take.bvh", motions[0]))
                 rows.append((seconds, kind, "generate (features + sampling + conversion)", t_gen, "", "", m_gen))

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..audio import SAMPLE_RATE
+from ..speech.audio import SAMPLE_RATE
 from .. import validation as check
 from ..errors import GestureError
 from ..evaluation import voices
@@ -76,7 +76,7 @@ def _generate(generator, segments, seeds, label, **kwargs):
 
 
 def _load(kind, path):
-    from ..generator import DEFAULT_CHECKPOINTS, load_generator
+    from ..models.generator import DEFAULT_CHECKPOINTS, load_generator
 
     target = Path(path) if path else DEFAULT_CHECKPOINTS[kind]
     if not target.is_file():
@@ -89,7 +89,7 @@ def _load(kind, path):
 
 def _describe_checkpoint(kind, path) -> str:
     from ..checkpoint import load_checkpoint
-    from ..generator import DEFAULT_CHECKPOINTS
+    from ..models.generator import DEFAULT_CHECKPOINTS
 
     target = Path(path) if path else DEFAULT_CHECKPOINTS[kind]
     try:
@@ -136,7 +136,7 @@ def run(args) -> int:
 def run_validation(args) -> int:
     import torch
 
-    from ..dataset import load_dataset
+    from ..training.dataset import load_dataset
 
     check.output_file(args.out, "--out", create_folder=True)
     check.output_folder(args.plots, "--plots")
@@ -166,7 +166,7 @@ def run_validation(args) -> int:
     used = ", ".join(f"{k}: `{v}`" for k, v in kinds.items()) or "none evaluated"
     collected.notes.append("MFCC/log-mel against WavLM speech features: not evaluated. No WavLM-feature checkpoint "
                            "exists in this project (WavLM weights cannot be downloaded on these machines); the "
-                           f"evaluated checkpoints use the hand-crafted features of core/features.py ({used}).")
+                           f"evaluated checkpoints use the hand-crafted features of core/speech/features.py ({used}).")
 
     # keep one entry per generator (the default setting, which overwrote earlier ones)
     hist_sources = collected.hist_sources

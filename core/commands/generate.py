@@ -1,8 +1,8 @@
 """`python -m core generate --audio IN.wav --out OUT.bvh [...]`: speech -> BVH of gestures.
 
-The same path the add-on uses: core.audio.load_audio -> core.generator.load_generator(...).generate
--> core.body (neck, head, clavicles, fingers on the full ZEGGS skeleton) -> core.legs (feet planted)
--> core.bvh.write_bvh_takes. Takes after the first go to OUT_take2.bvh, OUT_take3.bvh, ...; take k
+The same path the add-on uses: core.speech.audio.load_audio -> core.models.generator.load_generator(...).generate
+-> core.rig.body (neck, head, clavicles, fingers on the full ZEGGS skeleton) -> core.rig.legs (feet planted)
+-> core.motion.bvh.write_bvh_takes. Takes after the first go to OUT_take2.bvh, OUT_take3.bvh, ...; take k
 is the single run with seed + k - 1. Every option is checked before the speech is read, and the
 outputs are replaced together, atomically, only when every take is complete.
 """
@@ -12,7 +12,7 @@ from pathlib import Path
 
 from .. import validation as check
 from ..errors import ArgumentError
-from ..style import STYLE_STRENGTH_RANGE
+from ..pipeline.style import STYLE_STRENGTH_RANGE
 
 # a style reference longer than this is cut (and the cut announced): its codes are fitted to the
 # speech anyway, and the flow's forward pass over hours of motion needs GBs
@@ -37,7 +37,7 @@ def add_arguments(parser):
                              "the speech (1 = plain model; default from the checkpoint)")
     parser.add_argument("--pause-calm", type=check.cli_float(*check.PAUSE_CALM_RANGE), default=None,
                         help="how still the hands hold through pauses in the speech (0 = as the model "
-                             "moves, 1 = a hold; default 1; core/rhythm.py)")
+                             "moves, 1 = a hold; default 1; core/pipeline/rhythm.py)")
     parser.add_argument("--emphasis", type=check.cli_float(*check.EMPHASIS_RANGE), default=None,
                         help="how much more the gestures move on loud, stressed speech than on quiet "
                              "speech (0 = as the model moves; default 1)")
@@ -89,11 +89,11 @@ def check_options(args):
 
 
 def run(args) -> int:
-    from ..audio import SAMPLE_RATE, load_audio, n_frames
-    from ..bvh import read_bvh, write_bvh_takes
-    from ..body import BodyModel, loudness
-    from ..generator import load_generator
-    from ..legs import FOLLOW_SECONDS, find_legs, plant_feet
+    from ..speech.audio import SAMPLE_RATE, load_audio, n_frames
+    from ..motion.bvh import read_bvh, write_bvh_takes
+    from ..rig.body import BodyModel, loudness
+    from ..models.generator import load_generator
+    from ..rig.legs import FOLLOW_SECONDS, find_legs, plant_feet
 
     check_options(args)
     audio_path = check.input_file(args.audio, "--audio")
@@ -157,7 +157,7 @@ def run(args) -> int:
         if fps != motion.fps:
             motion = motion.resample(fps, frames)
         if body is not None:
-            # the model's own root translation: the feet follow the hips slowly (core.legs)
+            # the model's own root translation: the feet follow the hips slowly (core.rig.legs)
             motion = plant_feet(motion, find_legs(motion.skeleton), hips=0, follow_seconds=FOLLOW_SECONDS,
                                 in_place=True)
         whole.append(motion)

@@ -25,7 +25,7 @@ def _ranges(label, values, unit=""):
 
 
 def _height_ranges(motion):
-    from ..skeleton import fk
+    from ..motion.skeleton import fk
 
     low, high, total = np.inf, -np.inf, 0.0
     for begin in range(0, motion.num_frames, _FK_BLOCK):
@@ -64,7 +64,7 @@ def describe(path, fps=None, scale=None, list_joints=False) -> str:
         return _dataset_summary(path)
     suffix = path.suffix.lower()
     if suffix == ".bvh":
-        from ..bvh import read_bvh_with_info
+        from ..motion.bvh import read_bvh_with_info
 
         motion, info = read_bvh_with_info(path, scale=scale, fps=fps)
         orders = sorted(set(o for o in info.rotation_orders if o))
@@ -74,7 +74,7 @@ def describe(path, fps=None, scale=None, list_joints=False) -> str:
         extra += [f"  note       {n}" for n in info.notes]
         return _motion_summary(motion, f"BVH {path}", extra, list_joints)
     if suffix == ".npy":
-        from ..zeggs import load_upper9
+        from ..motion.zeggs import load_upper9
 
         motion = load_upper9(path)
         return _motion_summary(motion, f"ZEGGS upper9 array {path}", ["  units      metres (global positions)"],
@@ -97,7 +97,7 @@ def _is_audio(path: Path) -> bool:
 def _audio_summary(path: Path) -> str:
     import soundfile as sf
 
-    from ..audio import SAMPLE_RATE, load_audio, n_frames
+    from ..speech.audio import SAMPLE_RATE, load_audio, n_frames
     from ..errors import AudioError
 
     try:
@@ -113,7 +113,7 @@ def _audio_summary(path: Path) -> str:
 
 
 def _dataset_summary(root: Path) -> str:
-    from ..dataset import load_dataset
+    from ..training.dataset import load_dataset
 
     dataset = load_dataset(root)
     return f"dataset {root}\n" + dataset.summary()

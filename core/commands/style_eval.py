@@ -5,7 +5,7 @@
 References: the Bandai dataset-2 upper-body clips (7 styles x 2 actions, clip 001 of each, or
 --clips N averaged), retargeted onto the model skeleton. For every generator, method and seed the
 plain output (no style) and the styled output on the same speech are measured with
-core.style.style_statistics, and per (reference, statistic) cell the report gives
+core.pipeline.style.style_statistics, and per (reference, statistic) cell the report gives
 
     fraction  (styled - plain) / (reference - plain): 0 = no effect, 1 = the reference's value
               (cells where the reference is within MIN_GAP of the plain output are left out:
@@ -63,10 +63,10 @@ def styled(generator, method: str, audio, reference, strength: float, seed: int)
 def evaluate(generator, method: str, audio, references: dict, seeds, strengths, log=print) -> dict:
     """Statistics of plain and styled outputs: {"plain": [stats per seed], "ref": {name: stats},
     "styled": {strength: {name: [stats per seed and clip]}}, "jerk"/"hist": positions-based}."""
-    from ..bvh import read_bvh
-    from ..skeleton import fk
-    from ..style import style_statistics
-    from ..style_guidance import reference_statistics
+    from ..motion.bvh import read_bvh
+    from ..motion.skeleton import fk
+    from ..pipeline.style import style_statistics
+    from ..pipeline.style_guidance import reference_statistics
     from ..evaluation.metrics import jerk
 
     plain = [generator.generate(audio, seed=seed)[0] for seed in seeds]
@@ -129,7 +129,7 @@ def coupling(generator, method: str, data: Path, references: dict, seeds: int = 
     """The voices evaluation's speech coupling (core.evaluation.voices: loudness-wrist speed r,
     pause ratio) on every unseen voice, plain and styled with each COUPLING_REFERENCES clip at
     strength 1 (the same seeds)."""
-    from ..bvh import read_bvh
+    from ..motion.bvh import read_bvh
     from ..evaluation import voices
 
     reference, _ = voices.load_reference(data)
@@ -218,7 +218,7 @@ def markdown(results: dict, summaries: dict, couplings: dict, meta: dict, streng
              f"Written by `{meta['command']}` on {meta['machine']}; {meta['seconds']:.0f} s in all.", "",
              f"Speech: {meta['speech']}. Seeds {meta['seeds']}. References: {meta['references']}. "
              f"Checkpoints: {meta['checkpoints']}.", "",
-             "Statistics (core/style.py, on the model skeleton, normalised by the skeleton's arm length): "
+             "Statistics (core/pipeline/style.py, on the model skeleton, normalised by the skeleton's arm length): "
              "**height** mean wrist height above the shoulder (arm lengths), **speed** mean wrist speed "
              "relative to the shoulder (arm lengths/s), **range** spatial spread of the wrist (arm lengths), "
              "**balance** (right - left speed) / (right + left). **fraction** = (styled - plain) / "
@@ -226,10 +226,10 @@ def markdown(results: dict, summaries: dict, couplings: dict, meta: dict, streng
              f"is within {', '.join(f'{k} {v:g}' for k, v in MIN_GAP.items())} of the plain output are not "
              "scored. **rank** = Spearman correlation across references between the reference and the "
              "styled output.", "",
-             "Method (core/style_guidance.py): the plain output is sampled and measured, the target is "
+             "Method (core/pipeline/style_guidance.py): the plain output is sampled and measured, the target is "
              "plain + strength x (reference - plain) per arm (height, speed, range; the torso is left to "
              "the model), and each generator's sampled sequence is corrected toward it by a few "
-             "Gauss-Newton steps on the statistics of the decoded motion (core.style.StyleCorrection: "
+             "Gauss-Newton steps on the statistics of the decoded motion (core.pipeline.style.StyleCorrection: "
              "a pose offset for height, the model's own gestures scaled for speed, in the speech rhythm's "
              "pauses as much as in the speech, its slow drift for range, within a jerk budget of 2x the "
              "plain output's). \"code swap only\" is the paper's latent-code swap of the flow (the method "
@@ -307,8 +307,8 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     import torch
 
-    from ..audio import load_audio
-    from ..generator import DEFAULT_CHECKPOINTS, load_generator
+    from ..speech.audio import load_audio
+    from ..models.generator import DEFAULT_CHECKPOINTS, load_generator
 
     torch.set_num_threads(1)
     started = time.time()

@@ -35,7 +35,7 @@ def add_arguments(parser):
     parser.add_argument("--root-encoding", choices=("offset", "velocity"), default="velocity",
                         help="hips x/z as offsets from where the speaker stands (no drift) or as "
                              "velocities (integrated when decoding; the older checkpoints)")
-    speech = parser.add_argument_group("speech features and augmentation (core.features, core.augment)")
+    speech = parser.add_argument_group("speech features and augmentation (core.speech.features, core.speech.augment)")
     speech.add_argument("--vad", action="store_true", help="add the Silero speech probability")
     speech.add_argument("--prosody", action="store_true",
                         help="add per-utterance prosody (relative energy, F0 z, voicing, onsets, rate)")
@@ -66,8 +66,8 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from ..dataset import augmented_clips, load_dataset
-    from ..features import FeatureConfig
+    from ..training.dataset import augmented_clips, load_dataset
+    from ..speech.features import FeatureConfig
     from ..training import TrainConfig, fit
 
     import torch

@@ -31,7 +31,7 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     import torch
 
-    from ..dataset import load_dataset
+    from ..training.dataset import load_dataset
 
     torch.set_num_threads(max(1, args.threads))
     out = check.output_folder(args.out, "--out", inputs=[args.data])
@@ -116,7 +116,7 @@ def _training_markdown(args, data, train_pos, n_train, n_val, summary, seconds) 
         "",
         f"- Trained {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC on: {machine_description()}; "
         f"total {seconds:.0f} s.",
-        f"- Data: `{relative(args.data)}` via `core.dataset.load_dataset(fps=20)`; training clips "
+        f"- Data: `{relative(args.data)}` via `core.training.dataset.load_dataset(fps=20)`; training clips "
         f"{', '.join(c.name for c in data.train)} ({n_train} frames); the validation clips "
         f"({', '.join(c.name for c in data.val) or 'none'}, {n_val} frames) are used only for the loss "
         "column below, never for training.",

@@ -10,7 +10,7 @@ import torch
 from .. import validation as check
 from ..errors import GestureError
 from ..paths import DEFAULT_DATA
-from ..perceptual import DEFAULT_PATH, save_perceptual
+from ..models.perceptual import DEFAULT_PATH, save_perceptual
 from ..training.flow import flow_training_data
 from ..training.perceptual import train_perceptual_net
 

@@ -20,7 +20,7 @@ def progress(text: str) -> None:
 
 def positions_of(motion) -> np.ndarray:
     """Global joint positions (T, J, 3) in metres of a Motion (forward kinematics)."""
-    from ..skeleton import fk
+    from ..motion.skeleton import fk
 
     positions, _ = fk(motion)
     return np.asarray(positions, dtype=np.float64)

@@ -56,7 +56,7 @@ def write_report(path: Path, args, data, segments, extractors, results, notes, p
         "",
         "## Setup",
         f"- Machine: {machine_description()}.",
-        f"- Data: `{relative(args.data)}` through `core.dataset.load_dataset(fps=20)`. Training clips (FGD reference "
+        f"- Data: `{relative(args.data)}` through `core.training.dataset.load_dataset(fps=20)`. Training clips (FGD reference "
         f"and FGD autoencoder training): {', '.join(c.name for c in data.train)}. Validation segments scored: "
         f"{val_desc}" + (f", each cut to its first {args.seconds:g} s" if args.seconds else "") + ".",
         f"- FGD sample sizes: {len(scorer.main_features([seg.positions for seg in segments]))} windows of "

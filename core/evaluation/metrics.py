@@ -18,7 +18,7 @@ from scipy import linalg
 from scipy.ndimage import gaussian_filter1d
 from scipy.signal import find_peaks
 
-from ..audio import SAMPLE_RATE
+from ..speech.audio import SAMPLE_RATE
 
 # ---------------------------------------------------------------------------------------------
 # Fréchet distance

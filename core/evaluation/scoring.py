@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..audio import SAMPLE_RATE, load_audio, n_frames
-from ..motion import Motion
+from ..speech.audio import SAMPLE_RATE, load_audio, n_frames
+from ..motion.motion import Motion
 from . import metrics as M
 from .common import positions_of
 from .fgd import MAIN_WINDOW, raw_pose_fgd

@@ -1,7 +1,7 @@
 """The unseen-voice evaluation: the `voices` section of `python -m core evaluate`.
 
 Both generators speak with voices they never heard (`../shared/data/voices`) and with degraded
-copies of the ZEGGS validation speech (pitch, formants, noise, reverb, gain; `core.augment`), and
+copies of the ZEGGS validation speech (pitch, formants, noise, reverb, gain; `core.speech.augment`), and
 their wrists are compared with the real ZEGGS validation motion. Every quantity uses the wrist
 positions in the hips' frame (R_hips^-1 (p_wrist - p_hips)) at 30 fps, both wrists pooled:
 
@@ -11,7 +11,7 @@ positions in the hips' frame (R_hips^-1 (p_wrist - p_hips)) at 30 fps, both wris
 - wrist height distance: 1-D Wasserstein distance (cm) of the wrist heights to the real ones;
 - jerk ratio: mean wrist jerk / the real motion's;
 - pause ratio: mean wrist speed in pauses of >= 0.4 s / while speaking; speech and pauses from
-  the Silero VAD (`core.vad`) on the clean speech;
+  the Silero VAD (`core.speech.vad`) on the clean speech;
 - loudness-speed correlation: Pearson r of the loudness envelope (dB, 66 ms RMS, floor 50 dB
   below the peak) and the wrist speed, both smoothed over 0.1 s, best lag within +-0.5 s;
 - hips drift: the largest horizontal distance of the hips from their first position (cm);
@@ -83,7 +83,7 @@ def add_arguments(parser) -> None:
     group.add_argument("--voices-variants", nargs="*", default=None, metavar="LABEL=CHECKPOINT[@OPTIONS]",
                        help="instead of the two generators, compare these checkpoints (an ablation); "
                             "@1.5 sets a diffusion checkpoint's speech adherence (guidance scale), "
-                            "@pause_calm=0,emphasis=0 the speech rhythm (core.rhythm), "
+                            "@pause_calm=0,emphasis=0 the speech rhythm (core.pipeline.rhythm), "
                             "@smoothing_frames=1 the temporal smoothing (sigma in frames)")
     group.add_argument("--voices-style", nargs="*", default=[], metavar="REFERENCE.bvh",
                        help="style references: every system also runs on the unseen voices styled with each "
@@ -104,9 +104,9 @@ class Take:
 
 
 def take_of(motion, audio) -> Take:
-    from .. import rotations as rot
-    from ..audio import n_frames
-    from ..skeleton import fk
+    from ..motion import rotations as rot
+    from ..speech.audio import n_frames
+    from ..motion.skeleton import fk
 
     frames = n_frames(len(audio), EVAL_FPS)
     if motion.fps != EVAL_FPS or motion.num_frames != frames:
@@ -130,7 +130,7 @@ def _sample_times(count: int) -> np.ndarray:
 
 def pause_mask(take: Take, count: int) -> tuple[np.ndarray, np.ndarray]:
     """(speech, pause) masks over the speed samples: pauses are VAD non-speech runs >= PAUSE_MIN_S."""
-    from ..vad import speech_activity
+    from ..speech.vad import speech_activity
 
     _, speech = speech_activity(take.audio, _sample_times(count))
     pause = np.zeros(count, dtype=bool)
@@ -268,7 +268,7 @@ def real_rows(reference: Reference) -> dict:
 
 def load_reference(data_root) -> tuple[Reference, list]:
     """Real validation takes (not the mirrors: same speech) at 30 fps, and their clean speech."""
-    from ..dataset import load_dataset
+    from ..training.dataset import load_dataset
 
     data = load_dataset(data_root, fps=EVAL_FPS)
     clips = [c for c in data.val if not c.mirrored and c.group not in REFERENCE_EXCLUDED_GROUPS]
@@ -279,7 +279,7 @@ def load_reference(data_root) -> tuple[Reference, list]:
 
 
 def load_voices(folder) -> list:
-    from ..audio import load_audio
+    from ..speech.audio import load_audio
 
     folder = Path(folder)
     files = sorted(p for p in folder.glob("*.wav")) if folder.is_dir() else []
@@ -290,7 +290,7 @@ def load_voices(folder) -> list:
 
 def conditions(voices, validation, degraded: bool = True) -> dict:
     """name -> list of (clip name, audio to generate from, clean audio that times it)."""
-    from ..augment import DEGRADATIONS
+    from ..speech.augment import DEGRADATIONS
 
     out = {"unseen voices": [(n, a, a) for n, a in voices],
            "validation speech (the actor)": [(n, a, a) for n, a in validation]}
@@ -316,7 +316,7 @@ def generate_takes(generator, clips, seeds: int, **options) -> tuple[list, list]
 
 def style_references(paths) -> list:
     """(name, Motion) of the --voices-style references."""
-    from ..bvh import read_bvh
+    from ..motion.bvh import read_bvh
 
     return [(Path(p).stem, read_bvh(p)) for p in paths]
 
@@ -369,7 +369,7 @@ def variant_options(spec: str) -> dict:
 def systems_to_run(args) -> list:
     """(label, kind, checkpoint, generate options) per system: the two generators, or the --voices-variants."""
     from ..checkpoint import load_checkpoint
-    from ..generator import DEFAULT_CHECKPOINTS
+    from ..models.generator import DEFAULT_CHECKPOINTS
 
     if getattr(args, "voices_variants", None):
         out = []
@@ -389,7 +389,7 @@ def systems_to_run(args) -> list:
 
 
 def evaluate(args) -> tuple[dict, list, Reference]:
-    from ..generator import load_generator
+    from ..models.generator import load_generator
 
     progress("voices: real validation motion")
     reference, validation = load_reference(args.data)
@@ -437,7 +437,7 @@ def section(args, real, results, plots) -> list:
              "",
              f"Speech: {len(results[0].voices) if results else 0} recordings of unseen speakers "
              f"(`{relative(args.voices)}`), the ZEGGS validation speech of the training actor, and "
-             "degraded copies of it (`core.augment.DEGRADATIONS`). Motion: each generator's default "
+             "degraded copies of it (`core.speech.augment.DEGRADATIONS`). Motion: each generator's default "
              f"setting, {args.voices_seeds} seeds per clip. Reference: the real ZEGGS validation motion "
              "(non-mirrored tails of the takes; not 067_Speech_2, see `REFERENCE_EXCLUDED_GROUPS`). Wrist positions in the hips' frame at 30 fps; "
              "definitions in `core/evaluation/voices.py`. ✓/✗: issue 12's targets "

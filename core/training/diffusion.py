@@ -6,8 +6,8 @@ import numpy as np
 import torch
 
 from ..checkpoint import LICENCE
-from ..dataset import windows as make_windows
-from ..diffusion import DiffMotionV2, DiffusionConfig
+from .dataset import windows as make_windows
+from ..models.diffusion import DiffMotionV2, DiffusionConfig
 from .. import validation as check
 from ..errors import GestureError
 

@@ -6,11 +6,11 @@ import torch
 from torch import nn
 
 from ..checkpoint import LICENCE
-from ..dataset import load_dataset, windows as make_windows
+from .dataset import load_dataset, windows as make_windows
 from .. import validation as check
 from ..errors import GestureError
-from ..flow import FlowConfig, GestureFlow
-from ..perceptual import DEFAULT_PATH, load_perceptual
+from ..models.flow import FlowConfig, GestureFlow
+from ..models.perceptual import DEFAULT_PATH, load_perceptual
 
 
 def flow_training_data(root, window: int = 80, stride: int = 10, lookahead: int = 20, fps: float = 20.0,

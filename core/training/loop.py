@@ -6,7 +6,7 @@
   `loss` is a scalar tensor, `logs` maps names to floats (or 0-d tensors) for the console.
   Randomness inside `training_loss` must come from torch's global RNG (seeded here per rank).
 - `train_windows` / `val_windows`: dict of tensors with the same first dimension N
-  (e.g. `core.dataset.windows(...)` -> pose=(N, L, C), speech=(N, L*k, D)). A batch is the same
+  (e.g. `core.training.dataset.windows(...)` -> pose=(N, L, C), speech=(N, L*k, D)). A batch is the same
   dict indexed by a set of rows, moved to the training device.
 - `train_config`: `TrainConfig` (steps, batch size, learning rate, warm-up, EMA, intervals,
   time budget, seed).

@@ -1,8 +1,8 @@
-"""Training of the gesture perceptual-loss autoencoder (core.perceptual) on pose windows."""
+"""Training of the gesture perceptual-loss autoencoder (core.models.perceptual) on pose windows."""
 import torch
 
 from ..errors import GestureError
-from ..perceptual import GesturePerceptualNet
+from ..models.perceptual import GesturePerceptualNet
 
 
 def train_perceptual_net(train_poses: torch.Tensor, val_poses: torch.Tensor | None, steps: int = 2000,

@@ -98,7 +98,7 @@ def needs_audaspace():
 
 
 class EnergyGenerator:
-    """Test double of core.generator.Generator (tests only): deterministic motion on the model
+    """Test double of core.models.generator.Generator (tests only): deterministic motion on the model
     skeleton whose RightForeArm bends with the speech energy of each model frame, so that audio
     events can be located in the keys. Honours seed, takes, style and should_cancel."""
     kind = "diffusion"

@@ -17,7 +17,7 @@ import addon_helpers as h  # noqa: E402
 def tiny_flow(tmp_path_factory):
     pytest.importorskip("torch")
     root = h.shared_path()
-    from core.dataset import load_dataset
+    from core.training.dataset import load_dataset
     from core.training.flow import prepare_flow_training
     from core.training import TrainConfig, fit
 
@@ -87,7 +87,7 @@ def test_worker_process_matches_in_process(scene, addon, tiny_flow, tmp_path):
 def test_worker_process_reports_user_errors(addon, tmp_path):
     jobs = importlib.import_module(f"{addon.__name__}.gesture_addon.job")
     runner = importlib.import_module(f"{addon.__name__}.gesture_addon.runner")
-    rt = importlib.import_module(f"{addon.__name__}.core.retarget")
+    rt = importlib.import_module(f"{addon.__name__}.core.rig.retarget")
     errors = importlib.import_module(f"{addon.__name__}.core.errors")
     rest = rt.ArmatureRest(["Hips"], [-1], np.eye(4)[None], np.eye(4))
     job = jobs.Job(audio=np.zeros(16000, np.float32), frame_start=1, frame_count=24, scene_fps=24.0,

@@ -87,15 +87,15 @@ def test_zeggs_rig_world_orientations_match_generator_fk(scene, addon, monkeypat
     # generator output after FK, converted to Blender's z-up world. Compared as rotation since the
     # first compared frame: the model's rest (identity rotations, arms along +y) and the rig's rest
     # (T-pose) differ by the rest alignment, which cancels in P(t) P(t0)^-1 = A G(t) G(t0)^-1 A^T.
-    core_skeleton = importlib.import_module(f"{addon.__name__}.core.skeleton")
-    rt = importlib.import_module(f"{addon.__name__}.core.retarget")
+    core_skeleton = importlib.import_module(f"{addon.__name__}.core.motion.skeleton")
+    rt = importlib.import_module(f"{addon.__name__}.core.rig.retarget")
     audio = importlib.import_module(f"{addon.__name__}.gesture_addon.sound").SoundStripAudio.from_strip(scene, strip).audio
     motion = double.generate(audio, seed=3)[0]
     _, g = core_skeleton.fk(motion)
     from scipy.spatial.transform import Rotation
     a = rt.Y_UP_TO_Z_UP
     # inside the full-strength part of the strip (it blends in and out over 0.5 s at its edges, and
-    # the hips ease from the rig's pose over 0.5 s more: core.legs.settle_hips)
+    # the hips ease from the rig's pose over 0.5 s more: core.rig.legs.settle_hips)
     frames = [20, 25, 30, 35, motion.num_frames - 21]
     worst = 0.0
     for name in motion.skeleton.names:

@@ -43,9 +43,9 @@ def test_rotation_modes_give_the_same_pose(scene, addon, monkeypatch, mode):
         bone.rotation_mode = mode
     results = jobs.run_job(h.make_job(addon, rig))
     _replace(keyframes, rig, "other", results)
-    # Euler channels close to gimbal lock are smoothed within core.curves.EULER_SLACK_DEG of the
+    # Euler channels close to gimbal lock are smoothed within gesture_addon.curves.EULER_SLACK_DEG of the
     # rotation (by design; the relaxed thumbs of the body model turn 84 degrees about y in XYZ)
-    curves = importlib.import_module(f"{addon.__name__}.core.curves")
+    curves = importlib.import_module(f"{addon.__name__}.gesture_addon.curves")
     tolerance = np.radians(curves.EULER_SLACK_DEG) + 1e-4 if mode in curves.EULER_MODES else 1e-4
     for n, f in enumerate((5, 20, 40)):
         got = _world_rotations(rig, names, f)

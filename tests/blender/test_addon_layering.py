@@ -284,8 +284,8 @@ def _near_gimbal_lock_take(frames):
 
 def test_zxy_forearm_curves_do_not_jump_near_gimbal_lock(scene, addon, monkeypatch):
     h.use_double(monkeypatch, addon)
-    curves = _mod(addon, "core.curves")
-    retarget = _mod(addon, "core.retarget")
+    curves = _mod(addon, "gesture_addon.curves")
+    retarget = _mod(addon, "core.rig.retarget")
     rig = h.rigify_metarig()
     for side in ("L", "R"):
         rig.pose.bones[f"forearm.{side}"].rotation_mode = "ZXY"

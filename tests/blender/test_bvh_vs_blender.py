@@ -1,4 +1,4 @@
-"""Global joint positions from core.bvh + core.skeleton.fk against Blender's bundled BVH importer.
+"""Global joint positions from core.motion.bvh + core.motion.skeleton.fk against Blender's bundled BVH importer.
 
 Blender converts BVH's y-up to its z-up (default axis_forward='-Z', axis_up='Y': (x, y, z) ->
 (x, -z, y)) and scales by `global_scale`; we import with our own metres-per-unit scale so both
@@ -16,8 +16,8 @@ if str(REPO / "tests") not in sys.path:
     sys.path.insert(0, str(REPO / "tests"))
 from conftest import shared_path  # noqa: E402
 
-from core.bvh import read_bvh_with_info  # noqa: E402
-from core.skeleton import fk  # noqa: E402
+from core.motion.bvh import read_bvh_with_info  # noqa: E402
+from core.motion.skeleton import fk  # noqa: E402
 
 FILES = [
     ("zeggs", "067_Speech_2_x_1_0.bvh"),                  # 75 joints, ZYX, cm, root OFFSET not added

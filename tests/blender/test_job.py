@@ -95,7 +95,7 @@ def test_background_job_reports_progress_and_cancels(scene, addon, monkeypatch):
 
 def test_unmapped_bones_on_the_chain_are_keyed_at_rest(addon):
     jobs = _jobs(addon)
-    rt = importlib.import_module(f"{addon.__name__}.core.retarget")
+    rt = importlib.import_module(f"{addon.__name__}.core.rig.retarget")
     # root -> hips -> spine -> chest -> arm ; hips, chest and arm mapped; "spine" between, "root" above
     rest = rt.ArmatureRest(["root", "hips", "spine", "chest", "arm", "tail"], [-1, 0, 1, 2, 3, 1],
                            np.tile(np.eye(4), (6, 1, 1)), np.eye(4))

@@ -2,7 +2,7 @@
 vertical) and the facing (normal of the shoulder line) of the rig's evaluated pose follow the
 core's FK of the same motion within 3 degrees at every frame. The motion is the real full-body
 ZEGGS take (its spine bends like a person's: hips pitched back, chest forward), transferred with
-core.transfer (as Generate does) and evaluated by Blender (constraints included, e.g. a generated Rigify rig's
+core.rig.transfer (as Generate does) and evaluated by Blender (constraints included, e.g. a generated Rigify rig's
 deform bones)."""
 import importlib
 import sys
@@ -55,7 +55,7 @@ def _wrap(angle):
 
 
 def pose_rig(addon, rig, motion, mapping, drive_hips=True):
-    """Transfer `motion` onto `rig` as Generate does (core.transfer), set each frame's pose and
+    """Transfer `motion` onto `rig` as Generate does (core.rig.transfer), set each frame's pose and
     yield once it is evaluated."""
     rt = _core(addon, "retarget")
     rest = importlib.import_module(f"{addon.__name__}.gesture_addon.rig").export_rest(rig)

@@ -71,7 +71,7 @@ def test_generator_settings_are_what_the_generators_accept(addon, generators):
     low, high = _range(settings, "steps")  # 0 = the checkpoint's default; 1 .. max sampled
     assert low == 0
     diffusion.generate(_audio(0.1), steps=1)
-    schedule = _mod(addon, "core.samplers").sampler_timesteps
+    schedule = _mod(addon, "core.models.samplers").sampler_timesteps
     assert len(schedule(int(high), int(high))) == high  # the longest schedule (DDPM's) is all steps
     with pytest.raises(errors.GestureError, match="steps"):
         schedule(int(high), 0)
@@ -89,7 +89,7 @@ def test_generator_settings_are_what_the_generators_accept(addon, generators):
 
 def test_key_settings_are_what_the_key_writer_accepts(addon):
     settings = _settings()
-    curves = _mod(addon, "core.curves")
+    curves = _mod(addon, "gesture_addon.curves")
     t = np.linspace(0, 2 * np.pi, 100)
     values = np.stack([np.cos(t / 4), np.sin(t / 4), np.zeros(100), np.zeros(100)], 1)
     low, high = _range(settings, "tolerance")

@@ -46,7 +46,7 @@ def _import_reference(scene):
 
 
 def _core_rows(addon, stats, arm):
-    style = importlib.import_module(f"{addon.__name__}.core.style")
+    style = importlib.import_module(f"{addon.__name__}.core.pipeline.style")
     return {f"{label} ({unit})": value for label, value, unit in style.display_rows(stats, arm)}
 
 
@@ -62,9 +62,9 @@ def test_the_panel_shows_the_references_statistics_as_core_measures_the_file(sce
     labels = _labels(ui.VIEW3D_PT_gesture_style)
     shown = _grid(labels, ["Reference"])
     # core, straight from the BVH file (not through Blender): the same numbers
-    from core.bvh import read_bvh
-    from core.style import STATISTICS_FPS, reference_statistics
-    from core.zeggs import zeggs_upper9_skeleton
+    from core.motion.bvh import read_bvh
+    from core.pipeline.style import STATISTICS_FPS, reference_statistics
+    from core.motion.zeggs import zeggs_upper9_skeleton
 
     expected = reference_statistics(read_bvh(h.shared_path(*REFERENCE)), zeggs_upper9_skeleton(), STATISTICS_FPS)
     arm = preview.arm_length(target)
@@ -155,7 +155,7 @@ def test_after_generate_the_last_take_and_the_target_are_shown(scene, addon, mon
     columns = ["Reference", "No style", "Last take", "Target"]
     assert all(c in labels for c in columns)
     shown = _grid(labels, columns)
-    from core.style import expected_statistics, style_statistics
+    from core.pipeline.style import expected_statistics, style_statistics
 
     arm = preview.arm_length(target)
     reference = preview.references.lookup(scene, action, target).statistics

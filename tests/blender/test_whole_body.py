@@ -31,7 +31,7 @@ def _module(addon, name):
 
 @pytest.fixture(scope="module")
 def generator(addon):
-    return _module(addon, "core.generator").load_generator("diffusion")
+    return _module(addon, "core.models.generator").load_generator("diffusion")
 
 
 def _matrices(rig, bones):
@@ -102,7 +102,7 @@ def test_default_generate_on_each_rig(scene, addon, generator, tmp_path, kind):
     assert drift < 0.02, f"{kind}: hips drift {100 * drift:.1f} cm"
 
     # the torso leans as the core's FK of the same whole-body motion
-    core_skeleton = _module(addon, "core.skeleton")
+    core_skeleton = _module(addon, "core.motion.skeleton")
     job = _module(addon, "gesture_addon.job")
     audio = _module(addon, "gesture_addon.sound").SoundStripAudio.from_strip(scene, strip).audio
     full = job.whole_body(generator.generate(audio, seed=0)[0], audio, seed=0).resample(FPS, frames=len(frames))

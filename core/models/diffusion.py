@@ -12,18 +12,18 @@ The whole model is in this file, one small class per term of the paper:
                        adaLN-Zero, so a fresh block is the identity).
     FinalLayer         adaLN + the gesture decoder (1x1 Conv1D) predicting the noise.
     DiffMotionV2       eps_theta(x^n, speech, n) and training_loss() = Algorithm 1, on the DDPM
-                       NoiseSchedule of core.samplers: N = 500, linear beta from 1e-4 to 0.05 (the
+                       NoiseSchedule of core.models.samplers: N = 500, linear beta from 1e-4 to 0.05 (the
                        paper's "1e-4 ... 5e-5, linear" is garbled; 0.05 is DiffWave's linear end
                        value and leaves alpha_bar_N ~ 4e-6, i.e. pure noise).
 
-Samplers (core.samplers, one scheduler each): `ddpm` (Algorithm 2, ancestral, sigma^2 =
+Samplers (core.models.samplers, one scheduler each): `ddpm` (Algorithm 2, ancestral, sigma^2 =
 beta-tilde), `ddim` (eta = 0) and `dpmpp` (DPM-Solver++(2M), Lu et al. 2022, data-prediction
 multistep) with any number of steps; `sample()` runs one of them over the windowed denoiser.
 Any audio length is sampled as overlapping windows of the training length in one batch; at
 every denoising step the windows' noise predictions are blended into one sequence with smooth
 weights (MultiDiffusion-style), so neighbouring windows agree and there is no seam.
 
-`DiffusionGenerator` implements core.generator's protocol on top of a checkpoint.
+`DiffusionGenerator` implements core.models.generator's protocol on top of a checkpoint.
 """
 from __future__ import annotations
 
@@ -36,8 +36,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .checkpoint import CheckpointGenerator
-from .errors import Cancelled, GestureError
+from ..checkpoint import CheckpointGenerator
+from ..errors import Cancelled, GestureError
 from .representation import settle_root
 from .samplers import NoiseSchedule, make_scheduler
 
@@ -392,7 +392,7 @@ def sample(model: DiffMotionV2, speech: torch.Tensor, *, takes: int = 1, seed: i
 # ----------------------------------------------------------------------------- generator
 
 class DiffusionGenerator(CheckpointGenerator):
-    """core.generator.Generator for a trained DiffMotion-v2 checkpoint."""
+    """core.models.generator.Generator for a trained DiffMotion-v2 checkpoint."""
 
     kind = "diffusion"
     model_class, config_class = DiffMotionV2, DiffusionConfig
@@ -414,7 +414,7 @@ class DiffusionGenerator(CheckpointGenerator):
         self.config = config
 
     def speech_features(self, audio16k: np.ndarray) -> torch.Tensor:
-        from .features import compute_features
+        from ..speech.features import compute_features
         features = compute_features(np.asarray(audio16k, dtype=np.float32), self.fps, self.feature_config)
         return torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
 
@@ -431,7 +431,7 @@ class DiffusionGenerator(CheckpointGenerator):
                                     speech_adherence=speech_adherence)
 
     def _check_length(self, samples):
-        from .audio import n_frames
+        from ..speech.audio import n_frames
         if n_frames(samples, self.fps) < 1:
             raise GestureError("the speech is shorter than one motion frame; use a longer clip")
 
@@ -454,14 +454,14 @@ class DiffusionGenerator(CheckpointGenerator):
                  style_strength=1.0, progress=None, should_cancel=None, sampler=None,
                  smoothing_frames=None, threads=None, speech_adherence=None, pause_calm=None, emphasis=None,
                  style_report=None):
-        """core.generator.Generator.generate; threads: torch threads (None: core.threads' default).
-        A style reference corrects the sampled motion toward its statistics (core.style_guidance).
+        """core.models.generator.Generator.generate; threads: torch threads (None: core.threads' default).
+        A style reference corrects the sampled motion toward its statistics (core.pipeline.style_guidance).
         speech_adherence: classifier-free guidance scale (None = the checkpoint's default).
-        pause_calm, emphasis: the speech rhythm on the motion (core.rhythm; None = defaults).
+        pause_calm, emphasis: the speech rhythm on the motion (core.pipeline.rhythm; None = defaults).
         style_report: a dict that a styled generation fills with the plain output's statistics."""
-        from .style import check_strength
-        from .threads import torch_threads
-        from .validation import generation_options
+        from ..pipeline.style import check_strength
+        from ..threads import torch_threads
+        from ..validation import generation_options
 
         audio16k, options = generation_options(audio16k, self.max_steps, seed=seed, takes=takes, steps=steps,
                                                 temperature=temperature, style_strength=style_strength,
@@ -480,7 +480,7 @@ class DiffusionGenerator(CheckpointGenerator):
             # back before sampling: 0.7 GB for the 3-hour limit
             del audio16k
             if strength > 0:
-                from .style_guidance import styled
+                from ..pipeline.style_guidance import styled
                 poses = styled(self, features, speech_rhythm, style, strength, style_report, **sampling)
             else:
                 poses = self.sample_features(features, **sampling)
@@ -492,7 +492,7 @@ class DiffusionGenerator(CheckpointGenerator):
                 return [settle_root(self.encoding.decode(p.numpy())) for p in poses]
 
             if strength > 0:
-                from .style_guidance import report_plain
+                from ..pipeline.style_guidance import report_plain
                 report_plain(style_report, finish)
             return finish(poses)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .audio import SAMPLE_RATE
-from .errors import AudioError
+from ..errors import AudioError
 
 PACKAGES = "pedalboard==0.9.26 and praat-parselmouth==0.4.7"
 

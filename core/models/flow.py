@@ -14,7 +14,7 @@ The whole model is in this file, top to bottom:
     GestureFlow       conditioning (tau past poses, audio window with lookahead, global feature),
                       the flow, the loss NLL + l1*L1 + l2*perceptual, autoregressive sampling and
                       latent-code inference for style transfer
-    FlowGenerator     the core.generator protocol on top of a shipped checkpoint
+    FlowGenerator     the core.models.generator protocol on top of a shipped checkpoint
 
 Shapes: a pose sequence is (B, T, C) with C the active (non-constant) pose channels, normalised
 by the PoseEncoding statistics. Frame t is generated from frames t-tau..t-1 and from the audio of
@@ -31,9 +31,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from .audio import SAMPLE_RATE, n_frames
-from .checkpoint import CheckpointGenerator
-from .errors import Cancelled, GestureError
+from ..speech.audio import SAMPLE_RATE, n_frames
+from ..checkpoint import CheckpointGenerator
+from ..errors import Cancelled, GestureError
 from .perceptual import perceptual_loss
 from .representation import settle_root
 
@@ -462,7 +462,7 @@ def blend_codes(reference: torch.Tensor, random: torch.Tensor, strength: float) 
 # the generator
 # --------------------------------------------------------------------------------------------
 class FlowGenerator(CheckpointGenerator):
-    """core.generator.Generator for a trained GestureFlow checkpoint.
+    """core.models.generator.Generator for a trained GestureFlow checkpoint.
 
     The reference motion of style transfer has no audio. We condition its forward pass on the
     features of *silence* (a zero signal through the same feature pipeline): that is the only
@@ -510,7 +510,7 @@ class FlowGenerator(CheckpointGenerator):
         """Normalised per-frame audio for N = n_frames(len(audio16k)) output frames, with `history`
         frames of silence before and `lookahead` after: (N + history + lookahead, A). The silence
         is added inside the feature computation: no padded copy of hours of speech."""
-        from .features import compute_features
+        from ..speech.features import compute_features
 
         c = self.model.config
         audio16k = np.asarray(audio16k, dtype=np.float32).reshape(-1)
@@ -533,8 +533,8 @@ class FlowGenerator(CheckpointGenerator):
     # ---- poses -------------------------------------------------------------------------------
     def encode_motion(self, motion) -> torch.Tensor:
         """A Motion on any skeleton -> normalised active channels (T, C) on the model skeleton at
-        the model rate. Other skeletons go through core.retarget (the add-on's code)."""
-        from .retarget import retarget_motion
+        the model rate. Other skeletons go through core.rig.retarget (the add-on's code)."""
+        from ..rig.retarget import retarget_motion
 
         if list(motion.skeleton.names) != list(self.skeleton.names):
             motion = retarget_motion(motion, self.skeleton)
@@ -599,7 +599,7 @@ class FlowGenerator(CheckpointGenerator):
         """generate_normalised from speech_features(audio16k)."""
         if takes < 1:
             raise GestureError(f"takes must be at least 1, got {takes}")
-        from .style import check_strength
+        from ..pipeline.style import check_strength
 
         style_strength = check_strength(style_strength)
         temperature = self.default_temperature if temperature is None else float(temperature)
@@ -639,16 +639,16 @@ class FlowGenerator(CheckpointGenerator):
     def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
                  style_strength=1.0, progress=None, should_cancel=None, threads=None, style_guidance=True,
                  smoothing_frames=None, pause_calm=None, emphasis=None, style_report=None):
-        """core.generator.Generator.generate. A flow has no sampling steps: `steps` is accepted
+        """core.models.generator.Generator.generate. A flow has no sampling steps: `steps` is accepted
         for the protocol and ignored with a warning. threads: torch threads (None: core.threads'
         default; frame-by-frame sampling is thousands of tiny ops, see docs/BENCHMARK.md).
-        With a style: the statistics correction of core.style_guidance (style_guidance=True), or
+        With a style: the statistics correction of core.pipeline.style_guidance (style_guidance=True), or
         the paper's latent-code swap alone (False; kept as the measured baseline).
-        pause_calm, emphasis: the speech rhythm on the motion (core.rhythm; None = defaults).
+        pause_calm, emphasis: the speech rhythm on the motion (core.pipeline.rhythm; None = defaults).
         style_report: a dict that a guided generation fills with the plain output's statistics."""
-        from .style import check_strength
-        from .threads import torch_threads
-        from .validation import generation_options
+        from ..pipeline.style import check_strength
+        from ..threads import torch_threads
+        from ..validation import generation_options
 
         if steps is not None:
             warnings.warn("the flow generator has no sampling steps; steps is ignored", stacklevel=2)
@@ -664,7 +664,7 @@ class FlowGenerator(CheckpointGenerator):
             speech_rhythm = self.rhythm_map(audio16k, n_frames(len(audio16k), self.fps), **rhythm)
             del audio16k   # the speech's memory back before sampling, as in DiffusionGenerator.generate
             if guided:
-                from .style_guidance import styled
+                from ..pipeline.style_guidance import styled
                 poses = styled(self, features, speech_rhythm, style, float(options["style_strength"]), style_report,
                                **sampling)
             else:
@@ -677,6 +677,6 @@ class FlowGenerator(CheckpointGenerator):
             return [settle_root(self.decode(p)) for p in self.apply_rhythm(self.smooth(poses, smoothing_frames), speech_rhythm)]
 
         if guided:
-            from .style_guidance import report_plain
+            from ..pipeline.style_guidance import report_plain
             report_plain(style_report, finish)
         return finish(poses)

@@ -12,8 +12,8 @@ turns their output into a Motion on the full 75-joint ZEGGS skeleton:
 - Fingers: the real take's relaxed hand (not a rig's flat rest) plus a linear following of the
   wrist's flexion and smooth motion of their own that runs on the wrist's clock (faster while the
   wrist turns fast, still while it rests), so that they move with the hand as in the real take.
-- Legs: at rest; `core.legs.plant_feet` puts the feet on the floor.
-All parameters are fitted on the full-body ZEGGS take by `python -m core.body_fit` and ship as
+- Legs: at rest; `core.rig.legs.plant_feet` puts the feet on the floor.
+All parameters are fitted on the full-body ZEGGS take by `python -m core.training.body_fit` and ship as
 `checkpoints/body/body_model.json` (see its FITTING.md; ZEGGS licence, non-commercial).
 Local rotations follow `mean * exp(deviation)` (deviation in the joint's frame after its mean).
 """
@@ -28,11 +28,11 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
-from . import rotations as rot
-from .errors import GestureError
-from .motion import Motion
-from .paths import CHECKPOINT_DIR
-from .skeleton import Skeleton, fk
+from ..motion import rotations as rot
+from ..errors import GestureError
+from ..motion.motion import Motion
+from ..paths import CHECKPOINT_DIR
+from ..motion.skeleton import Skeleton, fk
 
 DEFAULT_MODEL = CHECKPOINT_DIR / "body" / "body_model.json"
 MODEL_FORMAT = "gesture-body-model-2"   # 2: fingers with their own motion on the wrist's clock
@@ -63,7 +63,7 @@ def loudness(audio16k: np.ndarray, frames: int, fps: float) -> np.ndarray:
         power[first:first + len(counts)] = np.where(counts > 0, np.add.reduceat(squares, block[:-1] - block[0]), 0.0) \
             / np.maximum(counts, 1)
     # math.log10 per frame: numpy's vectorised logarithm differs in the last bit with the memory
-    # alignment of its input, and a take must repeat bit for bit (core.rotations.quat_log_unsigned)
+    # alignment of its input, and a take must repeat bit for bit (core.motion.rotations.quat_log_unsigned)
     db = 10 * np.array([math.log10(p + 1e-12) for p in power])
     top = max(np.percentile(db, 95), -50.0) if frames else 0.0   # silence stays 0
     return np.clip(1.0 + (db - top) / 30.0, 0.0, 1.0)
@@ -171,7 +171,7 @@ def smoothness(series: np.ndarray, lag: int = 5) -> np.ndarray:
 # --- the model -------------------------------------------------------------------------------
 
 class BodyModel:
-    """Fitted parameters (a dict of plain lists, see core.body_fit) and the prediction."""
+    """Fitted parameters (a dict of plain lists, see core.training.body_fit) and the prediction."""
 
     def __init__(self, params: dict):
         self.params = params
@@ -189,7 +189,7 @@ class BodyModel:
             raise GestureError(f"cannot read the body model {path}: {error}") from error
         if params.get("format") != MODEL_FORMAT:
             raise GestureError(f"{path} is not a body model of this version (format {MODEL_FORMAT}); "
-                               "refit it with python -m core.body_fit")
+                               "refit it with python -m core.training.body_fit")
         return cls(params)
 
     def save(self, path) -> None:
@@ -205,7 +205,7 @@ class BodyModel:
 
     def smooth_residual(self, part: dict, drive: np.ndarray, rng) -> np.ndarray:
         """(T, channels): smooth noise along the fitted residual axes, its power following `drive`
-        as fitted (core.body_fit._smooth_residual)."""
+        as fitted (core.training.body_fit._smooth_residual)."""
         noise = smooth_noise(rng, len(drive), np.asarray(part["noise_sigmas"]))
         gain = np.sqrt(np.maximum(np.asarray(part["gain"]) @ np.stack([np.ones(len(drive)), drive]), 0.05))
         return gain[:, None] * (noise @ np.asarray(part["noise_basis"]).T)

@@ -31,10 +31,10 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
-from . import rotations as rot
-from .errors import GestureError
-from .motion import Motion
-from .skeleton import Skeleton
+from ..motion import rotations as rot
+from ..errors import GestureError
+from ..motion.motion import Motion
+from ..motion.skeleton import Skeleton
 
 ROOT_CHANNELS = 3
 ROOT_MODES = {"velocity": "root_vxz_heading", "offset": "root_xz_offset"}

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from . import rotations as rot
-from .errors import MotionFileError
+from ..errors import MotionFileError
 from .motion import Motion
 from .skeleton import Skeleton, fk_arrays
 
@@ -364,7 +364,7 @@ def write_bvh(path, motion: Motion, order="ZYX", unit_scale=100.0, decimals=6) -
 def write_bvh_takes(paths, motions, order="ZYX", unit_scale=100.0, decimals=6) -> None:
     """Write one BVH per motion; the files are replaced only as a set (core.atomic.atomic_set):
     if any of them cannot be written completely, none of the existing files changes."""
-    from .atomic import atomic_set
+    from ..atomic import atomic_set
 
     paths = [Path(p) for p in paths]
     try:

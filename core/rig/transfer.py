@@ -1,15 +1,15 @@
 """A generated take on a rig: whole body, rotation transfer, planted feet (bpy-free).
 
-`body_on_rig` is the one path from the whole-body motion (core.body, full ZEGGS skeleton) to the
+`body_on_rig` is the one path from the whole-body motion (core.rig.body, full ZEGGS skeleton) to the
 rig's joints, used by the add-on (target = `retarget.armature_skeleton`) and usable on any
 core Skeleton. It decides which target joints get keys:
 - upper body, clavicles; neck and head if `head`; fingers if `hands`;
-- legs: "PLANTED" two-bone IK with the ankles held (core.legs), "FOLLOW" rigid under the
-  moving hips (straight at their mean pose, core.legs.hang_legs), "UNTOUCHED" no keys at all;
+- legs: "PLANTED" two-bone IK with the ankles held (core.rig.legs), "FOLLOW" rigid under the
+  moving hips (straight at their mean pose, core.rig.legs.hang_legs), "UNTOUCHED" no keys at all;
 - the hips' location: the model's own translation ("KEEP") or only its vertical part
   ("IN_PLACE": the pelvis the thighs hang from keeps its rest horizontal position), plus any
   lowering the planted legs need;
-- `settle`: the hips ease from the rig's own pose where an NLA strip blends (core.legs.settle_hips).
+- `settle`: the hips ease from the rig's own pose where an NLA strip blends (core.rig.legs.settle_hips).
 """
 from __future__ import annotations
 
@@ -22,9 +22,9 @@ from . import body as bd
 from . import bone_mapping
 from . import legs as lg
 from . import retarget as rt
-from . import rotations as rot
-from .motion import Motion
-from .skeleton import Skeleton, with_ancestors
+from ..motion import rotations as rot
+from ..motion.motion import Motion
+from ..motion.skeleton import Skeleton, with_ancestors
 
 LEG_MODES = ("PLANTED", "FOLLOW", "UNTOUCHED")
 ROOT_MODES = ("IN_PLACE", "KEEP")
@@ -37,7 +37,7 @@ class RigTake:
     pose: Motion       # on the target skeleton: root, translations and the rotations of `posed`
     rotated: list      # target joints whose rotation is keyed
     located: list      # target joints whose location is keyed (the hips)
-    legs: list         # the mapped legs (core.legs.Leg); empty = none mapped, legs untouched
+    legs: list         # the mapped legs (core.rig.legs.Leg); empty = none mapped, legs untouched
     quaternions: np.ndarray        # (T, len(rotated), 4) local rotations of `rotated`, sign-continuous
     transferred: rt.LocalTransfer  # every joint the transfer moved, as it moved them
     posed: frozenset   # joints whose rotation is `pose`'s (the hips, what is above them, the legs):
@@ -56,12 +56,12 @@ class RigTake:
 def body_on_rig(full: Motion, target: Skeleton, mapping: dict, *, legs: str = "PLANTED", head: bool = True,
                 hands: bool = True, root: str = "IN_PLACE", drive_hips: bool = True,
                 ik_legs: bool = False, settle: tuple = (0.0, 0.0)) -> RigTake:
-    """`full`: whole-body motion (core.body skeleton), the take keeps its frame rate; `mapping`:
+    """`full`: whole-body motion (core.rig.body skeleton), the take keeps its frame rate; `mapping`:
     {body joint: target joint name}. drive_hips=False leaves the hips joint alone (Body Parts =
     Upper Body). ik_legs: the rig's own IK holds the feet (a generated Rigify rig's IK chain):
     "PLANTED" then keys nothing on the legs here, the caller keys the IK controls at rest.
     settle: (frames in, frames out) where the result blends with the rig's own pose (an NLA
-    strip's blend in / out): the hips hold their rest pose there (core.legs.settle_hips)."""
+    strip's blend in / out): the hips hold their rest pose there (core.rig.legs.settle_hips)."""
     if legs not in LEG_MODES or root not in ROOT_MODES:
         raise ValueError(f"legs must be one of {LEG_MODES}, root one of {ROOT_MODES}")
     hips_name = full.skeleton.names[0]

@@ -13,7 +13,7 @@ A style here is *how* a speaker moves, measured per body part on the model skele
              the left, 0 both alike
 
 Normalising by the skeleton's own arm (torso) length makes the numbers comparable between a
-reference on any rig (after core.retarget maps it onto the model skeleton) and the model output.
+reference on any rig (after core.rig.retarget maps it onto the model skeleton) and the model output.
 
 The maths is written once, in torch (float64), so that the same function gives the reported
 numbers (`style_statistics(motion)`) and the differentiable loss the generators are guided with
@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from .errors import GestureError
+from ..errors import GestureError
 
 # The style strength core accepts (the add-on's slider reads this): 0 = the plain output, bit for
 # bit; 1 = aim at the reference's statistics; in between the target interpolates linearly.
@@ -57,7 +57,7 @@ BALANCE_FLOOR = 0.05
 # a target may ask for calm motion but not for none: speed and range targets keep this fraction
 # of the plain output's value (a frozen arm is a failure of the model, not a style)
 CALM_FLOOR = 0.15
-# where the speech rhythm's gain (core.rhythm) is below this (a pause, or a quiet aside), or its
+# where the speech rhythm's gain (core.pipeline.rhythm) is below this (a pause, or a quiet aside), or its
 # clock reads the posture a frame or more behind time (the catch-up after a pause), its hold is on;
 # ramped over HOLD_RAMP_S (the style correction keeps each arm's share of its speed there,
 # PAUSE_STATISTICS; counting only the pauses, the flow's styled pause ratio on unseen voices rose
@@ -77,7 +77,7 @@ CLEARANCE_WEIGHT = 30.0
 # height -0.54 against -0.25 arm lengths); with them those reach the height and follow the speed less
 # (docs/STYLE_TRANSFER.md: the speed's median fraction 0.87 -> 0.50, all cells' 0.90 -> 0.88)
 DAMPINGS = (1.0, 1e2, 1e4)
-# the styled output's jerk budget (core.style_guidance): an arm's wrist jerk may grow to this
+# the styled output's jerk budget (core.pipeline.style_guidance): an arm's wrist jerk may grow to this
 # multiple of the plain output's, and a faster reference is followed as far as that allows (the Bandai
 # references' own jerk averages 2.1x the flow's plain output, one clip 11x; copying their speed
 # with the model's strokes gave 4.4x on average)
@@ -214,7 +214,7 @@ def style_statistics(motion) -> dict:
     """Per-part and summary statistics (floats) of a Motion on the model skeleton (any length of
     two frames or more; a motion that does not move has zero speed and range, which is valid).
     numpy only."""
-    from .skeleton import fk
+    from ..motion.skeleton import fk
 
     if motion.num_frames < 2:
         raise GestureError("style statistics need a motion of at least two frames")
@@ -231,9 +231,9 @@ def check_reference(motion) -> None:
 
 
 def reference_statistics(style, skeleton, fps: float) -> dict:
-    """Statistics of a reference Motion on any skeleton core.retarget knows (mapped onto the
+    """Statistics of a reference Motion on any skeleton core.rig.retarget knows (mapped onto the
     model skeleton first, with the automatic mapping) at the model rate. numpy only."""
-    from .retarget import retarget_motion
+    from ..rig.retarget import retarget_motion
 
     if list(style.skeleton.names) != list(skeleton.names):
         style = retarget_motion(style, skeleton)
@@ -294,7 +294,7 @@ class PoseDecoder:
     def _init(self, encoding, fps, channels, fill, smoothing_frames, rhythm):
         import torch
 
-        from .representation import ROOT_CHANNELS
+        from ..models.representation import ROOT_CHANNELS
 
         self.encoding, self.fps = encoding, float(fps)
         self.skeleton = encoding.skeleton
@@ -310,13 +310,13 @@ class PoseDecoder:
         self.root_channels = ROOT_CHANNELS
         self.smoothing_frames = float(smoothing_frames)
         self.kernel = gaussian_kernel(self.smoothing_frames) if self.smoothing_frames > 0 else None
-        # the speech rhythm after the smoothing (core.rhythm.apply_rhythm, the same linear map)
+        # the speech rhythm after the smoothing (core.pipeline.rhythm.apply_rhythm, the same linear map)
         self.gain = None if rhythm is None else torch.as_tensor(np.asarray(rhythm.gain), dtype=torch.float64)
         self.clock = None
         if rhythm is not None:
             from .rhythm import SLOW_S
             self.slow_kernel = gaussian_kernel(SLOW_S * self.fps)
-            if rhythm.clock is not None:   # core.rhythm.read_at's linear interpolation
+            if rhythm.clock is not None:   # core.pipeline.rhythm.read_at's linear interpolation
                 clock = torch.as_tensor(rhythm.clock, dtype=torch.float64)
                 lower = clock.floor().long().clamp(max=len(clock) - 1)
                 self.clock = (lower, (lower + 1).clamp(max=len(clock) - 1), (clock - lower)[:, None])
@@ -343,8 +343,8 @@ class PoseDecoder:
         """x (B, T, C) normalised -> (B, T, J, 3) joint positions (float64)."""
         import torch
 
-        from . import rotations as rot
-        from .skeleton import fk_torch
+        from ..motion import rotations as rot
+        from ..motion.skeleton import fk_torch
 
         x = self.smooth(x.to(torch.float64))
         if self.channels is not None:
@@ -402,7 +402,7 @@ class StyleCorrection:
                 speed   the gestures outside the speech rhythm's holds (rhythm_holds: its
                         pauses and quiet asides, and the posture's catch-up after a pause),
                         the band between `gesture_low_s` and the rhythm's slow component
-                        (core.rhythm.SLOW_S);
+                        (core.pipeline.rhythm.SLOW_S);
         pause speed     (PAUSE_STATISTICS, with a rhythm) the gestures and the slow drift inside
                         the holds, aimed at the target speed times the share of the arm's speed
                         that lay in the holds before: a faster or calmer style is as much faster

@@ -3,7 +3,7 @@
 Trained on one actor whose pauses are long (3-4 s on her validation speech), both generators
 calm down in long pauses but keep gesturing through the short phrase pauses (0.4-1 s) of other
 speakers, and follow their loudness only weakly (docs/VOICES_RHYTHM.md). Both cues are measured
-speaker-independently: pauses by the Silero VAD (core.vad), loudness relative to the utterance's
+speaker-independently: pauses by the Silero VAD (core.speech.vad), loudness relative to the utterance's
 own speech level. Each frame's pose vector is split into a slow component (a wide Gaussian over
 time) and the gesture around it; the gesture is scaled by a per-frame gain:
 
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .audio import SAMPLE_RATE
+from ..speech.audio import SAMPLE_RATE
 
 PAUSE_MIN_S = 0.3      # shorter silences are stop closures and breaths inside a phrase
 ANTICIPATION_S = 0.15  # gesture preparation leads speech (McNeill): the hold ends this early
@@ -156,8 +156,8 @@ def _window_energy(audio16k: np.ndarray, times: np.ndarray, block: int = 1024) -
 
 
 def rhythm_from_audio(audio16k: np.ndarray, fps: float, frames: int) -> SpeechRhythm:
-    from .prosody import ENERGY_FLOOR
-    from .vad import speech_activity
+    from ..speech.prosody import ENERGY_FLOOR
+    from ..speech.vad import speech_activity
 
     times = (np.arange(frames) + 0.5) / fps
     _, speech = speech_activity(audio16k, times)
@@ -169,8 +169,8 @@ def rhythm_from_audio(audio16k: np.ndarray, fps: float, frames: int) -> SpeechRh
 
 def rhythm_from_features(features: np.ndarray, feature_config, fps: float, frames: int) -> SpeechRhythm | None:
     """The same from a feature matrix (rows = frames * subframes) that has the VAD and prosody
-    columns (core.features): no second VAD pass. None when the features lack them."""
-    from .vad import speech_mask
+    columns (core.speech.features): no second VAD pass. None when the features lack them."""
+    from ..speech.vad import speech_mask
 
     if not (feature_config.kind == "logmel" and feature_config.vad and feature_config.prosody):
         return None

@@ -3,8 +3,8 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from .paths import CHECKPOINT_DIR
-from .errors import GestureError
+from ..paths import CHECKPOINT_DIR
+from ..errors import GestureError
 
 GENERATORS = ("diffusion", "flow")
 DEFAULT_CHECKPOINTS = {

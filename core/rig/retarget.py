@@ -26,13 +26,13 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from .bone_mapping import auto_map, side_of
-from .errors import RetargetError
+from ..errors import RetargetError
 
 if TYPE_CHECKING:
     from scipy.spatial.transform import Rotation
 
-    from .motion import Motion
-    from .skeleton import Skeleton
+    from ..motion.motion import Motion
+    from ..motion.skeleton import Skeleton
 
 # scipy (and the core modules built on it) are imported inside the functions that use them:
 # Blender's own Python has numpy but not scipy, and the add-on's main-thread side (rest export,
@@ -85,7 +85,7 @@ def armature_skeleton(rest: ArmatureRest) -> Skeleton:
     """Core Skeleton (y-up world units) of an armature: joint 0 is the object, joint k + 1 bone k."""
     from scipy.spatial.transform import Rotation
 
-    from .skeleton import Skeleton
+    from ..motion.skeleton import Skeleton
 
     names, parents = rest.names, rest.parents
     order = _parents_first(parents)
@@ -366,8 +366,8 @@ class LocalTransfer(NamedTuple):
 
     def motion(self, target: Skeleton, fps: float) -> Motion:
         """The Motion on `target`: the unmoved joints at rest, exp-maps continuous in time."""
-        from . import rotations as rot
-        from .motion import Motion
+        from ..motion import rotations as rot
+        from ..motion.motion import Motion
 
         rotations = np.zeros((len(self.local), target.num_joints, 3))
         rotations[:, self.moved] = rot.quat_to_expmap_continuous(self.local, axis=0)
@@ -397,8 +397,8 @@ def retarget_locals(source_motion: Motion, target_skeleton: Skeleton, mapping=No
                     root_motion: bool | str = True, anchor: str | None = None) -> LocalTransfer:
     """retarget_motion without its last step, the exp-maps (a third of its time): the moved
     joints' local quaternions, for callers that want rotations as quaternions anyway."""
-    from . import rotations as rot
-    from .skeleton import fk
+    from ..motion import rotations as rot
+    from ..motion.skeleton import fk
 
     source = source_motion.skeleton
     target = target_skeleton
@@ -537,7 +537,7 @@ def _transfer_plan(source, target, pairs: dict, align_rest: bool, anchor, rigid_
 
 def _make_plan(source, target, pairs, align_rest, anchor, rigid_ok):
     """_transfer_plan's work."""
-    from .skeleton import with_ancestors
+    from ..motion.skeleton import with_ancestors
 
     src_rest_pos, s_src = _rest_globals(source)
     _, s_tgt = _rest_globals(target)
@@ -589,7 +589,7 @@ def _chained_joints(source, target, target_from_source: dict, order: list, corre
     neither is aimed): {mapped joint: (its mapped target ancestor, product (4,) of the rest
     rotations of the unmapped joints in between)}, {unmapped joint: None}. `corrected`: the
     aimed source joints; `read`: target joints whose world rotation or position is used."""
-    from . import rotations as rot
+    from ..motion import rotations as rot
 
     identity = np.array([0.0, 0.0, 0.0, 1.0])
     links = {}
@@ -618,7 +618,7 @@ def bone_channels(rotations_expmap, mode: str) -> np.ndarray:
     """Local rotations (T, 3) exp-map -> channel values continuous in time:
     'QUATERNION' (T, 4) w, x, y, z; 'AXIS_ANGLE' (T, 4) angle, x, y, z; euler modes (T, 3) x, y, z.
     (T, n, 3): n bones of the same mode at once -> (T, n, 4|3)."""
-    from . import rotations as rot
+    from ..motion import rotations as rot
 
     return quaternion_channels(rot.expmap_to_quat(np.asarray(rotations_expmap, dtype=np.float64)), mode)
 
@@ -627,7 +627,7 @@ def quaternion_channels(quaternions, mode: str) -> np.ndarray:
     """bone_channels of local rotations given as (T, 4) or (T, n, 4) xyzw quaternions."""
     from scipy.spatial.transform import Rotation
 
-    from . import rotations as rot
+    from ..motion import rotations as rot
 
     q = np.asarray(quaternions, dtype=np.float64)
     if mode == "QUATERNION":   # the same arithmetic for all bones at once
@@ -648,7 +648,7 @@ def channels_to_expmap(values, mode: str) -> np.ndarray:
     """Inverse of `bone_channels`: (T, 3|4) channel values -> (T, 3) exp-maps (continuous)."""
     from scipy.spatial.transform import Rotation
 
-    from . import rotations as rot
+    from ..motion import rotations as rot
 
     v = np.asarray(values, dtype=np.float64)
     if mode == "QUATERNION":
@@ -721,7 +721,7 @@ def bone_location(motion: Motion, joint: int, object_scale: float = 1.0) -> np.n
     """Pose-bone `location` channel (T, 3), armature units in the bone's rest frame, of joint
     `joint` (= bone index + 1) of a motion on an `armature_skeleton`; None when it does not move.
     Blender: pose head = parent pose @ (Rest_p^-1 Rest_j) @ location, so location = rest_j^-1 d / s."""
-    from . import rotations as rot
+    from ..motion import rotations as rot
 
     skeleton = motion.skeleton
     if skeleton.names[0] != ARMATURE_ROOT:
@@ -739,8 +739,8 @@ def armature_motion(rest: ArmatureRest, basis_expmap: np.ndarray, fps: float,
                     locations: dict | None = None) -> Motion:
     """Motion on `armature_skeleton(rest)` from pose-bone basis rotations (T, bones, 3) exp-map and
     optional basis locations {bone_index: (T, 3)} (e.g. read back from an Action)."""
-    from . import rotations as rot
-    from .motion import Motion
+    from ..motion import rotations as rot
+    from ..motion.motion import Motion
 
     skeleton = armature_skeleton(rest)
     frames = basis_expmap.shape[0]

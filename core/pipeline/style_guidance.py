@@ -3,8 +3,8 @@
 The same recipe for any checkpoint, nothing retrained:
   1. sample the plain output (same seed) and measure its statistics as generate() returns it
      (decoder_of: the checkpoint's output smoothing and the speech rhythm included);
-  2. target = plain + strength * (reference - plain)  (core.style.style_targets);
-  3. correct the sampled sequence toward the target with core.style.StyleCorrection (a few
+  2. target = plain + strength * (reference - plain)  (core.pipeline.style.style_targets);
+  3. correct the sampled sequence toward the target with core.pipeline.style.StyleCorrection (a few
      line-searched steps: a pose offset for height, the model's own gestures scaled for speed,
      in the speech rhythm's pauses as much as in the speech, its slow drift for range; within a
      jerk budget of STYLE_JERK_LIMIT x the plain output's), the arms' pose first, then their motion. For the flow, which is
@@ -21,8 +21,16 @@ with each arm's speed in the rhythm's holds corrected on its own, PAUSE_STATISTI
 """
 from __future__ import annotations
 
-from .style import (STYLE_JERK_LIMIT, GUIDED_STATISTICS, PoseDecoder, StyleCorrection, reference_statistics,
-                    statistic_vector, style_statistics, style_targets)
+from .style import (
+    STYLE_JERK_LIMIT,
+    GUIDED_STATISTICS,
+    PoseDecoder,
+    StyleCorrection,
+    reference_statistics,
+    statistic_vector,
+    style_statistics,
+    style_targets,
+)
 
 ITERATIONS = 12
 # the arms' pose is corrected first, alone: solved together with speed, a reference far above the

@@ -10,7 +10,7 @@ import numpy as np
 
 from . import joints, rotations as rot
 from .bvh import BVHData, bvh_to_motion, parse_bvh
-from .errors import MotionFileError
+from ..errors import MotionFileError
 from .motion import Motion, motion_from_globals
 from .skeleton import Skeleton
 
@@ -149,7 +149,7 @@ def read_zeggs_bvh(path, correct_arms: bool | None = None) -> Motion:
     if correct_arms is None:
         if not is_zeggs_skeleton(parsed.names) or "RightArm" not in parsed.names:
             raise MotionFileError(f"{path}: not a ZEGGS BVH (it lacks the ZEGGS joints "
-                                  f"{', '.join(ZEGGS_LEAVES)}, RightArm); read it with core.bvh.read_bvh")
+                                  f"{', '.join(ZEGGS_LEAVES)}, RightArm); read it with core.motion.bvh.read_bvh")
         arm = parsed.offsets[parsed.names.index("RightArm")]
         correct_arms = arm[0] < -0.5 * np.linalg.norm(arm)
     if correct_arms:

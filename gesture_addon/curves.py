@@ -2,7 +2,7 @@
 Python, which has no scipy): Euler channels that stay continuous and gimbal-safe, and key
 reduction within a tolerance measured on the actual rotation.
 
-Channel conventions are Blender's pose-bone channels, as `core.retarget.bone_channels` makes them:
+Channel conventions are Blender's pose-bone channels, as `core.rig.retarget.bone_channels` makes them:
 'QUATERNION' (T, 4) w, x, y, z; 'AXIS_ANGLE' (T, 4) angle, x, y, z; Euler modes 'XYZ' ... (T, 3)
 x, y, z angles in radians where mode 'XYZ' is R = Rz Ry Rx (scipy's extrinsic 'xyz'); 'LOCATION'
 (T, k) lengths; 'SCALAR' (T, k) anything else (custom properties). Rotations are (T, 4) unit
@@ -44,7 +44,7 @@ FINGER_TOLERANCE_SCALE = 6.0
 LOCATION_TOLERANCE = 1e-3
 SCALAR_TOLERANCE = 1e-6
 # Key reduction judges a segment of more than twice this many frames on about this many of them
-# first (core.curves.reduce_key_groups): 8 instead of 16 costs 1-2 % more keys (a split at the
+# first (gesture_addon.curves.reduce_key_groups): 8 instead of 16 costs 1-2 % more keys (a split at the
 # worst sampled frame, not the worst of all) and saves about 15 % of the reduction's time.
 _SAMPLES = 8
 

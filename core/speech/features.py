@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .audio import SAMPLE_RATE, SignalView, load_audio, n_frames
-from .errors import AudioError
+from ..errors import AudioError
 from .prosody import PROSODY_COLUMNS, normalise_per_utterance, prosody_columns, speech_rows
 
 FEATURE_VERSION = 1  # bump when the computation changes: invalidates caches
@@ -41,7 +41,7 @@ class FeatureConfig:
     flux: bool = True
     pitch: bool = False             # + voicing strength and voiced log F0 (60-400 Hz, autocorrelation)
     loudness_normalise: bool = True  # gain so that speech RMS is -20 dBFS: recordings differ by >12 dB
-    # speaker- and room-independent additions (core.prosody; off in checkpoints trained before them)
+    # speaker- and room-independent additions (core.speech.prosody; off in checkpoints trained before them)
     vad: bool = False               # + Silero speech probability
     prosody: bool = False           # + relative energy, per-utterance F0 z, voicing, onset strength, rate
     utterance_normalise: bool = False  # log-mel, energy and flux: mean/variance over the utterance's speech
@@ -174,7 +174,7 @@ def _lap(timings, stage, started):
 
 
 def _utterance_columns(out, signal: SignalView, power, flux, fps, config, timings=None):
-    """Fill the per-utterance parts of `out` (see core.prosody) in place; `signal` is the speech
+    """Fill the per-utterance parts of `out` (see core.speech.prosody) in place; `signal` is the speech
     as the log-mel features saw it (padded, gain applied)."""
     started = time.perf_counter()
     rows = out.shape[0]
@@ -387,7 +387,7 @@ def features_for_file(path, fps: float, config: FeatureConfig | None = None, cac
                 pass  # damaged cache entry: recompute and overwrite
     features = compute_features(load_audio(path), fps, config)
     if target is not None:
-        from .atomic import atomic_path
+        from ..atomic import atomic_path
         try:
             with atomic_path(target) as temporary:
                 np.save(temporary, features)

@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import rotations as rot
+from ..motion import rotations as rot
 from .bone_mapping import canonical
-from .motion import Motion
-from .skeleton import Skeleton, with_ancestors
+from ..motion.motion import Motion
+from ..motion.skeleton import Skeleton, with_ancestors
 
 UP = np.array([0.0, 1.0, 0.0])
 # longest hip-ankle distance as a fraction of thigh + shin: a fully straight knee has no bend

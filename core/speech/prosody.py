@@ -6,8 +6,8 @@ the pitch is high or low for them, where syllables start and how fast they come.
 pitch and timbre mostly tell who is speaking and in which room, which is what a model trained on
 one actor must not key on. Every descriptor here is therefore relative to the utterance itself.
 
-Columns (one row per feature row of core.features, times = row centres):
-- `vad`: Silero speech probability (core.vad);
+Columns (one row per feature row of core.speech.features, times = row centres):
+- `vad`: Silero speech probability (core.speech.vad);
 - prosody: relative log energy ((dB - utterance speech level) / 10, floored at -6), F0 in
   semitones z-scored over the utterance's voiced frames (0 where unvoiced; Praat's
   autocorrelation pitch via praat-parselmouth), voicing strength, onset strength relative to
@@ -23,7 +23,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.signal import find_peaks
 
 from .audio import SAMPLE_RATE, SignalView
-from .errors import AudioError
+from ..errors import AudioError
 
 PROSODY_COLUMNS = ("relative energy", "F0 z (semitones)", "voicing", "onset strength", "speaking rate")
 PITCH_FLOOR, PITCH_CEILING = 60.0, 500.0   # Hz: covers low male to high female voices
@@ -56,7 +56,7 @@ def normalise_per_utterance(columns: np.ndarray, speech: np.ndarray) -> np.ndarr
 def pitch_track(audio16k, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(F0 in Hz, 0 where unvoiced; voicing strength in [0, 1]) at `times` (evenly spaced), from
     Praat's autocorrelation method with one analysis frame per row (its cost grows with the rate).
-    audio16k: a 1-D array or a core.audio.SignalView. Speech longer than PITCH_BLOCK_SECONDS is
+    audio16k: a 1-D array or a core.speech.audio.SignalView. Speech longer than PITCH_BLOCK_SECONDS is
     tracked in blocks with PITCH_CONTEXT_SECONDS of overlap each side (Praat holds a float64 copy
     of what it tracks: 1.4 GB for the 3-hour limit at once); shorter speech in one piece. Praat's
     frames lie halfway between rows, so a row takes one of its two neighbouring frames by

@@ -10,9 +10,9 @@ with it and the flow checks that they agree).
 from torch import nn
 from torch.nn import functional as F
 
-from .checkpoint import load_checkpoint, save_checkpoint
-from .errors import CheckpointError
-from .paths import CHECKPOINT_DIR
+from ..checkpoint import load_checkpoint, save_checkpoint
+from ..errors import CheckpointError
+from ..paths import CHECKPOINT_DIR
 
 DEFAULT_PATH = CHECKPOINT_DIR / "flow" / "perceptual.safetensors"
 

@@ -7,7 +7,7 @@ UPPER9_PARENTS = (-1, 0, 1, 2, 3, 4, 2, 6, 7)
 
 
 def _body_joints():
-    """The whole-body joints a rig's bones are mapped to (core.body's ZEGGS skeleton without its
+    """The whole-body joints a rig's bones are mapped to (core.rig.body's ZEGGS skeleton without its
     end joints, fingertips and toes; a test checks they agree) and their parents."""
     parent = {"Spine": "Hips", "Spine1": "Spine", "Spine2": "Spine1", "Spine3": "Spine2", "Neck": "Spine3",
               "Neck1": "Neck", "Head": "Neck1"}

@@ -18,12 +18,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DatasetError, GestureError
-from .features import FeatureConfig, compute_features, features_for_file
-from .motion import Motion
-from .representation import PoseEncoding
-from .zeggs import (UPPER9_NAMES, is_zeggs_skeleton, load_upper9, read_zeggs_bvh, zeggs_bvh_to_upper9,
-                    zeggs_upper9_skeleton)
+from ..errors import DatasetError, GestureError
+from ..speech.features import FeatureConfig, compute_features, features_for_file
+from ..motion.motion import Motion
+from ..models.representation import PoseEncoding
+from ..motion.zeggs import (
+    UPPER9_NAMES,
+    is_zeggs_skeleton,
+    load_upper9,
+    read_zeggs_bvh,
+    zeggs_bvh_to_upper9,
+    zeggs_upper9_skeleton,
+)
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3")
 DEFAULT_VAL_GROUPS = ("067_Speech_2",)
@@ -46,7 +52,7 @@ class Clip:
     def load_audio(self) -> np.ndarray:
         """This clip's speech: 16 kHz float32 from start_frame on, exactly num_frames long
         (n_frames(len(result), fps) == num_frames; zero-padded if the file ends early)."""
-        from .audio import SAMPLE_RATE, load_audio
+        from ..speech.audio import SAMPLE_RATE, load_audio
 
         fps = self.motion.fps
         audio = load_audio(self.audio_path)
@@ -192,9 +198,9 @@ def nine_joint_motion(path, fps: float | None = None) -> Motion:
     """A motion file -> Motion on the nine ZEGGS joints (at `fps` if given), as the datasets use it:
     a ZEGGS upper9 .npy array, or a BVH containing the nine ZEGGS-named joints (namespaces ignored;
     ZEGGS BVHs with re-expressed arm frames are corrected). For style references and user data;
-    other skeletons need core.retarget. Raises MotionFileError naming the file."""
-    from .bvh import read_bvh
-    from .errors import MotionFileError
+    other skeletons need core.rig.retarget. Raises MotionFileError naming the file."""
+    from ..motion.bvh import read_bvh
+    from ..errors import MotionFileError
 
     path = Path(path)
     if path.suffix.lower() == ".npy":
@@ -293,10 +299,10 @@ def load_dataset(root, fps: float = 20.0, features: FeatureConfig | None = None,
 def augmented_clips(clips, config: FeatureConfig, copies: int, stretch: float = 0.1, seed: int = 0,
                     log=None) -> list:
     """`copies` transformed versions of every clip for training: the speech through
-    core.augment.random_augmentation (pitch, formants, EQ, reverb, noise, gain) and speech and motion
+    core.speech.augment.random_augmentation (pitch, formants, EQ, reverb, noise, gain) and speech and motion
     time-stretched together by a factor in [1 - stretch, 1 + stretch]; features recomputed."""
-    from .audio import SAMPLE_RATE
-    from .augment import random_augmentation, time_stretch
+    from ..speech.audio import SAMPLE_RATE
+    from ..speech.augment import random_augmentation, time_stretch
 
     rng = np.random.default_rng(seed)
     out = []

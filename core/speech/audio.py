@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import AudioError
+from ..errors import AudioError
 
 SAMPLE_RATE = 16000
 MAX_SECONDS = 3 * 3600  # longer input is almost certainly a mistake; refuse it clearly

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .audio import SAMPLE_RATE, SignalView
-from .errors import AudioError
+from ..errors import AudioError
 
 CHUNK = 512          # samples per VAD decision at 16 kHz (32 ms)
 CONTEXT = 64         # samples of the previous chunk the model sees
@@ -89,7 +89,7 @@ def _model():
 
 def speech_probability(audio16k) -> tuple[np.ndarray, np.ndarray]:
     """(probabilities (N,), chunk centre times in s (N,)): one Silero decision per 32 ms chunk.
-    audio16k: a 1-D array or a core.audio.SignalView (read block by block, never copied whole)."""
+    audio16k: a 1-D array or a core.speech.audio.SignalView (read block by block, never copied whole)."""
     import torch
 
     signal = audio16k if isinstance(audio16k, SignalView) else \

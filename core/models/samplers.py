@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from .errors import GestureError
+from ..errors import GestureError
 
 SAMPLERS = ("ddpm", "ddim", "dpmpp")
 

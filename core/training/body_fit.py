@@ -1,9 +1,9 @@
-"""Fit and evaluate the whole-body model (core/body.py) on the full-body ZEGGS take.
+"""Fit and evaluate the whole-body model (core/rig/body.py) on the full-body ZEGGS take.
 
-    .venv/bin/python -m core.body_fit [--data ../shared/data] [--out checkpoints/body] [--report docs/BODY.md]
+    .venv/bin/python -m core.training.body_fit [--data ../shared/data] [--out checkpoints/body] [--report docs/BODY.md]
 
 Data: `zeggs/067_Speech_2_x_1_0.bvh` (68.8 s, the only take with head, neck, clavicle and finger
-channels; read with the 067 arm-channel inverse, core.zeggs) and its WAV, at 20 fps. The
+channels; read with the 067 arm-channel inverse, core.motion.zeggs) and its WAV, at 20 fps. The
 shipped parameters are fitted on the whole take; the report also fits on the first 80 % and
 measures on the held-out last 20 %, and runs the shipped diffusion generator on the take's speech.
 Licence: the parameters derive from ZEGGS (© 2022 Ubisoft, CC BY-NC-ND 4.0): non-commercial use.
@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import body as bd
-from . import rotations as rot
-from .audio import load_audio
-from .paths import DEFAULT_DATA, REPO
-from .skeleton import fk
-from .zeggs import read_zeggs_bvh, zeggs_bvh_to_upper9
+from ..rig import body as bd
+from ..motion import rotations as rot
+from ..speech.audio import load_audio
+from ..paths import DEFAULT_DATA, REPO
+from ..motion.skeleton import fk
+from ..motion.zeggs import read_zeggs_bvh, zeggs_bvh_to_upper9
 
 TAKE = "067_Speech_2_x_1_0"
 FPS = 20.0
@@ -38,7 +38,7 @@ def _ridge(x, y, strength=RIDGE):
 def _smooth_residual(residual, drive) -> dict:
     """What a linear prediction leaves, as smooth noise whose power follows `drive`: gain^2 =
     c0 + c1 drive (mean 1 over the take), independent components along the residual's principal
-    axes, each with the residual's own smoothness (core.body.BodyModel.smooth_residual)."""
+    axes, each with the residual's own smoothness (core.rig.body.BodyModel.smooth_residual)."""
     energy = np.sum(residual ** 2, axis=1)
     c = np.linalg.lstsq(np.stack([np.ones_like(drive), drive], axis=1), energy, rcond=None)[0]
     c = np.maximum(c, [1e-3 * energy.mean(), 0.0])
@@ -51,9 +51,9 @@ def _smooth_residual(residual, drive) -> dict:
 
 
 def _residual_on_clock(residual, clock) -> dict:
-    """What the fingers' linear part leaves, as smooth noise on the wrist's clock (core.body.
+    """What the fingers' linear part leaves, as smooth noise on the wrist's clock (core.rig.body.
     wrist_clock): resampled at whole clock ticks, its principal axes with their amplitude and
-    their smoothness in ticks (core.body.BodyModel.finger_deviations)."""
+    their smoothness in ticks (core.rig.body.BodyModel.finger_deviations)."""
     ticks = np.arange(0.0, clock[-1])
     resampled = np.stack([np.interp(ticks, clock, column) for column in residual.T], axis=1)
     variances, axes = np.linalg.eigh(np.cov(resampled.T))
@@ -67,7 +67,7 @@ def _local_q(motion, name):
 
 
 def fit(full, audio16k) -> dict:
-    """Parameters of core.body.BodyModel from a full-body ZEGGS Motion at 20 fps and its speech."""
+    """Parameters of core.rig.body.BodyModel from a full-body ZEGGS Motion at 20 fps and its speech."""
     skeleton = full.skeleton
     positions, g = fk(full)
     chest = g[:, skeleton.index("Spine3")]
@@ -104,7 +104,7 @@ def fit(full, audio16k) -> dict:
         "format": bd.MODEL_FORMAT,
         "fps": full.fps,
         "licence": "fitted on ZEGGS take 067 (c) 2022 Ubisoft, CC BY-NC-ND 4.0: non-commercial use only",
-        "fitted_by": "python -m core.body_fit",
+        "fitted_by": "python -m core.training.body_fit",
         "frames": int(full.num_frames),
         "skeleton": {"names": list(skeleton.names), "parents": [int(p) for p in skeleton.parents],
                      "offsets": skeleton.offsets.tolist(),
@@ -179,7 +179,7 @@ def evaluate(data: Path) -> tuple[dict, str]:
     rows.append(("shipped model, real upper body, whole take", measures(shipped.whole_body(upper, audio, seed=0), level)))
     generated = None
     try:
-        from .generator import load_generator
+        from ..models.generator import load_generator
 
         generated = load_generator("diffusion").generate(audio, seed=0)[0]
     except Exception as error:  # the report still has the real-input rows
@@ -192,11 +192,11 @@ def evaluate(data: Path) -> tuple[dict, str]:
 
     real_std = rows[0][1]["std"]
     lines = ["# Head, neck, clavicles and fingers from the real take", "",
-             f"`python -m core.body_fit` on {platform.processor() or platform.machine()} "
+             f"`python -m core.training.body_fit` on {platform.processor() or platform.machine()} "
              f"(Python {platform.python_version()}). Data: ZEGGS take {TAKE} (68.8 s, full body, 20 fps; "
              "CC BY-NC-ND 4.0). Head rotation relative to the chest (Spine3 -> Head), std per axis "
              "about its mean (x: nod, y: turn, z: tilt, degrees), its ratio to the real take's, the "
-             "correlation of head angular speed with the speech loudness (core.body.loudness), and the "
+             "correlation of head angular speed with the speech loudness (core.rig.body.loudness), and the "
              "mean head speed.", "",
              "| motion | std x | std y | std z | ratio to real (x, y, z) | corr(speed, loudness) | mean speed deg/s |",
              "|---|---|---|---|---|---|---|"]
@@ -238,7 +238,7 @@ def evaluate(data: Path) -> tuple[dict, str]:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m core.body_fit", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m core.training.body_fit", description=__doc__.split("\n")[0])
     parser.add_argument("--data", default=str(DEFAULT_DATA))
     parser.add_argument("--out", default=str(bd.DEFAULT_MODEL.parent))
     parser.add_argument("--report", default=str(REPO / "docs" / "BODY.md"))

@@ -1,0 +1,1 @@
+"""The generators' networks, their pose encoding and the generator interface."""

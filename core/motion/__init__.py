@@ -1,0 +1,1 @@
+"""Skeletons, motion clips, rotations and the BVH and ZEGGS file formats."""

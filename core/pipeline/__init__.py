@@ -1,0 +1,1 @@
+"""The one generation pipeline and its steps: sampling, rhythm, style, whole body."""

@@ -1,0 +1,1 @@
+"""Bodies on rigs: bone mapping, retargeting, the whole-body model and the legs."""

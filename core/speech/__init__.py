@@ -1,0 +1,1 @@
+"""Speech in: audio loading, features, voice activity, prosody and augmentation."""
