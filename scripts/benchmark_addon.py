@@ -3,12 +3,14 @@ cold and warm, in process and through the worker process, with both key modes.
 
     .venv/bin/python scripts/benchmark_addon.py [--generator diffusion flow] [--checkpoint-dir DIR]
 
-Appends a dated section to docs/BENCHMARK_ADDON.md (a command, not a test: timings depend on the
-machine). 20 s of speech = the bundled sample followed by its first seconds again.
+Rewrites docs/reports/BENCHMARK_ADDON.md with this run (a command, not a test: timings depend on
+the machine; earlier runs are in git history). 20 s of speech = the bundled sample followed by its
+first seconds again.
 """
 import argparse
 import os
 import platform
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -58,7 +60,7 @@ def main(argv=None) -> int:
                         help="folder with <generator>/model.safetensors (default: the bundled checkpoints)")
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads, in process and in the worker")
-    parser.add_argument("--report", default=str(REPO / "docs" / "BENCHMARK_ADDON.md"))
+    parser.add_argument("--report", default=str(REPO / "docs" / "reports" / "BENCHMARK_ADDON.md"))
     args = parser.parse_args(argv)
     import demo  # no bpy: Blender's user folder is set first
     os.environ.setdefault("BLENDER_USER_RESOURCES", str(demo.scratch_dir("gesture-bench-user-")))
@@ -134,23 +136,24 @@ def main(argv=None) -> int:
                 print(lines[-1])
             runner.torch_in_process = in_process
     runner.stop_worker()
-    header = (f"\n## {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: Blender {bpy.app.version_string}, "
-              f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU threads, torch "
-              f"{torch.__version__} ({torch.get_num_threads()} threads), CPU only, load average "
-              f"{os.getloadavg()[0]:.1f} (other jobs share the CPU)\n\n"
-              "`.venv/bin/python scripts/benchmark_addon.py` (best of 3 for keyframe writing and for warm Generates, one run for cold ones; "
-              "Generate: including speech features, sampling, retargeting and writing the keys; cold = the "
-              "model loaded first (and for the worker, its process started: torch imported), warm = the "
-              "model already loaded; the worker is this venv's Python through the persistent worker "
-              "process, forced even though torch imports in process)\n\n"
+    command = " ".join([".venv/bin/python", "scripts/benchmark_addon.py",
+                        *map(shlex.quote, sys.argv[1:] if argv is None else argv)])
+    header = ("# Add-on benchmark: keyframe writing and Generate\n\n"
+              f"Written by `{command}`, which rewrites this file with its latest run (earlier runs: git "
+              f"history). Last run: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on Blender "
+              f"{bpy.app.version_string}, {platform.processor() or platform.machine()}, {os.cpu_count()} CPU "
+              f"threads, torch {torch.__version__} ({torch.get_num_threads()} threads), CPU only, load average "
+              f"{os.getloadavg()[0]:.1f} (other jobs share the CPU).\n\n"
+              "Best of 3 for keyframe writing and for warm Generates, one run for cold ones. Generate: "
+              "including speech features, sampling, retargeting and writing the keys; cold = the model "
+              "loaded first (and for the worker, its process started: torch imported), warm = the model "
+              "already loaded; the worker is this venv's Python through the persistent worker process, "
+              "forced even though torch imports in process.\n\n"
               "| what | size | time | rate |\n|---|---|---|---|\n")
     report = Path(args.report)
-    if not report.exists():
-        report.write_text("# Add-on benchmark\n\nKeyframe writing throughput and end-to-end Generate time, "
-                          "appended by `scripts/benchmark_addon.py`.\n")
-    with report.open("a") as handle:
-        handle.write(header + "\n".join(lines) + "\n")
-    print(f"appended to {report}")
+    report.parent.mkdir(parents=True, exist_ok=True)
+    report.write_text(header + "\n".join(lines) + "\n")
+    print(f"wrote {report}")
     return 0
 
 

@@ -5,13 +5,14 @@ Generate end to end with the default settings, then the parts of one take: the b
 head, clavicles, fingers: core.rig.body), the conversion and key writing of the whole body (the
 default: planted legs, head, hands) and of the generator's 9 joints alone, as before these
 layers (no body model: the 9-joint motion itself transferred, legs untouched). The layers' cost
-is the difference. Appends a section to docs/BENCHMARK_ADDON.md (a command, not a test: timings
-depend on the machine).
+is the difference. Rewrites docs/reports/BENCHMARK_BODY.md with this run (a command, not a test:
+timings depend on the machine; earlier runs are in git history).
 """
 import argparse
 import importlib
 import os
 import platform
+import shlex
 import sys
 import time
 from unittest import mock
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
                         help="WAV files played one after another (repeated to --seconds); default: the bundled sample")
     parser.add_argument("--rounds", type=int, default=4,
                         help="repeat the whole measurement, at least twice (the first Generate also loads the model)")
-    parser.add_argument("--report", default=str(REPO / "docs" / "BENCHMARK_ADDON.md"))
+    parser.add_argument("--report", default=str(REPO / "docs" / "reports" / "BENCHMARK_BODY.md"))
     args = parser.parse_args(argv)
     import demo  # no bpy: Blender's user folder is set first
     os.environ.setdefault("BLENDER_USER_RESOURCES", str(demo.scratch_dir("gesture-bench-user-")))
@@ -239,18 +240,23 @@ def main(argv=None) -> int:
     ]
     for row in rows:
         print(row)
-    header = (f"\n## {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: whole-body layers. Blender "
+    command = " ".join([".venv/bin/python", "scripts/benchmark_body.py",
+                        *map(shlex.quote, sys.argv[1:] if argv is None else argv)])
+    header = ("# Whole-body layers: what they cost inside Generate\n\n"
+              f"Written by `{command}`, which rewrites this file with its latest run (earlier runs: git "
+              f"history). Last run: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on Blender "
               f"{bpy.app.version_string}, {platform.processor() or platform.machine()}, {os.cpu_count()} CPU "
               f"threads, torch {torch.__version__} ({torch.get_num_threads()} threads), CPU only, load average "
-              f"{os.getloadavg()[0]:.1f} (other jobs share the CPU)\n\n"
-              "`.venv/bin/python scripts/benchmark_body.py`: the Rigify meta-rig at 30 fps, 1 torch thread; CPU "
-              "seconds of the process (the machine is shared); in each round Generate is one run (features, sampling, "
-              "conversion, keys; the first round also loads the model) and the parts are the least of 5; the table "
-              "gives the least over the rounds (Generate: over the warm ones).\n\n"
+              f"{os.getloadavg()[0]:.1f} (other jobs share the CPU).\n\n"
+              "The Rigify meta-rig at 30 fps, 1 torch thread; CPU seconds of the process (the machine is "
+              "shared); in each round Generate is one run (features, sampling, conversion, keys; the first "
+              "round also loads the model) and the parts are the least of 5; the table gives the least over "
+              "the rounds (Generate: over the warm ones).\n\n"
               "| what | CPU time | share of Generate |\n|---|---|---|\n")
-    with Path(args.report).open("a") as handle:
-        handle.write(header + "\n".join(rows) + "\n")
-    print(f"appended to {args.report}")
+    report = Path(args.report)
+    report.parent.mkdir(parents=True, exist_ok=True)
+    report.write_text(header + "\n".join(rows) + "\n")
+    print(f"wrote {report}")
     return 0
 
 

@@ -3,9 +3,10 @@ installing (torch from the bundled wheels, in process) in a stock-Blender stand-
 
     .venv/bin/python scripts/benchmark_platform_zip.py [--threads 1]
 
-Appends a dated section to docs/BENCHMARK_ADDON.md (a command, not a test: timings depend on the
-machine). Generate: the bundled diffusion model on assets/speech_sample.wav (14.6 s) onto a
-Rigify meta-rig; it includes importing torch, loading the model, sampling and writing the keys.
+Rewrites docs/reports/BENCHMARK_PLATFORM_ZIP.md with this run (a command, not a test: timings
+depend on the machine; earlier runs are in git history). Generate: the bundled diffusion model on
+assets/speech_sample.wav (14.6 s) onto a Rigify meta-rig; it includes importing torch, loading the
+model, sampling and writing the keys.
 """
 import argparse
 import os
@@ -41,7 +42,7 @@ def cpu_model() -> str:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", type=int, default=1, help="torch threads in Blender (OMP_NUM_THREADS)")
-    parser.add_argument("--output", type=Path, default=REPO / "docs" / "BENCHMARK_ADDON.md")
+    parser.add_argument("--output", type=Path, default=REPO / "docs" / "reports" / "BENCHMARK_PLATFORM_ZIP.md")
     args = parser.parse_args(argv)
     env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
     with tempfile.TemporaryDirectory(prefix="gesture-platform-") as tmp:
@@ -62,25 +63,32 @@ def main(argv=None):
             installed = run_session_phase(python, user, "install", zips[0], env=env)
             generated = run_session_phase(python, user, "generate", SPEECH, env=env)
             on_disk = folder_size(Path(installed["site_packages"]))
+            extensions = Path(installed["site_packages"]).parents[3]   # <extensions>/.local/lib/pythonX.Y/site-packages
             strip = " (strip stand-in: this module build has no Audaspace)" if generated["stand_in_strip"] else ""
             rows.append(f"| Blender {generated['blender']}: install + enable the linux-x64 zip "
                         f"(unpacks the wheels) | {installed['install_seconds']:.1f} s |")
-            rows.append(f"| Blender {generated['blender']}: wheels on disk after install | {on_disk / 1e6:.0f} MB |")
+            rows.append(f"| Blender {generated['blender']}: wheels on disk after install (unpacked into the "
+                        f"extensions' site-packages) | {on_disk / 1e6:.0f} MB |")
+            rows.append(f"| Blender {generated['blender']}: everything on disk after install (the unpacked wheels, "
+                        f"and the extension's folder, which keeps the zip's wheels) | {folder_size(extensions) / 1e9:.2f} GB |")
             rows.append(f"| Blender {generated['blender']}: first Generate in a new session, diffusion, "
                         f"14.6 s of speech{strip} | {generated['generate_seconds']:.1f} s |")
             run_session_phase(python, user, "uninstall", env=env)
             shutil.rmtree(user)
     load = os.getloadavg()[0]
     stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    section = (f"\n## {stamp}: platform zips, {platform.machine()} {platform.system()} ({cpu_model()}), {os.cpu_count()} CPU threads, "
-               f"torch 2.13.0+cpu from the bundled wheels ({args.threads} thread), CPU only, "
-               f"load average {load:.1f} (other jobs share the CPU)\n\n"
-               f"`.venv/bin/python scripts/benchmark_platform_zip.py --threads {args.threads}` (bpy-only "
-               "environments: bpy + numpy, no torch; one run each)\n\n"
-               "| what | cost |\n|---|---|\n" + "\n".join(rows) + "\n")
-    with open(args.output, "a") as handle:
-        handle.write(section)
-    print(section)
+    report = ("# Platform zips: size, install and first Generate\n\n"
+              f"Written by `.venv/bin/python scripts/benchmark_platform_zip.py --threads {args.threads}`, which "
+              "rewrites this file with its latest run (earlier runs: git history). "
+              f"Last run: {stamp} on {platform.machine()} {platform.system()} ({cpu_model()}), {os.cpu_count()} CPU "
+              f"threads, torch 2.13.0+cpu from the bundled wheels ({args.threads} thread), CPU only, load average "
+              f"{load:.1f} (other jobs share the CPU).\n\n"
+              "bpy-only environments (bpy + numpy, no torch: scripts/bpy_only_env.py), one run each; sizes in "
+              "bytes of the files (10^6 per MB).\n\n"
+              "| what | cost |\n|---|---|\n" + "\n".join(rows) + "\n")
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(report)
+    print(report)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""How far the hips go from where they started: `.venv/bin/python scripts/hips_excursion.py [--report docs/HIPS.md]`.
+"""How far the hips go from where they started: `.venv/bin/python scripts/hips_excursion.py [--report docs/reports/HIPS.md]`.
 
 Real ZEGGS hips (the three distinct takes in ../shared/data, 20 fps): their sway about a running
 centre for several centre widths, and how far they get from any start within 60 s; the
@@ -119,7 +119,7 @@ def addon_hips(wav):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default=str(DEFAULT_DATA))
-    parser.add_argument("--report", default=str(REPO / "docs" / "HIPS.md"))
+    parser.add_argument("--report", default=str(REPO / "docs" / "reports" / "HIPS.md"))
     parser.add_argument("--no-blender", action="store_true", help="skip the add-on measurement")
     args = parser.parse_args(argv)
     import soundfile as sf

@@ -1,6 +1,6 @@
 """1 vs 2 torch threads for both generators on 20 s and 60 s of speech: one JSON line per case
 (median, min, max of --repeats runs and the load average at the end). Its table is the "Threads"
-section of docs/BENCHMARK.md, which decided core.threads.DEFAULT_THREADS.
+section of docs/reports/BENCHMARK.md, which decided core.threads.DEFAULT_THREADS.
 
     python scripts/measure_threads.py --condition shared --repeats 3 > threads.jsonl
 """
