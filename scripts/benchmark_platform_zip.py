@@ -61,16 +61,19 @@ def main(argv=None):
             user = tmp / f"user-{version}"
             user.mkdir()
             installed = run_session_phase(python, user, "install", zips[0], env=env)
+            site_packages = Path(installed["site_packages"])
+            extensions = site_packages.parents[3]   # <extensions>/.local/lib/pythonX.Y/site-packages
+            wheels_on_disk, installed_on_disk = folder_size(site_packages), folder_size(extensions)
             generated = run_session_phase(python, user, "generate", SPEECH, env=env)
-            on_disk = folder_size(Path(installed["site_packages"]))
-            extensions = Path(installed["site_packages"]).parents[3]   # <extensions>/.local/lib/pythonX.Y/site-packages
             strip = " (strip stand-in: this module build has no Audaspace)" if generated["stand_in_strip"] else ""
             rows.append(f"| Blender {generated['blender']}: install + enable the linux-x64 zip "
                         f"(unpacks the wheels) | {installed['install_seconds']:.1f} s |")
             rows.append(f"| Blender {generated['blender']}: wheels on disk after install (unpacked into the "
-                        f"extensions' site-packages) | {on_disk / 1e6:.0f} MB |")
-            rows.append(f"| Blender {generated['blender']}: everything on disk after install (the unpacked wheels, "
-                        f"and the extension's folder, which keeps the zip's wheels) | {folder_size(extensions) / 1e9:.2f} GB |")
+                        f"extensions' site-packages) | {wheels_on_disk / 1e6:.0f} MB |")
+            rows.append(f"| Blender {generated['blender']}: everything on disk after install (the unpacked wheels "
+                        f"and the extension's folder, which keeps the zip's wheels) | {installed_on_disk / 1e9:.2f} GB |")
+            rows.append(f"| Blender {generated['blender']}: everything on disk after the first Generate (Python's "
+                        f"bytecode caches added) | {folder_size(extensions) / 1e9:.2f} GB |")
             rows.append(f"| Blender {generated['blender']}: first Generate in a new session, diffusion, "
                         f"14.6 s of speech{strip} | {generated['generate_seconds']:.1f} s |")
             run_session_phase(python, user, "uninstall", env=env)
