@@ -4,7 +4,9 @@ Platform zips (default): the add-on plus torch, scipy, soundfile, safetensors an
 dependencies as unmodified wheels from the package index, one zip per platform (`build
 --split-platforms`), so a stock Blender generates with no setup. The wheels are downloaded once
 into .cache/extension-wheels/ and reused; the manifest that lists them is generated in
-.cache/extension-build/ (never committed).
+.cache/extension-build/ (never committed). Each platform's wheels must be a complete, minimal set
+by their own metadata (check_closure) and be the wheels README.md's licence table lists, with
+their versions (check_readme_wheels), or the build fails.
 `--lean`: the add-on alone (torch through the Worker Python preference, e.g. a CUDA build).
 
 Run through scripts/build_extension.sh (the interpreter of .venv has the bpy wheel and `packaging`).
@@ -24,9 +26,13 @@ from pathlib import Path
 from packaging.markers import default_environment
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name, parse_wheel_filename
+from packaging.version import InvalidVersion, Version
 
 REPO = Path(__file__).resolve().parent.parent
 REQUIREMENTS = REPO / "requirements" / "extension-wheels.txt"
+README = REPO / "README.md"
+# README.md lists every bundled wheel as `name==version` between these two lines (its licence table)
+README_WHEELS_BEGIN, README_WHEELS_END = "<!-- bundled-wheels:begin -->", "<!-- bundled-wheels:end -->"
 WHEEL_CACHE = REPO / ".cache" / "extension-wheels"
 STAGING = REPO / ".cache" / "extension-build"
 PYTHON_VERSION = "3.11"  # the Python of Blender 4.2 to 5.0
@@ -177,6 +183,56 @@ def check_closure(platform: str, wheels: list[Path]):
         raise BuildError(f"the {platform} wheels are not a complete, minimal set:\n  " + "\n  ".join(problems))
 
 
+def pinned_versions() -> dict:
+    """name -> version of each `name==version` pin of the requirements file."""
+    versions = {}
+    for name, specifier in pins().items():
+        (spec,) = specifier  # one exact pin per line
+        versions[name] = spec.version
+    return versions
+
+
+def readme_wheels(text: str) -> dict:
+    """name -> version of each `name==version` between README.md's bundled-wheels markers."""
+    if README_WHEELS_BEGIN not in text or README_WHEELS_END not in text:
+        raise BuildError(f"README.md has no {README_WHEELS_BEGIN} ... {README_WHEELS_END} block "
+                         "(the licence table of the bundled wheels)")
+    block = text.split(README_WHEELS_BEGIN, 1)[1].split(README_WHEELS_END, 1)[0]
+    listed = {}
+    for name, version in re.findall(r"`([A-Za-z0-9_.-]+)==([^`\s]+)`", block):
+        try:
+            listed[canonicalize_name(name)] = Version(version).public
+        except InvalidVersion:
+            raise BuildError(f"README.md lists `{name}=={version}`, which is not a version") from None
+    return listed
+
+
+def check_readme_wheels(bundled: dict, what: str, readme_text: str | None = None):
+    """BuildError unless README.md (or README_TEXT) lists exactly the BUNDLED wheels ({name: version},
+    e.g. pinned_versions() or zip_wheels()), each with its version; a local label such as torch's
+    +cpu is ignored."""
+    listed = readme_wheels(README.read_text() if readme_text is None else readme_text)
+    bundled = {canonicalize_name(name): Version(str(version)).public for name, version in bundled.items()}
+    problems = [f"{name} {bundled[name]} is in {what} but README.md does not list it" for name in sorted(set(bundled) - set(listed))]
+    problems += [f"README.md lists {name} {listed[name]}, which is not in {what}" for name in sorted(set(listed) - set(bundled))]
+    problems += [f"README.md lists {name} {listed[name]}, {what} has {bundled[name]}"
+                 for name in sorted(set(listed) & set(bundled)) if listed[name] != bundled[name]]
+    if problems:
+        raise BuildError(f"README.md's bundled wheels (`name==version` between {README_WHEELS_BEGIN} and "
+                         f"{README_WHEELS_END}, its licence table) do not match {what}:\n  " + "\n  ".join(problems))
+
+
+def wheel_versions(filenames) -> dict:
+    """name -> version of wheel files (by their file names)."""
+    return dict(parse_wheel_filename(Path(name).name)[:2] for name in filenames)
+
+
+def zip_wheels(zip_path: Path) -> dict:
+    """name -> version of the wheels inside a built zip."""
+    with zipfile.ZipFile(zip_path) as archive:
+        return wheel_versions(n for n in archive.namelist() if n.startswith("wheels/") and n.endswith(".whl"))
+
+
 def stage_source(lean_zip: Path, wheels_by_platform: dict) -> Path:
     """.cache/extension-build/: the lean zip's files (Blender's own exclusion rules already applied),
     the wheels, and a manifest that lists them with the platforms."""
@@ -215,6 +271,7 @@ def build(platforms, output_dir: Path, lean: bool) -> list[Path]:
     for platform in platforms:
         wheels = download_wheels(platform)
         check_closure(platform, wheels)
+        check_readme_wheels(wheel_versions(w.name for w in wheels), f"the {platform} wheels")
         wheels_by_platform[platform] = wheels
     source = stage_source(lean_zips[-1], wheels_by_platform)
     blender_ext("validate", source)
@@ -222,6 +279,7 @@ def build(platforms, output_dir: Path, lean: bool) -> list[Path]:
     zips = [next(output_dir.glob(f"gesture_addon-*-{p.replace('-', '_')}.zip")) for p in platforms]
     for zip_path in zips:
         blender_ext("validate", zip_path)
+        check_readme_wheels(zip_wheels(zip_path), zip_path.name)
     return zips
 
 
