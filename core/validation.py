@@ -24,6 +24,7 @@ SPEECH_ADHERENCE_RANGE = (0.0, 10.0)
 # exponent on relative loudness (2 already doubles the gestures on speech 3.5 dB above its level)
 PAUSE_CALM_RANGE = (0.0, 1.0)
 EMPHASIS_RANGE = (0.0, 2.0)
+STYLE_STRENGTH_RANGE = (0.0, 1.0)   # 0 = the plain output, 1 = the reference's statistics
 MAX_FPS = 1000.0
 MIN_FPS = 1.0
 MAX_TEMPERATURE = 10.0   # noise scale; far beyond anything trained (1.0)
@@ -94,7 +95,7 @@ def temperature(value, name="temperature"):
 
 
 def style_strength(value, name="style strength"):
-    return number(name, value, 0.0, 1.0, hint=" (0 = random style, 1 = the reference's)")
+    return number(name, value, *STYLE_STRENGTH_RANGE, hint=" (0 = no style, 1 = the reference's)")
 
 
 def generation_options(audio16k, max_steps=None, **options):

@@ -148,21 +148,6 @@ def action_fcurves(action, obj=None):
     return curves
 
 
-def nla_push(obj, action, track_name, frame_start, slot=None, mute=False):
-    """Put `action` on a new NLA track of `obj` (kept and retrievable), return the track."""
-    anim = obj.animation_data or obj.animation_data_create()
-    track = anim.nla_tracks.new()
-    track.name = track_name
-    strip = track.strips.new(action.name, int(round(frame_start)), action)
-    if slot is not None and hasattr(strip, "action_slot"):
-        try:
-            strip.action_slot = slot
-        except (AttributeError, TypeError, RuntimeError):
-            pass
-    track.mute = mute
-    return track
-
-
 # --- NLA layering (keyframes.write_result) ----------------------------------------------------
 # Kept apart from the rest of this module so that concurrent edits above merge cleanly.
 

@@ -62,12 +62,6 @@ def quat_conjugate(q):
     return np.asarray(q) * [-1.0, -1.0, -1.0, 1.0]
 
 
-def quat_angle(q) -> np.ndarray:
-    """Rotation angle (radians, 0..pi) of unit quaternions."""
-    q = np.asarray(q, dtype=np.float64)
-    return 2.0 * np.arctan2(np.linalg.norm(q[..., :3], axis=-1), np.abs(q[..., 3]))
-
-
 def quat_rotvec(q) -> np.ndarray:
     """Rotation vectors (axis * angle, angle <= pi) of unit quaternions."""
     q = np.asarray(q, dtype=np.float64)

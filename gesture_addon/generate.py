@@ -220,13 +220,6 @@ def prepare(context, request: Request) -> Prepared:
                     style_action.name if style_action is not None else "")
 
 
-def take_labels(job) -> list:
-    """Take names: diffusion take i is sampled with seed + i; flow takes share one seed."""
-    if job.generator == "diffusion":
-        return [f"seed {job.seed + n}" for n in range(max(1, job.takes))]
-    return [f"seed {job.seed}" + (f" take {n + 1}" if job.takes > 1 else "") for n in range(max(1, job.takes))]
-
-
 def check_unchanged(prepared: Prepared) -> None:
     """The scene still holds what the job was read from (a UI generation runs while the user
     works): else a GestureError and nothing is written."""
@@ -259,7 +252,7 @@ def finish(prepared: Prepared, results) -> keyframes.Written:
     job = prepared.job
     check_unchanged(prepared)
     written = keyframes.write_result(prepared.obj, prepared.strip_name, job.frame_start, job.scene_fps, results,
-                                     take_labels(job)[:len(results)], prepared.options)
+                                     [f"seed {result.seed}" for result in results], prepared.options)
     for action, result in zip(written.actions, results):   # what the Style Reference panel compares
         style_preview.record_take(action, result, job, prepared.style_name)
     return written

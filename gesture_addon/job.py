@@ -188,6 +188,7 @@ class TakeResult:
     statistics: dict | None = None        # core.pipeline.style statistics of the take (model skeleton)
     plain_statistics: dict | None = None  # those of the same take without the style (= statistics
                                           # when it had none): what the style changed
+    seed: int = 0                         # the seed that makes this take alone (its label)
 
 
 def rotation_path(mode: str) -> str:
@@ -231,36 +232,13 @@ def take_statistics(motion) -> dict | None:
         return None
 
 
-_body_model = {}  # {file identity: core.rig.body.BodyModel}, the last loaded
-
-
-def whole_body(motion, audio, seed: int, joints=None):
-    """The generated take with neck, head, clavicles, fingers and legs around it (core.rig.body), at
-    the body model's frame rate; a motion on another skeleton passes unchanged. joints: the
-    names the rig maps (core.rig.body computes no other finger joints)."""
-    from ..core.rig.body import DEFAULT_MODEL, BodyModel
-    from ..core.motion.joints import UPPER9_NAMES
-
-    if not set(UPPER9_NAMES) <= set(motion.skeleton.names):
-        return motion
-    key = _checkpoint_identity(DEFAULT_MODEL)
-    if key not in _body_model:   # kept between takes and Generates while the file stays the same
-        _body_model.clear()
-        _body_model[key] = BodyModel.load()
-    model = _body_model[key]
-    if abs(motion.fps - model.fps) > 1e-9:
-        motion = motion.resample(model.fps)
-    return model.whole_body(motion, audio, seed=seed, joints=joints)
-
-
-def take_channels(job: Job, motion, target=None, audio=None, take: int = 0) -> dict:
-    """One generated take (model skeleton) -> channel arrays for the rig's bones: the whole body
-    (core.rig.body, seeded by the job's seed and the take) transferred by core.rig.transfer."""
+def take_channels(job: Job, full, target=None) -> dict:
+    """One take's whole body (core.pipeline.generate.Take.body) -> channel arrays for the rig's
+    bones, transferred by core.rig.transfer."""
     from ..core.motion.motion import catmull_rom
     from ..core.rig.transfer import body_on_rig
 
     target = target or rt.armature_skeleton(job.rig)
-    full = whole_body(motion, audio, seed=int(job.seed) * 1000 + take, joints=job.mapping)
     mapping = {j: b for j, b in job.mapping.items() if b in job.rig.names and j in full.skeleton.names}
     if not mapping:
         raise GestureError("none of the model joints is mapped onto a bone of the armature. "
@@ -338,7 +316,9 @@ def between_bones(rig: rt.ArmatureRest, mapped: set, ancestors: bool = False) ->
 
 
 def run_job(job: Job, progress=None, should_cancel=None) -> list:
-    """Generate every take and convert it; raises GestureError / Cancelled. No bpy."""
+    """Generate every take (core.pipeline) and convert it; raises GestureError / Cancelled. No bpy."""
+    from ..core.pipeline.generate import generate_takes
+
     report = progress or (lambda fraction, message: None)
     if job.frame_count < 1:
         raise GestureError("the sound strip shows no frames: extend it on the timeline.")
@@ -351,35 +331,31 @@ def run_job(job: Job, progress=None, should_cancel=None) -> list:
     def inner(fraction, message):
         report(0.05 + 0.85 * float(fraction), message)
 
-    kwargs = dict(seed=int(job.seed), takes=max(1, int(job.takes)), style=style,
-                  progress=inner, should_cancel=should_cancel)
-    if job.steps:
-        kwargs["steps"] = int(job.steps)
-    if job.temperature is not None:
-        kwargs["temperature"] = float(job.temperature)
-    if job.speech_adherence is not None:
-        kwargs["speech_adherence"] = float(job.speech_adherence)
-    for option in ("pause_calm", "emphasis"):
-        if getattr(job, option) is not None:
-            kwargs[option] = float(getattr(job, option))
+    # the panel's settings of options this generator lacks stay out; 0 steps is the checkpoint's
+    panel = dict(steps=int(job.steps) if job.steps else None, temperature=job.temperature,
+                 speech_adherence=job.speech_adherence, pause_calm=job.pause_calm, emphasis=job.emphasis)
+    options = {name: value if name == "steps" else float(value) for name, value in panel.items()
+               if value is not None and (name in generator.sampling_options or name in ("pause_calm", "emphasis"))}
     style_report = {}
     if style is not None:
-        kwargs.update(style_strength=float(job.style_strength), style_report=style_report)
-    motions = generator.generate(audio, **kwargs)
+        options.update(style=style, style_strength=float(job.style_strength), style_report=style_report)
+    takes = generate_takes(generator, audio, seed=int(job.seed), takes=max(1, int(job.takes)), joints=job.mapping,
+                           progress=inner, should_cancel=should_cancel, **options)
     expected = n_frames(len(audio), generator.fps)
     target = rt.armature_skeleton(job.rig)
     results = []
-    for number, motion in enumerate(motions):
+    for number, take in enumerate(takes):
+        motion = take.motion
         if motion.num_frames != expected:
             raise GestureError(f"the generator returned {motion.num_frames} frames for {expected} expected; "
                                "the checkpoint does not match this add-on version.")
         if not np.isfinite(motion.rotations).all() or not np.isfinite(motion.root_positions).all():
             raise GestureError("the generator produced non-finite values; the checkpoint is damaged. "
                                "Choose the bundled checkpoint or retrain.")
-        report(0.9 + 0.1 * number / len(motions), f"retargeting take {number + 1}")
+        report(0.9 + 0.1 * number / len(takes), f"retargeting take {number + 1}")
         statistics = take_statistics(motion)
         plain = style_report["plain"][number] if number < len(style_report.get("plain", ())) else statistics
-        results.append(TakeResult(take_channels(job, motion, target, audio, number), motion, statistics, plain))
+        results.append(TakeResult(take_channels(job, take.body, target), motion, statistics, plain, take.seed))
     report(1.0, "done")
     return results
 
@@ -395,7 +371,7 @@ def results_to_arrays(results) -> dict:
                 key = f"c{len(index)}"
                 arrays[key] = values
                 index.append([t, bone, path, key])
-    statistics = [[r.statistics, r.plain_statistics] for r in results]
+    statistics = [[r.statistics, r.plain_statistics, r.seed] for r in results]
     arrays["index"] = np.frombuffer(json.dumps([len(results), index, statistics]).encode(), dtype=np.uint8)
     return arrays
 

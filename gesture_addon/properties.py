@@ -3,7 +3,7 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
                        PointerProperty, StringProperty)
 
-from ..core.pipeline.style import STYLE_STRENGTH_RANGE  # what both generators accept
+from ..core.validation import STYLE_STRENGTH_RANGE  # what both generators accept
 from ..core.pipeline.rhythm import DEFAULT_EMPHASIS, DEFAULT_PAUSE_CALM
 from ..core.validation import EMPHASIS_RANGE, PAUSE_CALM_RANGE, SPEECH_ADHERENCE_RANGE
 

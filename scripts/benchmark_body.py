@@ -103,6 +103,7 @@ def main(argv=None) -> int:
     compat = importlib.import_module(f"{package}.gesture_addon.compat")
     generate = importlib.import_module(f"{package}.gesture_addon.generate")
     job_module = importlib.import_module(f"{package}.gesture_addon.job")
+    pipeline = importlib.import_module(f"{package}.core.pipeline.generate")
     retarget = importlib.import_module(f"{package}.core.rig.retarget")
     joints = importlib.import_module(f"{package}.core.motion.joints")
     scene, rig = demo.new_metarig_scene(fps=30)
@@ -127,18 +128,21 @@ def main(argv=None) -> int:
     settings = scene.gesture
     take_channels = job_module.take_channels
 
+    def no_body(motion, seed, **_options):
+        return motion
+
     def generate_without_layers():
         """Generate as before the layers: Legs Untouched, Head and Hands off, and each take the
         generator's 9 joints transferred as they come (no body model)."""
-        def nine_joints(job, motion, target=None, audio=None, take=0):
+        def nine_joints(job, motion, target=None):
             upper = {j: b for j, b in job.mapping.items() if j in joints.UPPER9_NAMES}
-            with mock.patch.object(job_module, "whole_body", lambda upper_body, audio, seed=0, joints=None: upper_body):
-                return take_channels(replace(job, mapping=upper), motion, target, audio, take)
+            return take_channels(replace(job, mapping=upper), motion, target)
 
         switches = settings.legs, settings.head, settings.hands
         settings.legs, settings.head, settings.hands = "UNTOUCHED", False, False
         try:
-            with mock.patch.object(job_module, "take_channels", nine_joints):
+            with mock.patch.object(job_module, "take_channels", nine_joints), \
+                    mock.patch.object(pipeline, "whole_body", no_body):
                 bpy.ops.anim.gesture_generate(armature=rig.name)
         finally:
             settings.legs, settings.head, settings.hands = switches
@@ -153,18 +157,18 @@ def main(argv=None) -> int:
         prepared = generate.prepare(bpy.context, generate.Request(armature=rig.name, strip=strip.name))
         job = prepared.job
         generator = job_module.load_generator_hook(job.generator, job.checkpoint)
-        motion = generator.generate(job.audio, seed=0)[0]
+        motion = pipeline.generate(generator, job.audio, seed=0)[0]
         target = retarget.armature_skeleton(job.rig)
-        body = _cpu_seconds(lambda: job_module.whole_body(motion, job.audio, 0, job.mapping), 5)
-        full = _cpu_seconds(lambda: job_module.take_channels(job, motion, target, job.audio), 5)
+        body = _cpu_seconds(lambda: pipeline.whole_body(motion, 0, audio16k=job.audio, joints=job.mapping), 5)
+        whole = pipeline.whole_body(motion, 0, audio16k=job.audio, joints=job.mapping)
+        full = _cpu_seconds(lambda: job_module.take_channels(job, whole, target), 5)
         # as before the whole-body layers: the generator's 9 joints transferred as they come (the
         # job's body model replaced by the motion itself), mapped as on the rig, legs untouched
         upper = {j: b for j, b in job.mapping.items() if j in joints.UPPER9_NAMES}
         bare_job = replace(job, mapping=upper, legs="UNTOUCHED", head=False, hands=False, ik_controls=[])
 
         def bare_channels():
-            with mock.patch.object(job_module, "whole_body", lambda upper_body, audio, seed=0, joints=None: upper_body):
-                return job_module.take_channels(bare_job, motion, target, job.audio)
+            return job_module.take_channels(bare_job, motion, target)
 
         bare = _cpu_seconds(bare_channels, 5)
         frames = job.frame_count
@@ -178,18 +182,15 @@ def main(argv=None) -> int:
                 bpy.data.actions.remove(action)
             return _cpu_seconds(once, 5)
 
-        keys_full = write(job_module.take_channels(job, motion, target, job.audio), prepared.options)
+        keys_full = write(job_module.take_channels(job, whole, target), prepared.options)
         keys_bare = write(bare_channels(), replace(prepared.options, chain_bones=(), finger_bones=()))
 
-        class Replay:
+        def replay(generator, audio, takes=1, **_options):
             """The generator's take of this round played back: the operator end to end without
             the sampling, whose run-to-run variation (tenths of a second here) hides the layers'."""
-            skeleton, fps = generator.skeleton, generator.fps
+            return [motion] * takes
 
-            def generate(self, audio, takes=1, **_options):
-                return [motion] * takes
-
-        with mock.patch.object(job_module, "load_generator_hook", lambda kind, checkpoint: Replay()):
+        with mock.patch.object(pipeline, "generate", replay):
             replayed = _cpu_seconds(lambda: bpy.ops.anim.gesture_generate(armature=rig.name), 5)
             replayed_without = _cpu_seconds(generate_without_layers, 5)
         rounds.append(dict(total=total, wall=wall, without=without, body=body, full=full, bare=bare,

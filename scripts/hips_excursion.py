@@ -31,6 +31,8 @@ from core.motion.bvh import read_bvh  # noqa: E402
 from core.paths import DEFAULT_DATA  # noqa: E402
 from core.models.representation import ROOT_SWAY_SECONDS  # noqa: E402
 from core.motion.zeggs import load_upper9, read_zeggs_bvh  # noqa: E402
+from core.pipeline import shaping  # noqa: E402
+from core.pipeline.rhythm import rhythm_map  # noqa: E402
 
 FPS = 20.0
 WINDOW_S = 60.0
@@ -78,9 +80,9 @@ def decoded_without_settling(generator, audio, seed):
     import torch
 
     with torch.inference_mode():
-        poses = generator.generate_normalised(audio, seed=seed)
-        speech_rhythm = generator.rhythm_map(audio, poses.shape[-2])
-        poses = generator.apply_rhythm(generator.smooth(poses), speech_rhythm)[0]
+        poses = generator.sample(generator.speech_features(audio), seed=seed)
+        speech_rhythm = rhythm_map(generator, audio, poses.shape[-2])
+        poses = shaping.with_rhythm(shaping.smooth(poses, generator.smoothing_frames), speech_rhythm, generator.fps)[0]
     motion = generator.encoding.decode(poses.numpy()) if generator.kind == "diffusion" else generator.decode(poses)
     return motion.root_positions[:, [0, 2]], motion.fps
 

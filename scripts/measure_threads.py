@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from core.pipeline.generate import generate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -39,7 +40,7 @@ def main() -> int:
                 times = []
                 for repeat in range(args.repeats):
                     start = time.perf_counter()
-                    generator.generate(audio, seed=repeat, threads=threads)
+                    generate(generator, audio, seed=repeat, threads=threads)
                     times.append(time.perf_counter() - start)
                 print(json.dumps(dict(condition=args.condition, kind=kind, seconds=seconds, threads=threads,
                                       median=round(statistics.median(times), 3), min=round(min(times), 3),

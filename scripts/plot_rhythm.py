@@ -15,6 +15,8 @@ from core.speech.audio import load_audio  # noqa: E402
 from core.evaluation import voices as V  # noqa: E402
 from core.models.generator import load_generator  # noqa: E402
 from core.paths import DEFAULT_DATA  # noqa: E402
+from core.pipeline.generate import generate
+from core.speech.vad import PAUSE_MIN_S  # noqa: E402
 
 
 def main():
@@ -33,7 +35,7 @@ def main():
         generator = load_generator(kind)
         for label, options, style in (("model alone", dict(pause_calm=0.0, emphasis=0.0), dict(color="0.6")),
                                       ("with speech rhythm (default)", {}, dict(color="C3"))):
-            take = V.take_of(generator.generate(audio, seed=args.seed, **options)[0], audio)
+            take = V.take_of(generate(generator, audio, seed=args.seed, **options)[0], audio)
             speed = V.wrist_speed(take).mean(axis=1)
             speech, pause = V.pause_mask(take, len(speed))
             t = (np.arange(len(speed)) + 0.5) / V.EVAL_FPS
@@ -48,7 +50,7 @@ def main():
         axes[2 * row + 1].set_ylabel(f"{kind}\nright wrist height\nre. hips (cm)")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[0].set_title(f"{Path(args.voice).stem}: mean of both wrists, seed {args.seed}; shaded: pauses >= "
-                      f"{V.PAUSE_MIN_S} s (Silero VAD)", fontsize=10)
+                      f"{PAUSE_MIN_S} s (Silero VAD)", fontsize=10)
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -15,6 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from core.evaluation import metrics as M  # noqa: E402
 from core.evaluation import voices as V  # noqa: E402
 from core.models.generator import load_generator  # noqa: E402
+from core.speech.vad import PAUSE_MIN_S  # noqa: E402
 
 EDGES = np.arange(0.0, V.SPEED_MAX + V.SPEED_BIN, V.SPEED_BIN)
 
@@ -60,7 +61,7 @@ def main():
             for row, part in enumerate(("speech", "pauses")):
                 axes[row, column].plot(EDGES[:-1] * 100 + 2.5, histogram(generated[row]), lw=1.5,
                                        label=f"{label} (all: Hellinger {everything:.2f})", **style)
-        for row, part in enumerate(("speech", f"pauses >= {V.PAUSE_MIN_S} s")):
+        for row, part in enumerate(("speech", f"pauses >= {PAUSE_MIN_S} s")):
             axis = axes[row, column]
             axis.plot(EDGES[:-1] * 100 + 2.5, histogram(real[row]), color="k", lw=2, label="real, own speech")
             axis.set_title(f"{kind}: {part} (unseen voices, {args.seeds} takes per clip)", fontsize=10)

@@ -15,7 +15,8 @@ import soundfile as sf
 
 from core.motion.bvh import parse_bvh, read_bvh, write_bvh
 from core.commands.cli import main
-from core.errors import GestureError
+from core.errors import ArgumentError, GestureError
+from core.pipeline.generate import generate
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -31,7 +32,7 @@ def files(tmp_path_factory):
     sf.write(folder / "speech.wav", speech, rate)
     from core.models.generator import load_generator
     flow = load_generator("flow")
-    style = flow.generate(speech[:rate], seed=3)[0]
+    style = generate(flow, speech[:rate], seed=3)[0]
     write_bvh(folder / "style.bvh", style)
     text = (folder / "style.bvh").read_text()
     (folder / "frame_time_0.bvh").write_text(text.replace("Frame Time: 0.0500000000", "Frame Time: 0"))
@@ -278,13 +279,13 @@ def generators():
 def test_api_refuses_bad_values_with_gesture_errors(files, generators, kind, audio, options):
     audio = files["audio"] if audio is None else audio
     with pytest.raises(GestureError):
-        generators[kind].generate(audio, **options)
+        generate(generators[kind], audio, **options)
 
 
 @pytest.mark.parametrize("steps", [0, -1, 501, 2.5])
 def test_api_refuses_the_steps_the_cli_refuses(files, generators, steps):
     with pytest.raises(GestureError, match="steps"):
-        generators["diffusion"].generate(files["audio"], steps=steps)
+        generate(generators["diffusion"], files["audio"], steps=steps)
 
 
 @pytest.mark.parametrize("kind", ["diffusion", "flow"])
@@ -293,20 +294,21 @@ def test_api_scales_int_pcm_and_mixes_channels_on_either_axis(files, generators,
     audio = files["audio"][:16000]
     options = {"steps": 2} if kind == "diffusion" else {}
     pcm = np.round(audio * 32767).astype(np.int16)
-    as_pcm = generator.generate(pcm, seed=1, **options)[0].rotations
-    scaled = generator.generate(pcm.astype(np.float32) / 32768, seed=1, **options)[0].rotations
+    as_pcm = generate(generator, pcm, seed=1, **options)[0].rotations
+    scaled = generate(generator, pcm.astype(np.float32) / 32768, seed=1, **options)[0].rotations
     np.testing.assert_allclose(as_pcm, scaled, atol=1e-9)
-    reference = generator.generate(audio, seed=1, **options)[0].rotations
+    reference = generate(generator, audio, seed=1, **options)[0].rotations
     stereo = np.stack([audio, audio], axis=1)
     for layout in (stereo, stereo.T):
-        mixed = generator.generate(layout, seed=1, **options)[0]
+        mixed = generate(generator, layout, seed=1, **options)[0]
         assert mixed.num_frames == 20
         np.testing.assert_allclose(mixed.rotations, reference, atol=1e-6)
 
 
-def test_flow_warns_that_it_has_no_steps(files, generators):
-    with pytest.warns(UserWarning, match="steps"):
-        generators["flow"].generate(files["audio"][:16000], steps=5)
+def test_options_a_generator_lacks_are_refused_by_name(files, generators):
+    for option, value in (("steps", 5), ("sampler", "ddim"), ("speech_adherence", 2.0)):
+        with pytest.raises(ArgumentError, match=f"{option} does not apply to the flow generator"):
+            generate(generators["flow"], files["audio"][:16000], **{option: value})
 
 
 # ----------------------------------------------------------------------------- BVH reading

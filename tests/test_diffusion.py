@@ -16,6 +16,8 @@ from core.models.diffusion import (
 )
 from core.models.samplers import NoiseSchedule, sampler_timesteps
 from core.errors import GestureError
+from core.pipeline.generate import generate
+from core.pipeline.shaping import smooth
 
 
 def tiny_config(**overrides):
@@ -241,7 +243,7 @@ def test_training_hook_checkpoint_and_generator_on_the_shared_data(tmp_path):
                                       checkpoint_every_minutes=None), tmp_path, config, log=lambda _: None)
     generator = DiffusionGenerator.from_checkpoint(tmp_path / "model.safetensors")
     audio = load_audio(shared_path("zeggs", "067_Speech_2_x_1_0.wav"))[:3 * 16000 + 1234]
-    motions = generator.generate(audio, seed=4, takes=2)
+    motions = generate(generator, audio, seed=4, takes=2)
     assert len(motions) == 2
     for motion in motions:
         assert motion.num_frames == n_frames(len(audio), 20.0)
@@ -278,7 +280,7 @@ def test_shipped_model_has_no_seam_at_window_joins():
     joins = [(b + a + window) // 2 for a, b in zip(starts, starts[1:])]   # middle of each overlap
 
     def seam_ratios(poses):
-        motion = generator.encoding.decode(generator.smooth(poses[None])[0].numpy())
+        motion = generator.decode(smooth(poses[None], generator.smoothing_frames)[0])
         accel = np.linalg.norm(np.diff(fk(motion)[0], n=2, axis=0), axis=-1).mean(axis=1)
         near = np.concatenate([accel[max(0, j - 4):j + 4] for j in joins])
         return near.max() / np.percentile(accel, 99), near.mean() / accel.mean()
@@ -311,8 +313,8 @@ def test_output_smoothing_of_the_shipped_model_lowers_jerk_only():
     assert generator.smoothing_frames > 0
     t = np.arange(5 * 16000 + 77) / 16000
     audio = (0.2 * np.sin(2 * np.pi * 140 * t) * np.clip(np.sin(2 * np.pi * 2.5 * t), 0, None)).astype(np.float32)
-    raw = generator.generate(audio, seed=2, steps=6, smoothing_frames=0)[0]
-    smoothed = generator.generate(audio, seed=2, steps=6)[0]
+    raw = generate(generator, audio, seed=2, steps=6, smoothing_frames=0)[0]
+    smoothed = generate(generator, audio, seed=2, steps=6)[0]
     assert raw.num_frames == smoothed.num_frames == 100
 
     def jerk(motion):
@@ -320,5 +322,5 @@ def test_output_smoothing_of_the_shipped_model_lowers_jerk_only():
 
     assert jerk(smoothed) < 0.7 * jerk(raw)
     # a low-pass filter keeps the pose: the mean pose vector hardly moves
-    poses = generator.generate_normalised(audio, seed=2, steps=6)
-    assert (poses.mean(1) - generator.smooth(poses).mean(1)).abs().max() < 0.08
+    poses = generator.sample(generator.speech_features(audio), seed=2, steps=6)
+    assert (poses.mean(1) - smooth(poses, generator.smoothing_frames).mean(1)).abs().max() < 0.08

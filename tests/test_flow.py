@@ -184,6 +184,7 @@ def test_reference_codes_are_tiled_back_and_forth_and_blended_variance_preservin
 
 # ---- on the real data and the shipped checkpoint ------------------------------------------------
 from conftest import REPO, shared_path  # noqa: E402
+from core.pipeline.generate import generate
 
 SHIPPED = REPO / "checkpoints" / "flow" / "model.safetensors"
 
@@ -222,25 +223,25 @@ def test_training_hook_checkpoint_and_generator_on_real_data(tmp_path, speech):
         tmp_path, config, log=lambda line: None)
     generator = FlowGenerator.from_checkpoint(tmp_path / "model.safetensors")
     audio = speech[:int(3.33 * 16000)]
-    a, b = generator.generate(audio, seed=3, takes=2)
+    a, b = generate(generator, audio, seed=3, takes=2)
     assert a.num_frames == b.num_frames == n_frames(len(audio), 20.0)
     assert a.skeleton.names == generator.skeleton.names
     assert not np.allclose(a.rotations, b.rotations)
-    again = generator.generate(audio, seed=3, takes=2)[0]
+    again = generate(generator, audio, seed=3, takes=2)[0]
     assert np.array_equal(a.rotations, again.rotations)
     # strength 0 ignores the reference entirely; strength 1 uses it
     style = read_bvh(shared_path("bandai", "dataset-1_bye_happy_001.bvh"))
-    plain = generator.generate(audio, seed=3)[0]
-    zero = generator.generate(audio, seed=3, style=style, style_strength=0.0)[0]
-    full = generator.generate(audio, seed=3, style=style, style_strength=1.0)[0]
+    plain = generate(generator, audio, seed=3)[0]
+    zero = generate(generator, audio, seed=3, style=style, style_strength=0.0)[0]
+    full = generate(generator, audio, seed=3, style=style, style_strength=1.0)[0]
     assert np.array_equal(plain.rotations, zero.rotations)
     assert not np.allclose(plain.rotations, full.rotations)
     with pytest.raises(Cancelled):
-        generator.generate(audio, should_cancel=lambda: True)
+        generate(generator, audio, should_cancel=lambda: True)
     with pytest.raises(GestureError):
-        generator.generate(audio, style=style, style_strength=1.5)
+        generate(generator, audio, style=style, style_strength=1.5)
     with pytest.raises(GestureError):
-        generator.generate(audio[:100])
+        generate(generator, audio[:100])
 
 
 def test_cli_generate_end_to_end_with_the_shipped_checkpoint(tmp_path, speech):
@@ -290,8 +291,8 @@ def test_random_codes_are_truncated_at_latent_clip_times_temperature(monkeypatch
 
     monkeypatch.setattr(generator.model, "sample", capture)
     audio = np.random.default_rng(0).normal(0, 0.1, 16000 * 3).astype(np.float32)
-    generator.generate(audio, seed=3, temperature=1.0)
+    generate(generator, audio, seed=3, temperature=1.0)
     assert seen and float(seen[-1].abs().max()) <= generator.latent_clip * 1.0 + 1e-6
     generator.latent_clip = 0.0  # disabled: the Student-t tails come through
-    generator.generate(audio, seed=3, temperature=1.0)
+    generate(generator, audio, seed=3, temperature=1.0)
     assert float(seen[-1].abs().max()) > 2.5

@@ -160,7 +160,7 @@ def test_speech_adherence_is_diffusion_only(speech_wav, tmp_path, capsys):
     out = str(tmp_path / "x.bvh")
     assert main(["generate", "--audio", str(speech_wav), "--out", out, "--generator", "flow",
                  "--speech-adherence", "2", "--quiet"]) == 2
-    assert "diffusion generator only" in capsys.readouterr().err
+    assert "--speech-adherence does not apply to the flow generator" in capsys.readouterr().err
     assert main(["generate", "--audio", str(speech_wav), "--out", out, "--steps", "2",
                  "--speech-adherence", "1.5", "--quiet"]) == (0 if _shipped_diffusion_is_guidable() else 2)
 
@@ -192,14 +192,14 @@ def test_the_speech_is_freed_before_sampling(speech_wav, tmp_path, monkeypatch, 
         return audio
 
     cls = DiffusionGenerator if generator == "diffusion" else FlowGenerator
-    sample_features = cls.sample_features
+    original_sample = cls.sample
 
     def checked_sample(self, *args, **kwargs):
         alive_at_sampling.append(any(ref() is not None for ref in loaded))
-        return sample_features(self, *args, **kwargs)
+        return original_sample(self, *args, **kwargs)
 
     monkeypatch.setattr(core.speech.audio, "load_audio", tracked_load)
-    monkeypatch.setattr(cls, "sample_features", checked_sample)
+    monkeypatch.setattr(cls, "sample", checked_sample)
     assert main(["generate", "--audio", str(speech_wav), "--out", str(tmp_path / "x.bvh"), "--generator",
                  generator, "--quiet"] + extra) == 0
     assert loaded and alive_at_sampling == [False]

@@ -15,6 +15,7 @@ pytest.importorskip("parselmouth", reason="needs praat-parselmouth==0.4.7 (requi
 from core.pipeline import rhythm  # noqa: E402
 from core.models.generator import load_generator  # noqa: E402
 from core.motion.skeleton import fk  # noqa: E402
+from core.pipeline.generate import generate
 
 FPS = 20.0
 PAUSE = (5.0, 6.5)   # seconds of the test speech: a silence cut into the bundled TTS sample
@@ -138,9 +139,9 @@ def _wrist_speed(motion):
 @pytest.mark.parametrize("kind", ["diffusion", "flow"])
 def test_hands_calm_in_the_pause_and_off_is_the_plain_model(kind, speech_with_pause):
     generator = load_generator(kind)
-    plain = generator.generate(speech_with_pause, seed=3, pause_calm=0.0, emphasis=0.0)[0]
-    calm = generator.generate(speech_with_pause, seed=3)[0]           # the defaults: calm 1, emphasis 0.5
-    again = generator.generate(speech_with_pause, seed=3, pause_calm=0.0, emphasis=0.0)[0]
+    plain = generate(generator, speech_with_pause, seed=3, pause_calm=0.0, emphasis=0.0)[0]
+    calm = generate(generator, speech_with_pause, seed=3)[0]           # the defaults: calm 1, emphasis 0.5
+    again = generate(generator, speech_with_pause, seed=3, pause_calm=0.0, emphasis=0.0)[0]
     assert np.array_equal(plain.rotations, again.rotations)
     fps = generator.fps
     inside = slice(int((PAUSE[0] + 0.3) * fps), int((PAUSE[1] - 0.3) * fps))
@@ -160,7 +161,7 @@ def test_settings_are_checked():
     audio = np.zeros(SAMPLE_RATE, np.float32)
     for option, value in (("pause_calm", 1.5), ("pause_calm", -0.1), ("emphasis", float("nan")), ("emphasis", 3)):
         with pytest.raises(ArgumentError, match=option.replace("_", " ")):
-            generator.generate(audio, **{option: value})
+            generate(generator, audio, **{option: value})
 
 
 def test_cli_refuses_out_of_range_settings(tmp_path):

@@ -8,7 +8,12 @@ import torch
 from conftest import shared_path
 from core.errors import GestureError
 from core.models.generator import load_generator
-from core.pipeline.style import STYLE_STRENGTH_RANGE, check_strength, style_statistics
+from core.pipeline.style import style_statistics
+from core.validation import STYLE_STRENGTH_RANGE
+from core.validation import style_strength as check_strength
+from core.pipeline.generate import generate
+from core.pipeline.rhythm import rhythm_map
+from core.pipeline.shaping import smooth, with_rhythm
 
 torch.set_num_threads(1)
 
@@ -45,7 +50,7 @@ def test_a_still_reference_is_calm_not_an_error(generators):
 def test_references_shorter_than_the_minimum_are_refused(generators, speech):
     generator = generators["flow"]
     with pytest.raises(GestureError, match="at least"):
-        generator.generate(speech, style=still_motion(generator.skeleton, seconds=0.5))
+        generate(generator, speech, style=still_motion(generator.skeleton, seconds=0.5))
 
 
 def test_the_strength_range_is_one_constant(generators, speech):
@@ -55,7 +60,7 @@ def test_the_strength_range_is_one_constant(generators, speech):
         with pytest.raises(GestureError, match="style strength"):
             check_strength(value)
         with pytest.raises(GestureError, match="style strength"):
-            generators["diffusion"].generate(speech, style=still_motion(generators["diffusion"].skeleton),
+            generate(generators["diffusion"], speech, style=still_motion(generators["diffusion"].skeleton),
                                              style_strength=value)
 
 
@@ -67,11 +72,11 @@ def test_the_differentiable_decoder_matches_the_generators_output(generators, sp
     audio = speech[:3 * 16000]
     for kind, generator in generators.items():
         with torch.inference_mode():
-            poses = generator.generate_normalised(audio, seed=1)
-        speech_rhythm = generator.rhythm_map(audio, poses.shape[-2])
+            poses = generator.sample(generator.speech_features(audio), seed=1)
+        speech_rhythm = rhythm_map(generator, audio, poses.shape[-2])
         assert speech_rhythm is not None and speech_rhythm.gain.std() > 0.05   # the default rhythm moves the gain
-        finished = generator.apply_rhythm(generator.smooth(poses), speech_rhythm)[0]
-        motion = generator.encoding.decode(finished.numpy()) if kind == "diffusion" else generator.decode(finished)
+        finished = with_rhythm(smooth(poses, generator.smoothing_frames), speech_rhythm, generator.fps)[0]
+        motion = generator.decode(finished)
         expected = fk(motion)[0]
         expected = expected - expected[:, :1]
         got = decoder_of(generator, speech_rhythm).positions(poses)[0].numpy()
@@ -97,11 +102,11 @@ def test_strength_zero_is_the_plain_output_and_strength_moves_toward_the_referen
     generator = generators[kind]
     reference = rig_like_reference()
     assert "LeftHand" not in reference.skeleton.names   # really another skeleton
-    plain = generator.generate(speech, seed=2)[0]
-    zero = generator.generate(speech, seed=2, style=reference, style_strength=0.0)[0]
+    plain = generate(generator, speech, seed=2)[0]
+    zero = generate(generator, speech, seed=2, style=reference, style_strength=0.0)[0]
     assert np.array_equal(plain.rotations, zero.rotations)
-    half = style_statistics(generator.generate(speech, seed=2, style=reference, style_strength=0.5)[0])
-    styled = generator.generate(speech, seed=2, style=reference, style_strength=1.0)[0]
+    half = style_statistics(generate(generator, speech, seed=2, style=reference, style_strength=0.5)[0])
+    styled = generate(generator, speech, seed=2, style=reference, style_strength=1.0)[0]
     full = style_statistics(styled)
     ref = reference_statistics(reference, generator.skeleton, generator.fps)
     base = style_statistics(plain)
@@ -149,8 +154,8 @@ def test_a_styled_take_reports_its_plain_statistics_and_the_target_they_give(gen
     reference = rig_like_reference()
     for kind, generator in generators.items():
         report = {}
-        styled = generator.generate(speech, seed=2, style=reference, style_strength=0.7, style_report=report)[0]
-        plain = style_statistics(generator.generate(speech, seed=2)[0])
+        styled = generate(generator, speech, seed=2, style=reference, style_strength=0.7, style_report=report)[0]
+        plain = style_statistics(generate(generator, speech, seed=2)[0])
         assert len(report["plain"]) == 1
         for name in ("height", "speed", "range", "balance", "left_speed"):
             assert report["plain"][0][name] == pytest.approx(plain[name], abs=0.02), (kind, name)
@@ -161,7 +166,7 @@ def test_a_styled_take_reports_its_plain_statistics_and_the_target_they_give(gen
         # far as the jerk budget allows (the reference's left hand waves 3x faster; diffusion's
         # budget ends about a quarter of the way there)
         out = style_statistics(styled)
-        plain_motion = generator.generate(speech, seed=2)[0]
+        plain_motion = generate(generator, speech, seed=2)[0]
         for name in ("height", "speed"):
             if name == "speed" and at_jerk_budget(styled, plain_motion, "left"):
                 assert plain[name] + 0.2 * (expected[name] - plain[name]) < out[name] <= expected[name] + 1e-6, (kind, name)
@@ -183,20 +188,20 @@ def test_a_style_keeps_the_pauses_as_calm_as_the_speech(generators, kind):
 
     generator = generators[kind]
     audio = load_audio(shared_path("voices", "en_m_jfk_inaugural1961.wav"))
-    frames = generator.generate(audio, seed=3)[0].num_frames
-    pause = rhythm_holds(decoder_of(generator, generator.rhythm_map(audio, frames))).numpy()
+    frames = generate(generator, audio, seed=3)[0].num_frames
+    pause = rhythm_holds(decoder_of(generator, rhythm_map(generator, audio, frames))).numpy()
     assert 0.1 < pause.mean() < 0.6   # the speech has pauses
 
     def pause_shares(motion):
         stats = part_statistics(fk(motion)[0], motion.fps, BodyParts(motion.skeleton), pause)
         return np.array([stats[f"{side}_pause_speed"] / stats[f"{side}_speed"] for side in ("right", "left")])
 
-    plain = generator.generate(audio, seed=3)[0]
+    plain = generate(generator, audio, seed=3)[0]
     changes = []
     for style in ("raise-up-right-hand_active", "raise-up-right-hand_elderly", "wave-left-hand_youthful",
                   "wave-left-hand_feminine"):
         reference = read_bvh(shared_path("bandai2", f"dataset-2_{style}_001.bvh"))
-        styled = generator.generate(audio, seed=3, style=reference, style_strength=1.0)[0]
+        styled = generate(generator, audio, seed=3, style=reference, style_strength=1.0)[0]
         speeds = [style_statistics(m)[f"{side}_speed"] for m in (plain, styled) for side in ("right", "left")]
         assert max(abs(speeds[2] / speeds[0] - 1), abs(speeds[3] / speeds[1] - 1)) > 0.3   # the style changed the speed
         changes += list(np.abs(pause_shares(styled) / pause_shares(plain) - 1))
@@ -220,8 +225,8 @@ def test_a_raised_hand_keeps_the_forearm_out_of_the_head(generators, kind):
     generator = generators[kind]
     speech = load_audio(str(Path(__file__).resolve().parents[1] / "assets" / "speech_sample.wav"))
     reference = read_bvh(shared_path("bandai2", "dataset-2_raise-up-right-hand_active_001.bvh"))
-    plain = generator.generate(speech, seed=0)[0]
-    styled = generator.generate(speech, seed=0, style=reference, style_strength=1.0)[0]
+    plain = generate(generator, speech, seed=0)[0]
+    styled = generate(generator, speech, seed=0, style=reference, style_strength=1.0)[0]
     assert style_statistics(styled)["right_height"] > style_statistics(plain)["right_height"] + 0.3
     clearance = head_clearance(fk(styled)[0], BodyParts(styled.skeleton))
     assert clearance["right_clearance"] < 0.005, clearance

@@ -226,7 +226,7 @@ def test_take_of_measures_wrists_in_the_hips_frame():
     assert V.hips_drift(take) == pytest.approx(100.0, abs=1e-6)
 
 
-def test_voices_style_styles_every_clip_with_each_reference_at_the_plain_rows_seeds(tmp_path):
+def test_voices_style_styles_every_clip_with_each_reference_at_the_plain_rows_seeds(tmp_path, monkeypatch):
     import argparse
 
     from core.speech.audio import n_frames
@@ -259,6 +259,8 @@ def test_voices_style_styles_every_clip_with_each_reference_at_the_plain_rows_se
 
     clips = [("a", vowel(3.0), vowel(3.0)), ("b", vowel(2.0, seed=1), vowel(2.0, seed=1))]
     generator = Recording()
+    # the pipeline's generate() replaced by the recording's own
+    monkeypatch.setattr(V, "generate", lambda generator, audio, **options: generator.generate(audio, **options))
     plain, _ = V.generate_takes(generator, clips, args.voices_seeds)
     reference = V.Reference([take for takes in plain for take in takes])
     plain_seeds = [seed for seed, _, _ in generator.calls]

@@ -21,6 +21,9 @@ from ..speech.audio import SAMPLE_RATE
 from ..errors import GestureError
 from ..evaluation.common import machine_description
 from ..paths import DEFAULT_DATA, REPO
+from ..pipeline import shaping
+from ..pipeline.generate import generate
+from ..pipeline.rhythm import rhythm_map
 
 
 
@@ -127,9 +130,9 @@ def diffusion_rows(generator, audio, seconds, sampler, steps, repeats):
             best = (poses, t_sampling, m_sampling, dict(stats))
     poses, t_sampling, m_sampling, stats = best
     frames = poses.shape[-2]
-    speech_rhythm, t_rhythm, m_rhythm = timed(lambda: generator.rhythm_map(audio, frames, features=features))
-    motion, t_convert, m_convert = timed(lambda: settle_root(generator.encoding.decode(
-        generator.apply_rhythm(generator.smooth(poses), speech_rhythm)[0].numpy())))
+    speech_rhythm, t_rhythm, m_rhythm = timed(lambda: rhythm_map(generator, audio, frames, features=features))
+    motion, t_convert, m_convert = timed(lambda: settle_root(generator.decode(shaping.with_rhythm(
+        shaping.smooth(poses, generator.smoothing_frames), speech_rhythm, generator.fps)[0])))
     with tempfile.TemporaryDirectory() as folder:
         _, t_write, m_write = timed(lambda: write_bvh(Path(folder) / "take.bvh", motion))
     label = f"{sampler} {stats['evaluations']} steps"
@@ -182,13 +185,13 @@ def quality_rows(generator, segments, settings, seeds):
             for audio, _ in segments:
                 stats = {}
                 start = time.perf_counter()
-                samples.append(generator.generate_normalised(audio, seed=seed, sampler=sampler, steps=steps,
-                                                             stats=stats))
+                samples.append(generator.sample(generator.speech_features(audio), seed=seed, sampler=sampler,
+                                                steps=steps, stats=stats))
                 seconds += time.perf_counter() - start
                 evaluations = stats["evaluations"]
         label = "DDPM (Algorithm 2)" if sampler == "ddpm" else {"dpmpp": "DPM-Solver++(2M)", "ddim": "DDIM"}[sampler]
         for sigma in smoothings:   # the same samples, with and without the output filter
-            generated = [positions_of(generator.encoding.decode(generator.smooth(p, sigma)[0].numpy()))
+            generated = [positions_of(generator.decode(shaping.smooth(p, sigma)[0]))
                          for p in samples]
             g_jerk, g_speed, g_beat = summary(generated)
             fgd = raw_pose_fgd(generated, real)
@@ -282,7 +285,7 @@ def run(args) -> int:
                     print(new_rows[-1], flush=True)
         else:
             for seconds, audio in clips.items():
-                motions, t_gen, m_gen = timed(lambda: generator.generate(audio, seed=0))
+                motions, t_gen, m_gen = timed(lambda: generate(generator, audio, seed=0))
                 from ..motion.bvh import write_bvh
                 with tempfile.TemporaryDirectory() as folder:
                     _, t_write, m_write = timed(lambda: write_bvh(Path(folder) / "take.bvh", motions[0]))

@@ -24,6 +24,7 @@ from ..evaluation.markdown import write_report
 from ..evaluation.plots import write_plots
 from ..evaluation.scoring import Scorer, build_segments, crop, mean_pose_motion, noise_motion, shifted_onsets
 from ..paths import DEFAULT_DATA, REPO
+from ..pipeline.generate import generate
 
 DEFAULT_REPORT = REPO / "EVALUATION.md"
 DEFAULT_PLOTS = REPO / "docs" / "evaluation"
@@ -64,7 +65,7 @@ def _generate(generator, segments, seeds, label, **kwargs):
         out = []
         for k, seg in enumerate(segments):
             t0 = time.time()
-            motion = generator.generate(seg.audio, seed=seed + 1000 * k, **kwargs)[0]
+            motion = generate(generator, seg.audio, seed=seed + 1000 * k, **kwargs)[0]
             seconds += time.time() - t0
             if motion.num_frames != len(seg.positions):
                 raise GestureError(f"{label}: generated {motion.num_frames} frames for a segment of "

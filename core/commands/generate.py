@@ -1,10 +1,10 @@
 """`python -m core generate --audio IN.wav --out OUT.bvh [...]`: speech -> BVH of gestures.
 
-The same path the add-on uses: core.speech.audio.load_audio -> core.models.generator.load_generator(...).generate
--> core.rig.body (neck, head, clavicles, fingers on the full ZEGGS skeleton) -> core.rig.legs (feet planted)
--> core.motion.bvh.write_bvh_takes. Takes after the first go to OUT_take2.bvh, OUT_take3.bvh, ...; take k
-is the single run with seed + k - 1. Every option is checked before the speech is read, and the
-outputs are replaced together, atomically, only when every take is complete.
+The pipeline the add-on uses (core.pipeline.generate.generate_takes: the generator's joints and the
+whole body), then core.rig.legs (feet planted) -> core.motion.bvh.write_bvh_takes. Takes after the
+first go to OUT_take2.bvh, OUT_take3.bvh, ...; take k is the single run with seed + k - 1. Every
+option is checked before the speech is read, and the outputs are replaced together, atomically,
+only when every take is complete.
 """
 import sys
 import time
@@ -12,7 +12,6 @@ from pathlib import Path
 
 from .. import validation as check
 from ..errors import ArgumentError
-from ..pipeline.style import STYLE_STRENGTH_RANGE
 
 # a style reference longer than this is cut (and the cut announced): its codes are fitted to the
 # speech anyway, and the flow's forward pass over hours of motion needs GBs
@@ -49,7 +48,7 @@ def add_arguments(parser):
                         help="noise scale (1 = as trained; default from the checkpoint)")
     parser.add_argument("--style", default=None, help="style reference BVH on any skeleton the retargeter knows (both generators): "
                              "the gestures take on its hand height, speed, range and left/right balance")
-    parser.add_argument("--style-strength", type=check.cli_float(*STYLE_STRENGTH_RANGE), default=None,
+    parser.add_argument("--style-strength", type=check.cli_float(*check.STYLE_STRENGTH_RANGE), default=None,
                         help="0 = no style (the plain output) .. 1 = the reference's statistics (default 1; "
                              "needs --style)")
     parser.add_argument("--style-fps", type=check.cli_float(check.MIN_FPS, check.MAX_FPS), default=None,
@@ -68,31 +67,26 @@ def take_paths(out, takes):
 
 
 def check_options(args):
-    """Options the chosen generator would ignore, and options that only make sense together."""
+    """Options that only make sense together (those a generator lacks: core.pipeline.generate)."""
     check.seed_and_takes(args.seed, args.takes, "--seed", "--takes")
-    if args.generator == "flow":
-        if args.steps is not None:
-            raise ArgumentError("--steps applies to the diffusion generator; the flow generator has no "
-                                "sampling steps (leave --steps out)")
-        if args.sampler is not None:
-            raise ArgumentError("--sampler applies to the diffusion generator only (leave it out for flow)")
-        if args.speech_adherence is not None:
-            raise ArgumentError("--speech-adherence applies to the diffusion generator only (leave it out for flow)")
-    else:
-        if args.sampler == "ddpm" and args.steps is not None:
-            raise ArgumentError("--steps does not apply to --sampler ddpm (always the model's full "
-                                "500-step chain); leave --steps out or choose dpmpp / ddim")
+    if args.sampler == "ddpm" and args.steps is not None:
+        raise ArgumentError("--steps does not apply to --sampler ddpm (always the model's full "
+                            "500-step chain); leave --steps out or choose dpmpp / ddim")
     if args.style is None:
         for option, value in (("--style-strength", args.style_strength), ("--style-fps", args.style_fps)):
             if value is not None:
                 raise ArgumentError(f"{option} needs a --style reference")
 
 
+def option_name(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
 def run(args) -> int:
     from ..speech.audio import SAMPLE_RATE, load_audio, n_frames
-    from ..motion.bvh import read_bvh, write_bvh_takes
-    from ..rig.body import BodyModel, loudness
     from ..models.generator import load_generator
+    from ..motion.bvh import read_bvh, write_bvh_takes
+    from ..pipeline import generate as pipeline
     from ..rig.legs import FOLLOW_SECONDS, find_legs, plant_feet
 
     check_options(args)
@@ -104,6 +98,8 @@ def run(args) -> int:
     paths = [check.output_file(p, "--out", inputs=inputs) for p in take_paths(args.out, args.takes)]
 
     generator = load_generator(args.generator, args.checkpoint)
+    pipeline.sampling_options(generator, option_name, temperature=args.temperature, steps=args.steps,
+                              sampler=args.sampler, speech_adherence=args.speech_adherence)
     if args.steps is not None:
         check.steps(args.steps, generator.max_steps, "--steps")
     style = None
@@ -125,38 +121,26 @@ def run(args) -> int:
 
     start = time.perf_counter()
     samples = len(audio)
-    # hand the generator the only reference to the speech (0.7 GB for 3 hours), so that it can
-    # free it once the features exist: a temporary argument with plain keywords (a call with
-    # *args or **kwargs would hold it in the packed arguments until it returns)
+    # hand the pipeline the only reference to the speech (0.7 GB for 3 hours), so that it can free
+    # it once the features exist: a temporary argument and plain keywords (a call with *args or
+    # **kwargs would hold it in the packed arguments until it returns)
     speech = {"audio": audio}
-    body = None if args.upper_body else BodyModel.load()
-    # the head follows the speech's loudness: measured now, so that the speech can go
-    level = None if body is None else loudness(audio, n_frames(samples, body.fps), body.fps)
     del audio
-    strength = 1.0 if args.style_strength is None else args.style_strength
-    if args.generator == "diffusion":
-        motions = generator.generate(speech.pop("audio"), seed=args.seed, takes=args.takes,
-                                     temperature=args.temperature, progress=progress, threads=args.threads,
-                                     style=style, style_strength=strength, steps=args.steps, sampler=args.sampler,
-                                     speech_adherence=args.speech_adherence, pause_calm=args.pause_calm,
-                                     emphasis=args.emphasis)
-    else:
-        motions = generator.generate(speech.pop("audio"), seed=args.seed, takes=args.takes,
-                                     temperature=args.temperature, progress=progress, threads=args.threads,
-                                     style=style, style_strength=strength, pause_calm=args.pause_calm,
-                                     emphasis=args.emphasis)
+    takes = pipeline.generate_takes(generator, speech.pop("audio"), seed=args.seed, takes=args.takes,
+                                    body=not args.upper_body, progress=progress, threads=args.threads,
+                                    style=style, style_strength=1.0 if args.style_strength is None else args.style_strength,
+                                    pause_calm=args.pause_calm, emphasis=args.emphasis, temperature=args.temperature,
+                                    steps=args.steps, sampler=args.sampler, speech_adherence=args.speech_adherence)
     if not args.quiet:
         print(file=sys.stderr)
     fps = args.fps or generator.fps
     frames = n_frames(samples, fps)
     whole = []
-    for take, motion in enumerate(motions):
-        if body is not None:
-            motion = body.whole_body(motion.resample(body.fps, len(level)) if motion.fps != body.fps else motion,
-                                     level=level, seed=args.seed + take)  # take k = a run with seed + k - 1
+    for take in takes:
+        motion = take.motion if take.body is None else take.body
         if fps != motion.fps:
             motion = motion.resample(fps, frames)
-        if body is not None:
+        if take.body is not None:
             # the model's own root translation: the feet follow the hips slowly (core.rig.legs)
             motion = plant_feet(motion, find_legs(motion.skeleton), hips=0, follow_seconds=FOLLOW_SECONDS,
                                 in_place=True)

@@ -29,6 +29,7 @@ from ..atomic import atomic_path, write_text
 from ..errors import ArgumentError, GestureError
 from ..evaluation.common import command_line, machine_description, relative
 from ..paths import DEFAULT_DATA, REPO
+from ..pipeline.generate import generate
 
 STYLES = ("active", "elderly", "exhausted", "feminine", "masculine", "normal", "youthful")
 ACTIONS = ("raise-up-right-hand", "wave-left-hand")
@@ -57,7 +58,7 @@ def styled(generator, method: str, audio, reference, strength: float, seed: int)
     """One styled take. method "guided": the generator's style path (statistics guidance);
     "swap": the flow's latent-code swap alone (the paper's method, the baseline)."""
     options = {"style_guidance": False} if method == "swap" else {}
-    return generator.generate(audio, seed=seed, style=reference, style_strength=strength, **options)[0]
+    return generate(generator, audio, seed=seed, style=reference, style_strength=strength, **options)[0]
 
 
 def evaluate(generator, method: str, audio, references: dict, seeds, strengths, log=print) -> dict:
@@ -69,7 +70,7 @@ def evaluate(generator, method: str, audio, references: dict, seeds, strengths, 
     from ..pipeline.style_guidance import reference_statistics
     from ..evaluation.metrics import jerk
 
-    plain = [generator.generate(audio, seed=seed)[0] for seed in seeds]
+    plain = [generate(generator, audio, seed=seed)[0] for seed in seeds]
     result = {"plain": [style_statistics(m) for m in plain], "ref": {}, "styled": {},
               "jerk_plain": [jerk(fk(m)[0], m.fps) for m in plain], "jerk_styled": [],
               "positions_plain": [fk(m)[0] for m in plain], "positions_styled": [], "seconds": 0.0,

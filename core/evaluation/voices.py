@@ -10,7 +10,7 @@ positions in the hips' frame (R_hips^-1 (p_wrist - p_hips)) at 30 fps, both wris
 - speed minima per second (local minima of the speed smoothed over 0.1 s: gesture phrase ends);
 - wrist height distance: 1-D Wasserstein distance (cm) of the wrist heights to the real ones;
 - jerk ratio: mean wrist jerk / the real motion's;
-- pause ratio: mean wrist speed in pauses of >= 0.4 s / while speaking; speech and pauses from
+- pause ratio: mean wrist speed in pauses (core.speech.vad.pauses, >= 0.3 s) / while speaking; speech and pauses from
   the Silero VAD (`core.speech.vad`) on the clean speech;
 - loudness-speed correlation: Pearson r of the loudness envelope (dB, 66 ms RMS, floor 50 dB
   below the peak) and the wrist speed, both smoothed over 0.1 s, best lag within +-0.5 s;
@@ -36,10 +36,10 @@ from ..errors import GestureError
 from . import metrics as M
 from ..paths import DEFAULT_DATA
 from .common import command_line, machine_description, progress, relative
+from ..pipeline.generate import generate
 
 EVAL_FPS = 30.0
 WRISTS = ("RightHand", "LeftHand")
-PAUSE_MIN_S = 0.4
 MAX_LAG_S = 0.5
 SMOOTH_S = 0.1
 LOUDNESS_WINDOW_S = 2 / 30
@@ -129,19 +129,13 @@ def _sample_times(count: int) -> np.ndarray:
 
 
 def pause_mask(take: Take, count: int) -> tuple[np.ndarray, np.ndarray]:
-    """(speech, pause) masks over the speed samples: pauses are VAD non-speech runs >= PAUSE_MIN_S."""
-    from ..speech.vad import speech_activity
+    """(speech, pause) masks over the speed samples: pauses from core.speech.vad.pauses."""
+    from ..speech.vad import pauses, speech_activity
 
     _, speech = speech_activity(take.audio, _sample_times(count))
     pause = np.zeros(count, dtype=bool)
-    start = None
-    for i, s in enumerate(np.append(speech, True)):
-        if not s and start is None:
-            start = i
-        elif s and start is not None:
-            if (i - start) / EVAL_FPS >= PAUSE_MIN_S:
-                pause[start:i] = True
-            start = None
+    for start, stop in pauses(speech, EVAL_FPS):
+        pause[start:stop] = True
     return speech, pause
 
 
@@ -306,7 +300,7 @@ def generate_takes(generator, clips, seeds: int, **options) -> tuple[list, list]
         takes = []
         for seed in range(seeds):
             started = time.perf_counter()
-            motion = generator.generate(audio, seed=seed + 1000 * k, **options)[0]
+            motion = generate(generator, audio, seed=seed + 1000 * k, **options)[0]
             spent += time.perf_counter() - started
             speech += len(audio) / 16000
             takes.append(take_of(motion, clean))

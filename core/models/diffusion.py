@@ -28,7 +28,7 @@ weights (MultiDiffusion-style), so neighbouring windows agree and there is no se
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -36,10 +36,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..checkpoint import CheckpointGenerator
 from ..errors import Cancelled, GestureError
-from .representation import settle_root
+from ..speech.audio import n_frames
+from .base import CheckpointGenerator
 from .samplers import NoiseSchedule, make_scheduler
+
 
 @dataclass
 class DiffusionConfig:
@@ -392,18 +393,17 @@ def sample(model: DiffMotionV2, speech: torch.Tensor, *, takes: int = 1, seed: i
 # ----------------------------------------------------------------------------- generator
 
 class DiffusionGenerator(CheckpointGenerator):
-    """core.models.generator.Generator for a trained DiffMotion-v2 checkpoint."""
+    """A trained DiffMotion-v2 checkpoint as a core.models.generator.Generator."""
 
     kind = "diffusion"
     model_class, config_class = DiffMotionV2, DiffusionConfig
+    sampling_options = ("temperature", "steps", "sampler", "speech_adherence")
 
     def __init__(self, model: DiffMotionV2, encoding, feature_config, config: dict):
         self.model = model.eval()
         self.default_speech_adherence = float(config.get("default_speech_adherence", 1.0))
-        # Not in the paper: a Gaussian filter over time (sigma in frames) on the sampled pose
-        # vectors. A briefly trained model leaves high-frequency jitter (jerk 12x real motion with
-        # the fast samplers for the shipped checkpoint); sigma 1.5 brings jerk and speed to ~1x
-        # (docs/DIFFUSION_STEPS.md). Off by default for the ddpm sampler, which it over-smooths.
+        # not in the paper: a briefly trained model leaves high-frequency jitter, which a Gaussian
+        # over time removes (docs/DIFFUSION_STEPS.md)
         self.smoothing_frames = float(config.get("smoothing_frames", 0.0))
         self.encoding = encoding
         self.feature_config = feature_config
@@ -415,29 +415,24 @@ class DiffusionGenerator(CheckpointGenerator):
 
     def speech_features(self, audio16k: np.ndarray) -> torch.Tensor:
         from ..speech.features import compute_features
+
+        if n_frames(len(audio16k), self.fps) < 1:
+            raise GestureError("the speech is shorter than one motion frame; use a longer clip")
         features = compute_features(np.asarray(audio16k, dtype=np.float32), self.fps, self.feature_config)
         return torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
 
-    def generate_normalised(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None,
-                            sampler=None, progress=None, should_cancel=None, stats=None,
-                            speech_adherence=None):
-        """Sampled pose vectors (takes, T, C), normalised, before smoothing and decoding."""
+    def frames(self, features) -> int:
+        """Motion frames of a speech_features sequence."""
+        return len(features) // self.feature_config.subframes
+
+    def rhythm_features(self, features):
+        return features   # unnormalised, with the VAD and prosody columns where the config has them
+
+    def sample(self, features, *, seed=0, takes=1, steps=None, temperature=None, sampler=None, progress=None,
+               should_cancel=None, stats=None, speech_adherence=None):
+        """Normalised pose vectors (takes, T, C) for speech_features(audio16k); take k is seeded seed + k."""
         if takes < 1:
             raise GestureError(f"takes must be at least 1, got {takes}")
-        self._check_length(len(audio16k))
-        return self.sample_features(self.speech_features(audio16k), seed=seed, takes=takes, steps=steps,
-                                    temperature=temperature, sampler=sampler, progress=progress,
-                                    should_cancel=should_cancel, stats=stats,
-                                    speech_adherence=speech_adherence)
-
-    def _check_length(self, samples):
-        from ..speech.audio import n_frames
-        if n_frames(samples, self.fps) < 1:
-            raise GestureError("the speech is shorter than one motion frame; use a longer clip")
-
-    def sample_features(self, features, *, seed, takes, steps, temperature, sampler, progress, should_cancel,
-                        stats=None, speech_adherence=None):
-        """generate_normalised from speech_features(audio16k)."""
         return sample(self.model, features, takes=takes, seed=seed, sampler=sampler or self.default_sampler,
                       steps=self.default_steps if steps is None else steps,
                       temperature=1.0 if temperature is None else float(temperature),
@@ -450,51 +445,6 @@ class DiffusionGenerator(CheckpointGenerator):
         """The most sampler steps there are: the model's diffusion steps N."""
         return self.model.cfg.diffusion_steps
 
-    def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
-                 style_strength=1.0, progress=None, should_cancel=None, sampler=None,
-                 smoothing_frames=None, threads=None, speech_adherence=None, pause_calm=None, emphasis=None,
-                 style_report=None):
-        """core.models.generator.Generator.generate; threads: torch threads (None: core.threads' default).
-        A style reference corrects the sampled motion toward its statistics (core.pipeline.style_guidance).
-        speech_adherence: classifier-free guidance scale (None = the checkpoint's default).
-        pause_calm, emphasis: the speech rhythm on the motion (core.pipeline.rhythm; None = defaults).
-        style_report: a dict that a styled generation fills with the plain output's statistics."""
-        from ..pipeline.style import check_strength
-        from ..threads import torch_threads
-        from ..validation import generation_options
-
-        audio16k, options = generation_options(audio16k, self.max_steps, seed=seed, takes=takes, steps=steps,
-                                                temperature=temperature, style_strength=style_strength,
-                                                threads=threads, pause_calm=pause_calm, emphasis=emphasis)
-        rhythm = dict(pause_calm=options["pause_calm"], emphasis=options["emphasis"])
-        strength = check_strength(options["style_strength"]) if style is not None else 0.0
-        self._check_length(len(audio16k))
-        sampling = dict(seed=options["seed"], takes=options["takes"], steps=options["steps"],
-                        temperature=options["temperature"], sampler=sampler, progress=progress,
-                        should_cancel=should_cancel, speech_adherence=speech_adherence)
-        with torch_threads(options["threads"]), torch.inference_mode():
-            features = self.speech_features(audio16k)
-            speech_rhythm = self.rhythm_map(audio16k, len(features) // self.feature_config.subframes,
-                                            features=features, **rhythm)
-            # a caller that handed over its only reference (the CLI does) gets the speech's memory
-            # back before sampling: 0.7 GB for the 3-hour limit
-            del audio16k
-            if strength > 0:
-                from ..pipeline.style_guidance import styled
-                poses = styled(self, features, speech_rhythm, style, strength, style_report, **sampling)
-            else:
-                poses = self.sample_features(features, **sampling)
-            if smoothing_frames is None and (sampler or self.default_sampler) == "ddpm":
-                smoothing_frames = 0.0   # tuned for the fast samplers; over-smooths DDPM-500 (measured)
-
-            def finish(poses):
-                poses = self.apply_rhythm(self.smooth(poses, smoothing_frames), speech_rhythm)
-                return [settle_root(self.encoding.decode(p.numpy())) for p in poses]
-
-            if strength > 0:
-                from ..pipeline.style_guidance import report_plain
-                report_plain(style_report, finish)
-            return finish(poses)
-
-    def config_dict(self) -> dict:
-        return asdict(self.model.cfg)
+    def output_smoothing(self, sampler=None) -> float:
+        # tuned for the fast samplers; it over-smooths the 500-step ancestral chain
+        return 0.0 if (sampler or self.default_sampler) == "ddpm" else self.smoothing_frames

@@ -23,7 +23,6 @@ audio is padded with tau frames of silence before and lookahead frames after, so
 has a full window and the output is exactly as long as the audio.
 """
 import math
-import warnings
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -31,11 +30,10 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from ..speech.audio import SAMPLE_RATE, n_frames
-from ..checkpoint import CheckpointGenerator
 from ..errors import Cancelled, GestureError
+from ..speech.audio import SAMPLE_RATE, n_frames
+from .base import CheckpointGenerator
 from .perceptual import perceptual_loss
-from .representation import settle_root
 
 
 # --------------------------------------------------------------------------------------------
@@ -543,15 +541,6 @@ class FlowGenerator(CheckpointGenerator):
         full = torch.as_tensor(np.asarray(self.encoding.encode(motion)), dtype=torch.float32)
         return full[:, self.active]
 
-    def channel_names(self) -> list:
-        names = super().channel_names()
-        return [names[i] for i in self.active]
-
-    def decode(self, active_poses: torch.Tensor):
-        full = self.neutral.repeat(active_poses.shape[0], 1)
-        full[:, self.active] = active_poses
-        return self.encoding.decode(full.numpy())
-
     # A reference channel whose mean sits further than this from the training mean (in training
     # standard deviations) is a rest-pose/capture offset left by retargeting (measured: Bandai's
     # Spine2 twist lands ~30 std away), not style: it is re-centred. Then channels are clamped.
@@ -565,11 +554,7 @@ class FlowGenerator(CheckpointGenerator):
         poses = torch.where(mean.abs() > self.reference_offset_limit, poses - mean, poses)
         return poses.clamp(-self.reference_clamp, self.reference_clamp)
 
-    # how the reference's missing audio is conditioned: "silence" (shipped, see the class
-    # docstring) or "speech" (the new speech, tiled; kept to measure the choice)
-    reference_audio = "silence"
-
-    def style_codes(self, style, speech_audio: torch.Tensor | None = None) -> torch.Tensor:
+    def style_codes(self, style) -> torch.Tensor:
         """Latent codes (N_ref, C) of a reference motion through the forward flow, its missing
         audio conditioned as silence (see the class docstring)."""
         c = self.model.config
@@ -579,34 +564,29 @@ class FlowGenerator(CheckpointGenerator):
         # the reference's first pose stands still for `history` frames before it starts, exactly
         # like the neutral pose does before generated speech
         poses = torch.cat([poses[:1].repeat(c.history, 1), poses], 0)
-        needed = poses.shape[0] + c.lookahead
-        if self.reference_audio == "speech" and speech_audio is not None:
-            audio = speech_audio.repeat(-(-needed // speech_audio.shape[0]), 1)[:needed]
-        else:
-            audio = self.silence(poses.shape[0] - c.history)
+        audio = self.silence(poses.shape[0] - c.history)
         return self.model.infer_codes(poses[None], audio[None])[0]
 
-    # ---- the protocol ------------------------------------------------------------------------
-    def generate_normalised(self, audio16k, *, seed=0, takes=1, temperature=None, style=None,
-                            style_strength=1.0, progress=None, should_cancel=None):
-        """(takes, N, C_active) normalised poses."""
-        return self.sample_features(self.speech_features(audio16k), seed=seed, takes=takes,
-                                    temperature=temperature, style=style, style_strength=style_strength,
-                                    progress=progress, should_cancel=should_cancel)
+    # ---- sampling ----------------------------------------------------------------------------
+    def frames(self, features) -> int:
+        """Motion frames of a speech_features sequence."""
+        return features.shape[0] - self.model.config.history - self.model.config.lookahead
 
-    def sample_features(self, features, *, seed=0, takes=1, temperature=None, style=None, style_strength=1.0,
-                        progress=None, should_cancel=None):
-        """generate_normalised from speech_features(audio16k)."""
+    def sample(self, features, *, seed=0, takes=1, temperature=None, style=None, style_strength=1.0,
+               progress=None, should_cancel=None):
+        """Normalised active pose channels (takes, T, C) for speech_features(audio16k); take k is
+        seeded seed + k. A style reference's latent codes blend into the random ones (the paper's
+        style transfer)."""
         if takes < 1:
             raise GestureError(f"takes must be at least 1, got {takes}")
-        from ..pipeline.style import check_strength
+        from ..validation import style_strength as check_strength
 
         style_strength = check_strength(style_strength)
         temperature = self.default_temperature if temperature is None else float(temperature)
         if temperature < 0:
             raise GestureError(f"temperature must be >= 0, got {temperature}")
         c = self.model.config
-        frames = features.shape[0] - c.history - c.lookahead
+        frames = self.frames(features)
         # one random generator per take, seeded seed + k - 1: take k equals a single run with that seed
         codes = torch.cat([self.model.latent.sample((1, frames, c.pose_dim), temperature,
                                                     torch.Generator().manual_seed(int(seed) + k))
@@ -614,7 +594,7 @@ class FlowGenerator(CheckpointGenerator):
         if self.latent_clip > 0:
             codes = codes.clamp(-self.latent_clip * temperature, self.latent_clip * temperature)
         if style is not None:
-            reference = self.style_codes(style, features)
+            reference = self.style_codes(style)
             # an overconfident flow maps unseen motion far into the tails of the latent (measured
             # RMS 3 for held-out ZEGGS, 40+ for retargeted Bandai), which decodes to jitter: codes
             # are scaled down, as a whole sequence, toward the typical size of a sample at this
@@ -632,51 +612,6 @@ class FlowGenerator(CheckpointGenerator):
         # take by take: a batch of takes rounds differently from a single run, and the
         # autoregression carries that on (0.1 degrees after 15 s of speech, measured), so take k
         # would not equal the single run with its seed
-        return self.calibrate_gestures(torch.cat([
+        return torch.cat([
             self.model.sample(features[None], start, codes[k:k + 1], progress=_take_progress(progress, k, takes),
-                              should_cancel=should_cancel) for k in range(takes)]))
-
-    def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
-                 style_strength=1.0, progress=None, should_cancel=None, threads=None, style_guidance=True,
-                 smoothing_frames=None, pause_calm=None, emphasis=None, style_report=None):
-        """core.models.generator.Generator.generate. A flow has no sampling steps: `steps` is accepted
-        for the protocol and ignored with a warning. threads: torch threads (None: core.threads'
-        default; frame-by-frame sampling is thousands of tiny ops, see docs/BENCHMARK.md).
-        With a style: the statistics correction of core.pipeline.style_guidance (style_guidance=True), or
-        the paper's latent-code swap alone (False; kept as the measured baseline).
-        pause_calm, emphasis: the speech rhythm on the motion (core.pipeline.rhythm; None = defaults).
-        style_report: a dict that a guided generation fills with the plain output's statistics."""
-        from ..pipeline.style import check_strength
-        from ..threads import torch_threads
-        from ..validation import generation_options
-
-        if steps is not None:
-            warnings.warn("the flow generator has no sampling steps; steps is ignored", stacklevel=2)
-        audio16k, options = generation_options(audio16k, seed=seed, takes=takes, temperature=temperature,
-                                                style_strength=style_strength, threads=threads,
-                                                pause_calm=pause_calm, emphasis=emphasis)
-        guided = style is not None and style_guidance and check_strength(options["style_strength"]) > 0
-        rhythm = dict(pause_calm=options["pause_calm"], emphasis=options["emphasis"])
-        sampling = dict(seed=options["seed"], takes=options["takes"], temperature=options["temperature"],
-                        progress=progress, should_cancel=should_cancel)
-        with torch_threads(options["threads"]), torch.inference_mode():
-            features = self.speech_features(audio16k)
-            speech_rhythm = self.rhythm_map(audio16k, n_frames(len(audio16k), self.fps), **rhythm)
-            del audio16k   # the speech's memory back before sampling, as in DiffusionGenerator.generate
-            if guided:
-                from ..pipeline.style_guidance import styled
-                poses = styled(self, features, speech_rhythm, style, float(options["style_strength"]), style_report,
-                               **sampling)
-            else:
-                poses = self.sample_features(features, style=style, style_strength=options["style_strength"],
-                                             **sampling)
-        if progress is not None:
-            progress(1.0, "done")
-
-        def finish(poses):
-            return [settle_root(self.decode(p)) for p in self.apply_rhythm(self.smooth(poses, smoothing_frames), speech_rhythm)]
-
-        if guided:
-            from ..pipeline.style_guidance import report_plain
-            report_plain(style_report, finish)
-        return finish(poses)
+                              should_cancel=should_cancel) for k in range(takes)])

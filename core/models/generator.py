@@ -1,4 +1,4 @@
-"""The generator interface every front end (CLI, add-on, evaluation) uses."""
+"""The generator interface core.pipeline uses, and loading the shipped generators."""
 from typing import Callable, Protocol
 
 import numpy as np
@@ -14,15 +14,28 @@ DEFAULT_CHECKPOINTS = {
 
 
 class Generator(Protocol):
-    kind: str
+    """What core.pipeline needs of a generator; core.models.base.CheckpointGenerator has it all."""
+    kind: str                    # "diffusion" | "flow": for messages, never for branching
+    skeleton: object             # core Skeleton of the generated joints
+    encoding: object             # core.models.representation.PoseEncoding
+    feature_config: object       # core.speech.features.FeatureConfig
+    config: dict                 # the checkpoint's config (defaults of the pipeline's steps)
     fps: float
+    sampling_options: tuple      # which of core.pipeline.generate.SAMPLING_OPTIONS `sample` takes
+    max_steps: int | None        # the most sampler steps (None: no steps)
+    smoothing_frames: float      # the checkpoint's output smoothing (sigma in frames)
+    active: list | None          # the encoding's kept channels the model samples (None: all)
+    neutral: object              # a full normalised pose vector filling the others (with active)
 
-    def generate(self, audio16k: np.ndarray, *, seed: int = 0, takes: int = 1,
-                 steps: int | None = None, temperature: float | None = None,
-                 style=None, style_strength: float = 1.0,
-                 progress: Callable[[float, str], None] | None = None,
-                 should_cancel: Callable[[], bool] | None = None) -> list: ...
-    # DiffusionGenerator.generate also takes speech_adherence (classifier-free guidance scale)
+    def speech_features(self, audio16k: np.ndarray): ...
+    def frames(self, features) -> int: ...
+    def rhythm_features(self, features): ...
+    def sample(self, features, *, seed: int = 0, takes: int = 1,
+               progress: Callable[[float, str], None] | None = None,
+               should_cancel: Callable[[], bool] | None = None, **sampling): ...
+    def output_smoothing(self, sampler=None) -> float: ...
+    def channel_names(self) -> list: ...
+    def decode(self, poses): ...
 
 
 def load_generator(kind: str, checkpoint=None) -> Generator:

@@ -152,7 +152,7 @@ _CONVERT_FRAMES = 8192
 _CHUNK_CHARS = 1 << 22
 
 
-def _read_header(handle, path):
+def _read_header(handle):
     """Tokens of everything up to and including the Frame Time value, and the rest of that line."""
     words = []
     while True:   # readline, not iteration: iteration disables tell(), used for the size check
@@ -190,7 +190,7 @@ def parse_bvh(path, max_frames: int | None = None) -> BVHData:
         raise MotionFileError(f"cannot read BVH file {path}: {error.strerror or error}") from error
     with handle:
         try:
-            header, rest = _read_header(handle, path)
+            header, rest = _read_header(handle)
             tokens = _Tokens(" ".join(header), path)
             if not tokens.words or tokens.words[0].upper() != "HIERARCHY":
                 raise MotionFileError(f"{path}: not a BVH file (it must start with HIERARCHY)")

@@ -42,10 +42,6 @@ class Motion:
         return Motion(self.skeleton.copy(), self.rotations.copy(), self.root_positions.copy(), self.fps,
                       None if self.translations is None else self.translations.copy())
 
-    def local_quaternions(self) -> np.ndarray:
-        """(T, J, 4) xyzw local rotations (without rest rotations), sign-continuous in time."""
-        return rot.quat_continuity(rot.expmap_to_quat(self.rotations), axis=0)
-
     def global_positions(self) -> np.ndarray:
         return fk(self)[0]
 

@@ -164,6 +164,3 @@ def zeggs_bvh_to_upper9(motion: Motion) -> Motion:
     sub = motion.subset(UPPER9_NAMES)
     return _with_model_skeleton(sub)
 
-
-def read_067_upper9(path) -> Motion:
-    return zeggs_bvh_to_upper9(read_zeggs_bvh(path, correct_arms=True))

@@ -25,7 +25,6 @@ import numpy as np
 
 from ..speech.audio import SAMPLE_RATE
 
-PAUSE_MIN_S = 0.3      # shorter silences are stop closures and breaths inside a phrase
 ANTICIPATION_S = 0.15  # gesture preparation leads speech (McNeill): the hold ends this early
 RAMP_S = 0.06          # sigma of the pause weight's ramps: smooth, no velocity step
 SLOW_S = 0.5           # sigma of the slow component the gestures ride on
@@ -111,21 +110,17 @@ def read_at(series: np.ndarray, clock: np.ndarray) -> np.ndarray:
 
 
 def pause_weights(speech: np.ndarray, fps: float) -> np.ndarray:
-    """(T,) from a per-frame speech mask: 1 inside pauses >= PAUSE_MIN_S, smooth ramps."""
+    """(T,) from a per-frame speech mask: 1 inside pauses (core.speech.vad.pauses), smooth ramps."""
     from scipy.ndimage import gaussian_filter1d
+
+    from ..speech.vad import pauses
 
     frames = len(speech)
     pause = np.zeros(frames)
     lead = int(round(ANTICIPATION_S * fps))
-    start = None
-    for i, speaking in enumerate(np.append(speech, True)):
-        if not speaking and start is None:
-            start = i
-        elif speaking and start is not None:
-            if (i - start) / fps >= PAUSE_MIN_S:
-                # the last pause of a clip has no next phrase to prepare
-                pause[start:i if i == frames else max(start, i - lead)] = 1.0
-            start = None
+    for start, stop in pauses(speech, fps):
+        # the last pause of a clip has no next phrase to prepare
+        pause[start:stop if stop == frames else max(start, stop - lead)] = 1.0
     return np.clip(gaussian_filter1d(pause, RAMP_S * fps, mode="nearest"), 0.0, 1.0) if frames else pause
 
 
@@ -195,3 +190,19 @@ def apply_rhythm(poses: np.ndarray, gain: np.ndarray, fps: float, clock: np.ndar
         held = np.flatnonzero(np.abs(clock - np.arange(len(clock))) > 1e-9)
         out[..., held, :] += read_at(slow, clock[held]) - slow[..., held, :]
     return out
+
+
+def rhythm_map(generator, audio16k, frames: int, pause_calm=None, emphasis=None, features=None):
+    """The speech rhythm's map for `generator`'s output from the speech's pauses and loudness, or
+    None when both settings are 0. None settings: the checkpoint config's defaults, else this
+    module's. The generator's unnormalised `features` (with VAD and prosody columns) save a second
+    VAD pass."""
+    config = generator.config
+    calm = config.get("default_pause_calm", DEFAULT_PAUSE_CALM) if pause_calm is None else pause_calm
+    gain = config.get("default_emphasis", DEFAULT_EMPHASIS) if emphasis is None else emphasis
+    if float(calm) == 0 and float(gain) == 0:
+        return None
+    speech = None if features is None else rhythm_from_features(features, generator.feature_config,
+                                                                generator.fps, frames)
+    speech = speech or rhythm_from_audio(audio16k, generator.fps, frames)
+    return speech.map(calm, gain, generator.fps)

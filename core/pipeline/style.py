@@ -28,11 +28,7 @@ import numpy as np
 
 from ..errors import GestureError
 
-# The style strength core accepts (the add-on's slider reads this): 0 = the plain output, bit for
-# bit; 1 = aim at the reference's statistics; in between the target interpolates linearly.
-STYLE_STRENGTH_RANGE = (0.0, 1.0)
-# Shorter references give statistics of one movement at most; below this they are refused
-# (the issue asks for 2 s; Bandai's shortest upper-body clips are 1.6 s and work).
+# shorter references give statistics of one movement at most: they are refused
 MIN_REFERENCE_SECONDS = 1.0
 # the rate both generators run at, and so the rate a reference is measured at (speeds are per
 # second, but a reference's jitter counts less at a lower rate)
@@ -82,14 +78,6 @@ DAMPINGS = (1.0, 1e2, 1e4)
 # references' own jerk averages 2.1x the flow's plain output, one clip 11x; copying their speed
 # with the model's strokes gave 4.4x on average)
 STYLE_JERK_LIMIT = 2.0
-
-
-def check_strength(strength: float) -> float:
-    low, high = STYLE_STRENGTH_RANGE
-    strength = float(strength)
-    if not low <= strength <= high:
-        raise GestureError(f"style strength must be between {low:g} and {high:g}, got {strength:g}")
-    return strength
 
 
 # --------------------------------------------------------------------------------------------

@@ -40,43 +40,32 @@ HEIGHTS = [i for i, name in enumerate(GUIDED_STATISTICS) if name.endswith("heigh
 
 
 def decoder_of(generator, rhythm=None) -> PoseDecoder:
-    """Normalised pose vectors of `generator` -> joint positions, as its generate() decodes them
+    """Normalised pose vectors of `generator` -> joint positions, as the pipeline decodes them
     (the checkpoint's output smoothing and the speech rhythm's map included: the statistics
     are those of the output)."""
-    if generator.kind == "diffusion":
-        return PoseDecoder(generator.encoding, generator.fps, smoothing_frames=generator.smoothing_frames, rhythm=rhythm)
     return PoseDecoder(generator.encoding, generator.fps, channels=generator.active, fill=generator.neutral,
                        smoothing_frames=generator.smoothing_frames, rhythm=rhythm)
 
 
-def keep_plain(report, plain) -> None:
-    """A styled generation's plain poses go into `report` (a dict or None) for report_plain."""
+def report_plain(report, finish, plain) -> None:
+    """report["plain"] (report: a dict or None): the statistics of the plain takes as the pipeline
+    returns them; finish(normalised poses) -> Motions is its smoothing, rhythm and decoding."""
     if report is not None:
-        report["plain_poses"] = plain
+        report["plain"] = [style_statistics(m) for m in finish(plain)]
 
 
-def report_plain(report, finish) -> None:
-    """report["plain"]: the statistics of the plain takes as generate() returns them;
-    finish(normalised poses) -> Motions is the generator's own smoothing, rhythm and decoding."""
-    if report is not None and "plain_poses" in report:
-        report["plain"] = [style_statistics(m) for m in finish(report.pop("plain_poses"))]
-
-
-def plain_and_target(generator, features, rhythm, style, strength: float, report, options):
-    """Step 1 and 2 for either generator, from its speech_features and the rhythm map that
-    generate() applies after sampling: (plain poses, decoder, target)."""
+def plain_target(generator, plain, rhythm, style, strength: float):
+    """Step 2 for either generator, from its plain sample and the rhythm map that the pipeline
+    applies after sampling: (decoder, target)."""
     reference = reference_statistics(style, generator.skeleton, generator.fps)
-    plain = generator.sample_features(features, **options)
     decoder = decoder_of(generator, rhythm)
-    target = style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
-    keep_plain(report, plain)
-    return plain, decoder, target
+    return decoder, style_targets(statistic_vector(decoder.statistics(plain)), reference, strength)
 
 
-def styled(generator, features, rhythm, style, strength: float, report=None, **options):
-    """Either generator's sampling with the statistics correction: (takes, T, C) normalised poses
-    before smoothing and the speech rhythm. The arms' pose is corrected first, then their motion."""
-    plain, decoder, target = plain_and_target(generator, features, rhythm, style, strength, report, options)
+def styled(generator, plain, rhythm, style, strength: float):
+    """Either generator's plain sample (takes, T, C) with the statistics correction: normalised
+    poses before smoothing and the speech rhythm. The arms' pose is corrected first, then their motion."""
+    decoder, target = plain_target(generator, plain, rhythm, style, strength)
     pose_only = statistic_vector(decoder.statistics(plain)).clone()
     pose_only[:, HEIGHTS] = target[:, HEIGHTS]
     correction = StyleCorrection(decoder, pose_only)

@@ -163,7 +163,7 @@ def _best(indices, labels):
     return min(indices, key=lambda j: labels[j][1]) if indices else None
 
 
-def _spine_chain(names, parents, labels, hips, upperarms):
+def _spine_chain(parents, labels, hips, upperarms):
     """Joints strictly between the hips and the common ancestor of both upper arms (inclusive)."""
     if hips is None or len(upperarms) < 2:
         return []
@@ -243,8 +243,8 @@ def auto_map(source_names, source_parents, target_names, target_parents) -> dict
                 if x is not None]
     tgt_arms = [x for x in (_best(tgt_table.get(s, []), tgt_labels) for s in ("L.upperarm", "R.upperarm"))
                 if x is not None]
-    src_chain = _spine_chain(source_names, source_parents, src_labels, src_hips, src_arms)
-    tgt_chain = _spine_chain(target_names, target_parents, tgt_labels, tgt_hips, tgt_arms)
+    src_chain = _spine_chain(source_parents, src_labels, src_hips, src_arms)
+    tgt_chain = _spine_chain(target_parents, tgt_labels, tgt_hips, tgt_arms)
     if is_generated_rigify(target_names):  # FK controls with MCH/tweak bones between them
         tgt_chain = [target_names.index(n) for n in ("spine_fk.001", "spine_fk.002", "spine_fk.003")
                      if n in target_names]

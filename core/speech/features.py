@@ -366,31 +366,27 @@ def feature_cache_key(content_digest: bytes, fps: float, config: FeatureConfig) 
     return digest.hexdigest()
 
 
-def features_for_file(path, fps: float, config: FeatureConfig | None = None, cache=None,
-                      use_cache: bool = True) -> np.ndarray:
+def features_for_file(path, fps: float, config: FeatureConfig | None = None, cache=None) -> np.ndarray:
     """compute_features(load_audio(path)) with an on-disk cache keyed by file content + settings."""
     config = config or FeatureConfig()
     path = Path(path)
     if not path.is_file():
         raise AudioError(f"audio file not found: {path}. Choose an existing WAV/FLAC/OGG/MP3 file.")
-    target = None
-    if use_cache:
+    try:
+        content_digest = file_digest(path)
+    except OSError as error:
+        raise AudioError(f"cannot read audio file {path}: {error.strerror or error}") from error
+    target = cache_dir(cache) / (feature_cache_key(content_digest, fps, config) + ".npy")
+    if target.is_file():
         try:
-            content_digest = file_digest(path)
-        except OSError as error:
-            raise AudioError(f"cannot read audio file {path}: {error.strerror or error}") from error
-        target = cache_dir(cache) / (feature_cache_key(content_digest, fps, config) + ".npy")
-        if target.is_file():
-            try:
-                return np.load(target, allow_pickle=False)
-            except (OSError, ValueError):
-                pass  # damaged cache entry: recompute and overwrite
+            return np.load(target, allow_pickle=False)
+        except (OSError, ValueError):
+            pass  # damaged cache entry: recompute and overwrite
     features = compute_features(load_audio(path), fps, config)
-    if target is not None:
-        from ..atomic import atomic_path
-        try:
-            with atomic_path(target) as temporary:
-                np.save(temporary, features)
-        except OSError:
-            pass  # a read-only cache must not stop feature extraction
+    from ..atomic import atomic_path
+    try:
+        with atomic_path(target) as temporary:
+            np.save(temporary, features)
+    except OSError:
+        pass  # a read-only cache must not stop feature extraction
     return features

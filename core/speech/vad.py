@@ -126,3 +126,15 @@ def speech_activity(audio16k, times: np.ndarray) -> tuple[np.ndarray, np.ndarray
         return np.zeros(len(times), np.float32), np.zeros(len(times), bool)
     index = np.clip(np.floor(np.asarray(times) * SAMPLE_RATE / CHUNK).astype(np.int64), 0, len(probs) - 1)
     return probs[index], speech_mask(probs)[index]
+
+
+# shorter silences are stop closures and breaths inside a phrase, not pauses
+PAUSE_MIN_S = 0.3
+
+
+def pauses(speech: np.ndarray, rate: float) -> list:
+    """[(start, stop)] index ranges of the non-speech runs of at least PAUSE_MIN_S in a speech
+    mask sampled at `rate` per second: the one pause detector of the rhythm and the evaluation."""
+    speech = np.asarray(speech, dtype=bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[1], speech.astype(np.int8), [1]])))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2]) if (b - a) / rate >= PAUSE_MIN_S]

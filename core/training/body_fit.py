@@ -23,6 +23,7 @@ from ..speech.audio import load_audio
 from ..paths import DEFAULT_DATA, REPO
 from ..motion.skeleton import fk
 from ..motion.zeggs import read_zeggs_bvh, zeggs_bvh_to_upper9
+from ..pipeline.generate import generate
 
 TAKE = "067_Speech_2_x_1_0"
 FPS = 20.0
@@ -181,7 +182,7 @@ def evaluate(data: Path) -> tuple[dict, str]:
     try:
         from ..models.generator import load_generator
 
-        generated = load_generator("diffusion").generate(audio, seed=0)[0]
+        generated = generate(load_generator("diffusion"), audio, seed=0)[0]
     except Exception as error:  # the report still has the real-input rows
         print(f"diffusion generator not run: {error}", file=sys.stderr)
     if generated is not None:

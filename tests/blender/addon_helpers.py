@@ -100,49 +100,76 @@ def needs_audaspace():
 class EnergyGenerator:
     """Test double of core.models.generator.Generator (tests only): deterministic motion on the model
     skeleton whose RightForeArm bends with the speech energy of each model frame, so that audio
-    events can be located in the keys. Honours seed, takes, style and should_cancel."""
+    events can be located in the keys; core.pipeline does the rest, as for the real generators
+    (its speech rhythm and smoothing off unless a test asks). Honours seed, takes, style
+    (a pose offset) and should_cancel; `calls` records each sample."""
     kind = "diffusion"
     fps = 20.0
+    sampling_options = ("temperature", "steps", "sampler", "speech_adherence")
+    max_steps = 500
+    smoothing_frames = 0.0
+    active = None
+    neutral = None
 
     def __init__(self, core_package):
         self.core = core_package
-        self.skeleton = importlib.import_module(f"{core_package}.zeggs").zeggs_upper9_skeleton()
+        self.skeleton = importlib.import_module(f"{core_package}.motion.zeggs").zeggs_upper9_skeleton()
+        representation = importlib.import_module(f"{core_package}.models.representation")
+        dim = 3 + 3 * self.skeleton.num_joints
+        self.encoding = representation.PoseEncoding(self.skeleton, self.fps, np.zeros(dim), np.ones(dim),
+                                                    np.ones(dim, dtype=bool), root="offset")
+        self.config = {"default_pause_calm": 0.0, "default_emphasis": 0.0}
+        self.feature_config = None
         self.calls = []
 
-    def generate(self, audio16k, *, seed=0, takes=1, steps=None, temperature=None, style=None,
-                 style_strength=1.0, progress=None, should_cancel=None, speech_adherence=None,
-                 pause_calm=None, emphasis=None, style_report=None):
-        if style is not None and style_report is not None:   # as the generators report it
-            statistics = importlib.import_module(f"{self.core}.style").style_statistics
-            style_report["plain"] = [statistics(m) for m in self.generate(audio16k, seed=seed, takes=takes)]
-            self.calls.pop()
-        audio_mod = importlib.import_module(f"{self.core}.audio")
-        motion_mod = importlib.import_module(f"{self.core}.motion")
-        errors = importlib.import_module(f"{self.core}.errors")
-        self.calls.append(dict(seed=seed, takes=takes, style=style, samples=len(audio16k),
-                               pause_calm=pause_calm, emphasis=emphasis))
-        n = audio_mod.n_frames(len(audio16k), self.fps)
+    def speech_features(self, audio16k):
+        import torch
+
+        n = importlib.import_module(f"{self.core}.speech.audio").n_frames(len(audio16k), self.fps)
         hop = 16000 / self.fps
         energy = np.array([np.sqrt(np.mean(np.square(audio16k[int(t * hop):int((t + 1) * hop)]) + 1e-12))
                            for t in range(n)])
-        joints = self.skeleton.num_joints
+        return torch.from_numpy(energy[:, None])
+
+    def frames(self, features):
+        return len(features)
+
+    def rhythm_features(self, features):
+        return None
+
+    def output_smoothing(self, sampler=None):
+        return 0.0
+
+    def channel_names(self):
+        return self.encoding.channel_names()
+
+    def decode(self, poses):
+        return self.encoding.decode(poses.numpy())
+
+    def sample(self, features, *, seed=0, takes=1, progress=None, should_cancel=None, **options):
+        import torch
+
+        motion_mod = importlib.import_module(f"{self.core}.motion.motion")
+        errors = importlib.import_module(f"{self.core}.errors")
+        self.calls.append(dict(seed=seed, takes=takes, frames=len(features), **options))
+        energy = features[:, 0].numpy()
+        n, joints = len(energy), self.skeleton.num_joints
         out = []
         for take in range(takes):
             if should_cancel is not None and should_cancel():
                 raise errors.Cancelled("cancelled")
-            rng = np.random.default_rng(seed * 100 + take)
+            rng = np.random.default_rng(seed + take)
             t = np.arange(n) / self.fps
             freq = rng.uniform(0.3, 1.2, (1, joints, 3))
             phase = rng.uniform(0, 2 * np.pi, (1, joints, 3))
             rotations = 0.2 * np.sin(2 * np.pi * freq * t[:, None, None] + phase)
             rotations[:, 4, 2] += 1.5 * energy / (energy.max() + 1e-9)   # RightForeArm follows the voice
-            if style is not None:
-                rotations += 0.3 * style_strength * np.tanh(style.rotations.mean(axis=0, keepdims=True))
             root = np.stack([0.05 * np.sin(t), 0.88 + 0.01 * np.sin(3 * t), 0.02 * np.cos(t)], axis=1)
-            out.append(motion_mod.Motion(self.skeleton, rotations, root, self.fps))
+            motion = motion_mod.Motion(self.skeleton, rotations, root, self.fps)
+            out.append(torch.from_numpy(self.encoding.encode(motion).astype(np.float32)))
             if progress is not None:
                 progress((take + 1) / takes, f"take {take + 1}")
-        return out
+        return torch.stack(out)
 
 
 def use_double(monkeypatch, module):

@@ -78,8 +78,12 @@ def test_zeggs_rig_world_orientations_match_generator_fk(scene, addon, monkeypat
     strip = h.add_sound_strip(scene, wav, frame_start=1)
     scene.gesture.body_parts = "ALL"
     scene.gesture.pause_calm, scene.gesture.emphasis = 0.25, 0.75
+    pipeline = importlib.import_module(f"{addon.__name__}.core.pipeline.generate")
+    rhythms = []
+    rhythm_map = pipeline.rhythm_map
+    monkeypatch.setattr(pipeline, "rhythm_map", lambda *a, **k: rhythms.append(a[3:5]) or rhythm_map(*a, **k))
     assert bpy.ops.anim.gesture_generate(armature=rig.name, seed=3) == {"FINISHED"}
-    assert (double.calls[-1]["pause_calm"], double.calls[-1]["emphasis"]) == (0.25, 0.75)  # the panel's rhythm
+    assert rhythms[-1] == (0.25, 0.75)  # the panel's rhythm
     assert rig.animation_data.action is not previous
     assert previous.name in {s.action.name for t in rig.animation_data.nla_tracks for s in t.strips}
     _check_generated(addon, rig, strip)
@@ -90,7 +94,7 @@ def test_zeggs_rig_world_orientations_match_generator_fk(scene, addon, monkeypat
     core_skeleton = importlib.import_module(f"{addon.__name__}.core.motion.skeleton")
     rt = importlib.import_module(f"{addon.__name__}.core.rig.retarget")
     audio = importlib.import_module(f"{addon.__name__}.gesture_addon.sound").SoundStripAudio.from_strip(scene, strip).audio
-    motion = double.generate(audio, seed=3)[0]
+    motion = pipeline.generate(double, audio, seed=3, pause_calm=0.25, emphasis=0.75)[0]
     _, g = core_skeleton.fk(motion)
     from scipy.spatial.transform import Rotation
     a = rt.Y_UP_TO_Z_UP

@@ -79,13 +79,13 @@ def test_background_job_reports_progress_and_cancels(scene, addon, monkeypatch):
     assert job.done and job.error is None and len(job.results) == 2 and job.progress == 1.0
     # cancel while the generator runs: it raises Cancelled at its next check
     gate = threading.Event()
-    original = double.generate
+    original = double.sample
 
-    def slow(audio, **kwargs):
+    def slow(features, **kwargs):
         gate.wait(10)
-        return original(audio, **kwargs)
+        return original(features, **kwargs)
 
-    monkeypatch.setattr(double, "generate", slow)
+    monkeypatch.setattr(double, "sample", slow)
     job = runner.BackgroundJob(h.make_job(addon, rig)).start()
     job.cancel()
     gate.set()

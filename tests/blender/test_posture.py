@@ -32,7 +32,7 @@ def _core(addon, name):
 
 @pytest.fixture(scope="module")
 def zeggs_motion(addon):
-    zeggs = _core(addon, "zeggs")
+    zeggs = _core(addon, "motion.zeggs")
     motion = zeggs.read_zeggs_bvh(shared_path("zeggs", "067_Speech_2_x_1_0.bvh")).resample(20.0)
     start = 200  # a stretch with gestures, not the take's first settling frames
     return type(motion)(motion.skeleton, motion.rotations[start:start + FRAMES],
@@ -57,9 +57,9 @@ def _wrap(angle):
 def pose_rig(addon, rig, motion, mapping, drive_hips=True):
     """Transfer `motion` onto `rig` as Generate does (core.rig.transfer), set each frame's pose and
     yield once it is evaluated."""
-    rt = _core(addon, "retarget")
+    rt = _core(addon, "rig.retarget")
     rest = importlib.import_module(f"{addon.__name__}.gesture_addon.rig").export_rest(rig)
-    take = _core(addon, "transfer").body_on_rig(motion, rest.skeleton(), mapping, drive_hips=drive_hips,
+    take = _core(addon, "rig.transfer").body_on_rig(motion, rest.skeleton(), mapping, drive_hips=drive_hips,
                                                 legs="UNTOUCHED")
     holder_names = [n for n in ("upper_arm_parent.L", "upper_arm_parent.R") if n in rig.pose.bones]
     for name in holder_names:  # a generated Rigify rig's arms follow the FK controls only with IK_FK = 1
@@ -89,11 +89,11 @@ def test_torso_lean_and_facing_follow_the_core(scene, addon, zeggs_motion, kind,
         pytest.skip("a generated Rigify rig's FK hips hang from spine_fk.001 through constraints: "
                     "Upper Body cannot keep its pelvis still (known limitation)")
     rig = rig_builders.RIGS[kind]()
-    rt = _core(addon, "retarget")
-    skeleton = _core(addon, "skeleton")
+    rt = _core(addon, "rig.retarget")
+    skeleton = _core(addon, "motion.skeleton")
     source = zeggs_motion.skeleton
     rest = importlib.import_module(f"{addon.__name__}.gesture_addon.rig").export_rest(rig)
-    mapping = {k: v for k, v in _core(addon, "bone_mapping").auto_map(
+    mapping = {k: v for k, v in _core(addon, "rig.bone_mapping").auto_map(
         source.names, source.parents, rest.names, rest.parents).items() if k in TORSO}
     assert {"Hips", "Neck", "LeftArm", "RightArm"} <= set(mapping)
     measured = {**mapping, **MEASURED.get(kind, {})}

@@ -138,9 +138,10 @@ def test_after_generate_the_last_take_and_the_target_are_shown(scene, addon, mon
     ui, preview = _modules(addon)
     preview.references.clear()
     double = h.use_double(monkeypatch, addon)
-    outputs = []
-    generate = double.generate
-    double.generate = lambda *a, **k: outputs.append(generate(*a, **k)) or outputs[-1]
+    pipeline = importlib.import_module(f"{addon.__name__}.core.pipeline.generate")
+    calls = []
+    generate = pipeline.generate
+    monkeypatch.setattr(pipeline, "generate", lambda *a, **k: calls.append((a, k, generate(*a, **k))) or calls[-1][2])
     _, action = _import_reference(scene)
     target = h.rigify_metarig()
     h.add_sound_strip(scene, h.write_wav(tmp_path / "speech.wav", seconds=3.0))
@@ -148,7 +149,9 @@ def test_after_generate_the_last_take_and_the_target_are_shown(scene, addon, mon
     scene.gesture.style_action = action
     scene.gesture.style_strength = 0.6
     assert bpy.ops.anim.gesture_generate(armature=target.name, seed=4) == {"FINISHED"}
-    plain, styled = outputs[0][0], outputs[-1][0]   # the double samples the plain take first
+    (generator, audio), options, styled = calls[-1]
+    plain = generate(generator, audio, seed=options["seed"])[0]
+    styled = styled[0]
     scene.gesture.style_strength = 0.3             # the target follows the slider, the take does not
     preview.references.measure_now(scene, action, target)
     labels = _labels(ui.VIEW3D_PT_gesture_style)

@@ -103,9 +103,9 @@ def test_default_generate_on_each_rig(scene, addon, generator, tmp_path, kind):
 
     # the torso leans as the core's FK of the same whole-body motion
     core_skeleton = _module(addon, "core.motion.skeleton")
-    job = _module(addon, "gesture_addon.job")
+    pipeline = _module(addon, "core.pipeline.generate")
     audio = _module(addon, "gesture_addon.sound").SoundStripAudio.from_strip(scene, strip).audio
-    full = job.whole_body(generator.generate(audio, seed=0)[0], audio, seed=0).resample(FPS, frames=len(frames))
+    full = pipeline.generate_takes(generator, audio, seed=0)[0].body.resample(FPS, frames=len(frames))
     p, _ = core_skeleton.fk(full)
     spine = p[:, full.skeleton.index("Neck")] - p[:, 0]
     want = np.degrees(np.arccos(spine[:, 1] / np.linalg.norm(spine, axis=-1)))
