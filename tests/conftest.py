@@ -46,3 +46,25 @@ def pytest_unconfigure(config):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(_exit_status)
+
+
+# fixtures that load a real generator, Blender or a build: their tests are `slow`
+SLOW_FIXTURES = {"generators", "addon", "scene", "tiny_flow", "speech_wav", "files"}
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: loads a real generator, Blender or a build (`pytest -m 'not slow'` "
+                                       "is the quick loop)")
+    config.addinivalue_line("markers", "needs_data: reads ../shared/data, and skips with the reason when it is absent")
+
+
+def pytest_collection_modifyitems(config, items):
+    sources = {}
+    for item in items:
+        path = Path(str(item.fspath))
+        if path not in sources:
+            sources[path] = path.read_text(encoding="utf-8")
+        if "shared_path(" in sources[path] or "shared_data" in item.fixturenames:
+            item.add_marker(pytest.mark.needs_data)
+        if "blender" in path.parts or SLOW_FIXTURES & set(item.fixturenames):
+            item.add_marker(pytest.mark.slow)

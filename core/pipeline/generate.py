@@ -87,7 +87,7 @@ def generate(generator, audio16k, *, seed=0, takes=1, temperature=None, steps=No
             from .style_guidance import report_plain, styled
 
             plain = poses
-            poses = styled(generator, plain, rhythm, style, strength)
+            poses = styled(generator, plain.clone(), rhythm, style, strength)
             report_plain(style_report, finish, plain)
         motions = finish(poses)
     if progress is not None:

@@ -1,5 +1,4 @@
-"""Training: the shared loop (loop.py) and each generator's glue (diffusion.py, flow.py,
-perceptual.py): data windows, command-line options, the untrained model and its checkpoint config."""
+"""Training: the datasets, the shared loop and each model's windows, options and checkpoint config."""
 from .loop import FitResult, TrainConfig, fit
 
 __all__ = ["FitResult", "TrainConfig", "fit"]

@@ -144,12 +144,15 @@ class EnergyGenerator:
         return self.encoding.channel_names()
 
     def decode(self, poses):
-        return self.encoding.decode(poses.numpy())
+        """[root x, root z, root height, exp-maps]: the encoding's layout at mean 0, std 1."""
+        poses = poses.numpy().astype(np.float64)
+        root = poses[:, [0, 2, 1]]
+        rotations = poses[:, 3:].reshape(len(poses), self.skeleton.num_joints, 3)
+        return importlib.import_module(f"{self.core}.motion.motion").Motion(self.skeleton, rotations, root, self.fps)
 
     def sample(self, features, *, seed=0, takes=1, progress=None, should_cancel=None, **options):
         import torch
 
-        motion_mod = importlib.import_module(f"{self.core}.motion.motion")
         errors = importlib.import_module(f"{self.core}.errors")
         self.calls.append(dict(seed=seed, takes=takes, frames=len(features), **options))
         energy = features[:, 0].numpy()
@@ -158,15 +161,14 @@ class EnergyGenerator:
         for take in range(takes):
             if should_cancel is not None and should_cancel():
                 raise errors.Cancelled("cancelled")
-            rng = np.random.default_rng(seed + take)
+            rng = np.random.default_rng(100 * (seed + take))
             t = np.arange(n) / self.fps
             freq = rng.uniform(0.3, 1.2, (1, joints, 3))
             phase = rng.uniform(0, 2 * np.pi, (1, joints, 3))
             rotations = 0.2 * np.sin(2 * np.pi * freq * t[:, None, None] + phase)
             rotations[:, 4, 2] += 1.5 * energy / (energy.max() + 1e-9)   # RightForeArm follows the voice
             root = np.stack([0.05 * np.sin(t), 0.88 + 0.01 * np.sin(3 * t), 0.02 * np.cos(t)], axis=1)
-            motion = motion_mod.Motion(self.skeleton, rotations, root, self.fps)
-            out.append(torch.from_numpy(self.encoding.encode(motion).astype(np.float32)))
+            out.append(torch.from_numpy(np.concatenate([root[:, [0, 2, 1]], rotations.reshape(n, -1)], axis=1)))
             if progress is not None:
                 progress((take + 1) / takes, f"take {take + 1}")
         return torch.stack(out)

@@ -47,30 +47,33 @@ def test_operator_allows_what_the_panel_allows(addon):
 def test_generator_settings_are_what_the_generators_accept(addon, generators):
     settings = _settings()
     errors = _mod(addon, "core.errors")
+    generate = _mod(addon, "core.pipeline.generate").generate
     diffusion, flow = generators["diffusion"], generators["flow"]
     low, high = _range(settings, "style_strength")
     for value in (low, high):
-        flow.generate(_audio(), style_strength=value)
+        generate(flow, _audio(), style_strength=value)
     with pytest.raises(errors.GestureError, match="style strength"):
-        flow.generate(_audio(), style_strength=high + 0.01)  # the slider stops where the flow does
+        generate(flow, _audio(), style_strength=high + 0.01)  # the slider stops where the flow does
     low, high = _range(settings, "speech_adherence")
     for value in (low, high):  # both ends of the slider run (guidance on the bundled diffusion)
-        assert len(diffusion.generate(_audio(0.1), steps=1, speech_adherence=value)) == 1
+        assert len(generate(diffusion, _audio(0.1), steps=1, speech_adherence=value)) == 1
     for option in ("pause_calm", "emphasis"):   # the speech rhythm's sliders, both generators
         low, high = _range(settings, option)
         for generator in (diffusion, flow):
+            fast = {"steps": 1} if "steps" in generator.sampling_options else {}
             for value in (low, high):
-                assert len(generator.generate(_audio(0.5), steps=1, **{option: value})) == 1
+                assert len(generate(generator, _audio(0.5), **fast, **{option: value})) == 1
             with pytest.raises(errors.GestureError, match=option.replace("_", " ")):
-                generator.generate(_audio(0.5), **{option: high + 0.01})
+                generate(generator, _audio(0.5), **{option: high + 0.01})
     low, high = _range(settings, "takes")
     for generator in (diffusion, flow):
-        assert len(generator.generate(_audio(0.1), takes=int(high), steps=1)) == high
+        fast = {"steps": 1} if "steps" in generator.sampling_options else {}
+        assert len(generate(generator, _audio(0.1), takes=int(high), **fast)) == high
         with pytest.raises(errors.GestureError, match="takes"):
-            generator.generate(_audio(), takes=int(low) - 1)
+            generate(generator, _audio(), takes=int(low) - 1)
     low, high = _range(settings, "steps")  # 0 = the checkpoint's default; 1 .. max sampled
     assert low == 0
-    diffusion.generate(_audio(0.1), steps=1)
+    generate(diffusion, _audio(0.1), steps=1)
     schedule = _mod(addon, "core.models.samplers").sampler_timesteps
     assert len(schedule(int(high), int(high))) == high  # the longest schedule (DDPM's) is all steps
     with pytest.raises(errors.GestureError, match="steps"):
@@ -78,13 +81,13 @@ def test_generator_settings_are_what_the_generators_accept(addon, generators):
     low, high = _range(settings, "temperature")  # negative = the checkpoint's default
     assert low < 0
     for value in (0.0, high):
-        flow.generate(_audio(), temperature=value)
+        generate(flow, _audio(), temperature=value)
     with pytest.raises(errors.GestureError, match="temperature"):
-        flow.generate(_audio(), temperature=-0.01)  # why negative values never reach the flow
+        generate(flow, _audio(), temperature=-0.01)  # why negative values never reach the flow
     low, high = _range(settings, "seed")
     for generator in (diffusion, flow):
-        generator.generate(_audio(), seed=int(low))
-        generator.generate(_audio(), seed=int(high))
+        generate(generator, _audio(), seed=int(low))
+        generate(generator, _audio(), seed=int(high))
 
 
 def test_key_settings_are_what_the_key_writer_accepts(addon):

@@ -1,0 +1,1 @@
+"""The `python -m core` commands, one module each; cli.py dispatches."""
