@@ -1,9 +1,9 @@
 """A stock Blender's Python for tests and benchmarks: a venv with only bpy==VERSION and numpy (plus
 bpy's own small dependencies), no torch, scipy or soundfile. Created once under .cache/bpy-only/
 from this interpreter's base Python, then reused. Blender itself (~1 GB installed) is linked from
-the project environment that has the same bpy (.venv, .venv-blender42) rather than installed a
-second time, which keeps the test suite's disk use down; without one it is installed (~400 MB
-download).
+the project environment that has the same bpy (.venv, .venv-blender45, .venv-blender42) rather
+than installed a second time, which keeps the test suite's disk use down; without one it is
+installed (~400 MB download).
 
     .venv/bin/python scripts/bpy_only_env.py 5.0.1     # prints the environment's python
 """
@@ -17,15 +17,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from build_extension import EXIT_UNREACHABLE, REPO, BuildError, RegistryUnreachable, check_pip  # noqa: E402
 
 # The numpy each Blender release ships: 1.26.4 in 5.0, most likely 1.24.3 in 4.2 LTS (README,
-# install section). The bpy wheels do not pin it (4.2.23 asks for any numpy, 5.0.1 for >=1.26,<2),
-# so the environments pin it: the platform zip is tested on the older numpy too.
-NUMPY = {"4.2": "numpy==1.24.3", "5.0": "numpy==1.26.4"}
+# install section) and 1.26.4 in 4.5 LTS (its bpy wheel asks for >=1.26,<2, as 5.0.1's does). The
+# bpy wheels do not pin it (4.2.23 asks for any numpy), so the environments pin it: the platform
+# zip is tested on the older numpy too.
+NUMPY = {"4.2": "numpy==1.24.3", "4.5": "numpy==1.26.4", "5.0": "numpy==1.26.4"}
 
 
 def link_installed_bpy(version: str, site_packages: Path) -> bool:
     """Symlink bpy==VERSION's package from a project environment into SITE_PACKAGES; whether one
     had it. pip then counts bpy as installed and adds only numpy and bpy's small dependencies."""
-    for source in (REPO / ".venv", REPO / ".venv-blender42"):
+    for source in (REPO / ".venv", REPO / ".venv-blender45", REPO / ".venv-blender42"):
         found = list(source.glob(f"lib/python3.*/site-packages/bpy-{version}.dist-info"))
         if found and (found[0].parent / "bpy").is_dir():
             for name in ("bpy", found[0].name):

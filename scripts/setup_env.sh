@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Create (or reuse) the two pinned environments:
+# Create (or reuse) the three pinned environments:
 #   .venv            Blender 5.0 as a Python module + torch: the main environment
 #   .venv-blender42  Blender 4.2 LTS as a Python module: the compatibility run
+#   .venv-blender45  Blender 4.5 LTS as a Python module: the compatibility run
 # An environment is rebuilt only when its requirements files change.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -37,3 +38,4 @@ ensure_env() {  # ensure_env DIR REQUIREMENTS
 
 ensure_env .venv requirements/blender50.txt
 ensure_env .venv-blender42 requirements/blender42.txt
+ensure_env .venv-blender45 requirements/blender45.txt
