@@ -138,7 +138,7 @@ def test_after_generate_the_last_take_and_the_target_are_shown(scene, addon, mon
     h.needs_audaspace()
     ui, preview = _modules(addon)
     preview.references.clear()
-    double = h.use_double(monkeypatch, addon)
+    h.use_double(monkeypatch, addon)
     pipeline = importlib.import_module(f"{addon.__name__}.core.pipeline.generate")
     calls = []
     generate = pipeline.generate
