@@ -12,9 +12,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from core.pipeline.generate import generate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from core.pipeline.generate import generate  # noqa: E402
 
 
 def main() -> int:

@@ -1,4 +1,6 @@
 """Each metric on constructed cases whose answer is known."""
+import re
+
 import numpy as np
 import pytest
 
@@ -295,10 +297,12 @@ def test_evaluate_command_writes_the_report_with_baselines(tmp_path):
     data = shared_path()
     if not checkpoint_path(60).is_file():
         pytest.skip("no shipped FGD autoencoder")
-    report = tmp_path / "EVALUATION.md"
+    report = tmp_path / "reports" / "EVALUATION.md"
     assert main(["evaluate", "--data", str(data), "--out", str(report), "--plots", str(tmp_path / "plots"),
                  "--generators", "--seconds", "10"]) == 0
     text = report.read_text()
+    links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
+    assert links and all(link.startswith("../plots/") and (report.parent / link).is_file() for link in links), links
     for row in ("Real validation motion", "Real motion, mismatched speech", "Mean pose (static)", "Noise"):
         assert f"| {row}" in text
     header = next(line for line in text.splitlines() if line.startswith("| System | n |"))

@@ -1,4 +1,4 @@
-"""`python -m core benchmark`: time each stage of generation on this machine -> docs/BENCHMARK.md.
+"""`python -m core benchmark`: time each stage of generation on this machine -> docs/reports/BENCHMARK.md.
 
 Stages: load (checkpoint -> generator), features (speech features), sampling (the network),
 conversion (output smoothing + pose vectors -> Motion), write (BVH). For each: seconds, network evaluations, ms per
@@ -42,7 +42,7 @@ def add_arguments(parser):
     parser.add_argument("--threads", type=check.cli_int(1, 1024), default=None, help="torch threads (default: torch's)")
     parser.add_argument("--repeats", type=check.cli_int(1), default=1, help="best of N for the fast runs")
     parser.add_argument("--out", default=None,
-                        help="report path (default docs/BENCHMARK.md, or docs/DIFFUSION_STEPS.md with --quality)")
+                        help="report path (default docs/reports/BENCHMARK.md, or docs/reports/DIFFUSION_STEPS.md with --quality)")
     parser.add_argument("--quality", action="store_true",
                         help="instead of timing: diffusion quality against sampler steps on the validation "
                              "clips of --data (raw-pose FGD, jerk and speed ratios, beat alignment)")
@@ -240,7 +240,7 @@ def run_quality(args) -> int:
     for label, evals, sigma, fgd, jr, sr, beat, seconds in rows:
         lines.append(f"| {label} | {evals} | {sigma} | {fgd:.4f} | {jr:.2f} | {sr:.2f} | {beat:.3f} | "
                      f"{'' if seconds == '' else f'{seconds:.1f}'} |")
-    out = Path(args.out or REPO / "docs" / "DIFFUSION_STEPS.md")
+    out = Path(args.out or REPO / "docs" / "reports" / "DIFFUSION_STEPS.md")
     out.parent.mkdir(parents=True, exist_ok=True)
     write_text(out, "\n".join(lines) + "\n")
     print(f"wrote {out}")
@@ -261,7 +261,7 @@ def run(args) -> int:
         torch.set_num_threads(args.threads)
     if args.quality:
         return run_quality(args)
-    args.out = args.out or str(REPO / "docs" / "BENCHMARK.md")
+    args.out = args.out or str(REPO / "docs" / "reports" / "BENCHMARK.md")
     audio_path = Path(args.audio) if args.audio else default_audio()
     clips = {s: speech_clip(audio_path, s) for s in args.seconds}
     rows = []

@@ -13,10 +13,10 @@ COMMANDS = {
     "generate": ("generate", "turn speech (WAV/FLAC/OGG/MP3) into a BVH of gestures"),
     "train": ("train", "train a generator (diffusion or flow) on a dataset"),
     "benchmark": ("benchmark", "time each stage of generation on this machine"),
-    "evaluate": ("evaluate", "objective evaluation (FGD, beat alignment, ...) -> EVALUATION.md"),
+    "evaluate": ("evaluate", "objective evaluation (FGD, beat alignment, ...) -> docs/reports/EVALUATION.md"),
     "train-fgd": ("train_fgd", "train the FGD feature autoencoder"),
     "train-perceptual": ("train_perceptual", "train the gesture perceptual-loss autoencoder (flow)"),
-    "style-eval": ("style_eval", "measure style transfer (both generators) on Bandai references -> docs/STYLE_TRANSFER.md"),
+    "style-eval": ("style_eval", "measure style transfer (both generators) on Bandai references -> docs/reports/STYLE_TRANSFER.md"),
 }
 
 

@@ -1,5 +1,5 @@
 """`python -m core evaluate`: every objective metric over the validation data, for the real
-motion, the baselines and the generators, written to EVALUATION.md (+ PNG plots).
+motion, the baselines and the generators, written to docs/reports/EVALUATION.md (+ PNG plots).
 
 All systems are scored on the same validation segments (the first `--seconds` of each validation
 clip); FGD is always measured against the training motion (the reference distribution), so the
@@ -26,14 +26,14 @@ from ..evaluation.scoring import Scorer, build_segments, crop, mean_pose_motion,
 from ..paths import DEFAULT_DATA, REPO
 from ..pipeline.generate import generate
 
-DEFAULT_REPORT = REPO / "EVALUATION.md"
+DEFAULT_REPORT = REPO / "docs" / "reports" / "EVALUATION.md"
 DEFAULT_PLOTS = REPO / "docs" / "evaluation"
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("--data", default=str(DEFAULT_DATA), help="dataset root (default: ../shared/data)")
     parser.add_argument("--fgd", default=str(FGD_DIR), help="folder of the FGD autoencoders (default: checkpoints/fgd)")
-    parser.add_argument("--out", default=str(DEFAULT_REPORT), help="report path (default: EVALUATION.md)")
+    parser.add_argument("--out", default=str(DEFAULT_REPORT), help="report path (default: docs/reports/EVALUATION.md)")
     parser.add_argument("--plots", default=str(DEFAULT_PLOTS), help="plot folder (default: docs/evaluation)")
     parser.add_argument("--seeds", type=check.cli_int(1), default=3, help="samples (seeds) per stochastic system (default 3)")
     parser.add_argument("--seconds", type=check.cli_float(0.0, minimum_inclusive=False), default=None,

@@ -1,6 +1,6 @@
-"""Does style transfer work? Measure it for both generators and write docs/STYLE_TRANSFER.md.
+"""Does style transfer work? Measure it for both generators and write docs/reports/STYLE_TRANSFER.md.
 
-    python -m core style-eval --out docs/STYLE_TRANSFER.md     (or python -m core.flow_style_eval)
+    python -m core style-eval --out docs/reports/STYLE_TRANSFER.md     (or python -m core.flow_style_eval)
 
 References: the Bandai dataset-2 upper-body clips (7 styles x 2 actions, clip 001 of each, or
 --clips N averaged), retargeted onto the model skeleton. For every generator, method and seed the
@@ -302,7 +302,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--runs", default="flow:swap,flow:guided,diffusion:guided",
                         help="generator:method pairs (method: guided, or swap = the flow's code swap alone)")
     parser.add_argument("--no-coupling", action="store_true", help="skip the unseen-voice coupling")
-    parser.add_argument("--out", default=str(REPO / "docs" / "STYLE_TRANSFER.md"))
+    parser.add_argument("--out", default=str(REPO / "docs" / "reports" / "STYLE_TRANSFER.md"))
 
 
 def run(args) -> int:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -102,8 +103,8 @@ def write_report(path: Path, args, data, segments, extractors, results, notes, p
     lines += ["", "## Plots", ""]
     if not plots:
         lines += ["No plots: matplotlib is not installed (`pip install matplotlib==3.9.4`).", ""]
-    for p in plots:
-        lines.append(f"![{p.stem}]({relative(p)})")
+    for p in plots:  # links relative to the report's folder
+        lines.append(f"![{p.stem}]({os.path.relpath(Path(p).resolve(), Path(path).resolve().parent)})")
         lines.append("")
     lines += ["## Conclusions", "", *conclusions(results), ""]
     lines += metric_definitions(windows)

@@ -465,7 +465,7 @@ def section(args, real, results, plots) -> list:
                 "speed", "hellinger", "jerk_ratio", "pause_ratio", "loudness_r", "drift")) + " |")
         lines.append("")
     if plots:
-        # links relative to the report's folder (docs/VOICES_STYLE.md as well as EVALUATION.md)
+        # links relative to the report's folder (docs/reports/EVALUATION.md, VOICES_STYLE.md, ...)
         lines += ["Plots: " + ", ".join(f"[{p.stem}]({os.path.relpath(Path(p).resolve(), Path(args.out).resolve().parent)})"
                                         for p in plots), ""]
     return lines + [END]

@@ -289,7 +289,7 @@ class WindowedDenoiser:
     k of a batch equals a single run with its seed. 32 windows (about 90 s of speech for the
     shipped 80-frame window) are as fast per window as 256 on a CPU and their activations stay
     small (30 minutes of speech: 19 MB above the sampler's state against 270 MB for 256;
-    docs/BENCHMARK.md, "Memory on long input")."""
+    docs/reports/BENCHMARK.md, "Memory on long input")."""
 
     batch_windows = 32
 
@@ -403,7 +403,7 @@ class DiffusionGenerator(CheckpointGenerator):
         self.model = model.eval()
         self.default_speech_adherence = float(config.get("default_speech_adherence", 1.0))
         # not in the paper: a briefly trained model leaves high-frequency jitter, which a Gaussian
-        # over time removes (docs/DIFFUSION_STEPS.md)
+        # over time removes (docs/reports/DIFFUSION_STEPS.md)
         self.smoothing_frames = float(config.get("smoothing_frames", 0.0))
         self.encoding = encoding
         self.feature_config = feature_config

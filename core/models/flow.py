@@ -468,7 +468,7 @@ class FlowGenerator(CheckpointGenerator):
     (ZEGGS takes contain pauses), and it makes the codes describe everything the motion does that
     silence does not explain, which is the style. The alternative, the new speech, would pair the
     reference with words it never accompanied and make part of its movement "explained away".
-    docs/STYLE_TRANSFER.md measures both.
+    docs/reports/STYLE_TRANSFER.md measures both.
 
     Two safeguards make codes of motion from other captures usable (both measured on retargeted
     Bandai clips, whose raw codes have an RMS of 40+ against about 1 for a latent sample):

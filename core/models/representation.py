@@ -40,7 +40,7 @@ ROOT_CHANNELS = 3
 ROOT_MODES = {"velocity": "root_vxz_heading", "offset": "root_xz_offset"}
 
 # Where the generated speaker stands (settle_root). Real ZEGGS hips (the three takes, 20 fps,
-# `python scripts/hips_excursion.py`, docs/HIPS.md): their sway about a running centre grows
+# `python scripts/hips_excursion.py`, docs/reports/HIPS.md): their sway about a running centre grows
 # with the centre's window up to about 4 s and hardly beyond (std 2.3/3.7/4.1/4.2 cm for
 # 1/2/4/8 s, take 003), so weight shifts live within 4 s, which is also the diffusion model's
 # window; slower motion is the actor repositioning, which speech cannot predict (each generated

@@ -41,7 +41,7 @@ PART_STATISTICS = ("right_height", "left_height", "right_speed", "left_speed", "
 # the statistics the generators are guided toward, in this order (the correction's vector). The
 # torso is measured but left to the model: its sway carries much of the speech coupling (guiding
 # it toward the still torsos of the Bandai references cost a third of the loudness-speed
-# correlation on unseen voices, docs/STYLE_TRANSFER.md)
+# correlation on unseen voices, docs/reports/STYLE_TRANSFER.md)
 GUIDED_STATISTICS = PART_STATISTICS[:6]
 # the part of each arm's speed in the speech rhythm's holds: the correction keeps its share of
 # the speed, so a style scales the pauses' calm with the speech (issue 15's pause ratio)
@@ -71,7 +71,7 @@ CLEARANCE_WEIGHT = 30.0
 # the correction's fallback steps (StyleCorrection.apply): damping x 1, then 100 and 10,000. Without
 # them 3 of the 14 Bandai references left the flow's raised hand where it was (wave-left-hand_active:
 # height -0.54 against -0.25 arm lengths); with them those reach the height and follow the speed less
-# (docs/STYLE_TRANSFER.md: the speed's median fraction 0.87 -> 0.50, all cells' 0.90 -> 0.88)
+# (docs/reports/STYLE_TRANSFER.md: the speed's median fraction 0.87 -> 0.50, all cells' 0.90 -> 0.88)
 DAMPINGS = (1.0, 1e2, 1e4)
 # the styled output's jerk budget (core.pipeline.style_guidance): an arm's wrist jerk may grow to this
 # multiple of the plain output's, and a faster reference is followed as far as that allows (the Bandai
@@ -400,7 +400,7 @@ class StyleCorrection:
                         unseen voices rose 16 %);
                 range   the slow drift around a `drift_anchor_s` local mean outside the holds.
                 What is faster than `gesture_low_s` (the model's residual jitter) is left as it
-                is. The frequency band split is measured (docs/STYLE_TRANSFER.md): scaling all of
+                is. The frequency band split is measured (docs/reports/STYLE_TRANSFER.md): scaling all of
                 the movement faster than 0.2 s multiplied jitter and jerk (4.4x plain), a height
                 direction that varied over time added movement in the pauses.
 

@@ -11,7 +11,7 @@ The same recipe for any checkpoint, nothing retrained:
      invertible, this is the same as sampling with the corrected sequence's latent codes.
 Strength 0 never reaches this module: the plain output, bit for bit.
 
-Measured choices (docs/STYLE_TRANSFER.md): the flow starts from its random codes, not from the
+Measured choices (docs/reports/STYLE_TRANSFER.md): the flow starts from its random codes, not from the
 paper's latent-code swap (kept as `style_guidance=False`), which lowered the loudness-speed
 coupling on unseen voices and left nothing for the correction to gain; diffusion is corrected
 after sampling too, not guided while denoising (guided: fraction 0.98 but jerk 1.8x plain, and

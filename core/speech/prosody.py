@@ -61,7 +61,7 @@ def pitch_track(audio16k, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     of what it tracks: 1.4 GB for the 3-hour limit at once); shorter speech in one piece. Praat's
     frames lie halfway between rows, so a row takes one of its two neighbouring frames by
     rounding, which can fall differently in a block than in a whole-file analysis
-    (docs/BENCHMARK.md, "Memory on long input")."""
+    (docs/reports/BENCHMARK.md, "Memory on long input")."""
     try:
         import parselmouth
     except ImportError as error:

@@ -1,6 +1,6 @@
 """Fit and evaluate the whole-body model (core/rig/body.py) on the full-body ZEGGS take.
 
-    .venv/bin/python -m core.training.body_fit [--data ../shared/data] [--out checkpoints/body] [--report docs/BODY.md]
+    .venv/bin/python -m core.training.body_fit [--data ../shared/data] [--out checkpoints/body] [--report docs/reports/BODY.md]
 
 Data: `zeggs/067_Speech_2_x_1_0.bvh` (68.8 s, the only take with head, neck, clavicle and finger
 channels; read with the 067 arm-channel inverse, core.motion.zeggs) and its WAV, at 20 fps. The
@@ -242,7 +242,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m core.training.body_fit", description=__doc__.split("\n")[0])
     parser.add_argument("--data", default=str(DEFAULT_DATA))
     parser.add_argument("--out", default=str(bd.DEFAULT_MODEL.parent))
-    parser.add_argument("--report", default=str(REPO / "docs" / "BODY.md"))
+    parser.add_argument("--report", default=str(REPO / "docs" / "reports" / "BODY.md"))
     args = parser.parse_args(argv)
     params, report = evaluate(Path(args.data))
     bd.BodyModel(params).save(Path(args.out) / bd.DEFAULT_MODEL.name)
