@@ -23,8 +23,11 @@ from ..core.errors import Cancelled, GestureError
 WORKER = Path(__file__).resolve().parent / "worker.py"
 
 
-# What generation imports, in Blender or in the worker (safetensors loads the checkpoints).
-REQUIRED = ("torch", "numpy", "scipy", "soundfile", "safetensors")
+# What generation imports, in Blender or in the worker (safetensors loads the checkpoints;
+# silero_vad holds the VAD's weights and parselmouth the pitch of the speech features).
+REQUIRED = ("torch", "numpy", "scipy", "soundfile", "safetensors", "silero_vad", "parselmouth")
+# pip's name where it is not the import name (PyPI's "parselmouth" is another package)
+PIP_NAMES = {"silero_vad": "silero-vad", "parselmouth": "praat-parselmouth"}
 # Run by the worker Python: what imports there, with versions, as one JSON line.
 PROBE = """
 import json, sys
@@ -90,7 +93,8 @@ def probe_worker(python_path: str) -> RuntimeStatus:
     names = ", ".join(missing)
     return RuntimeStatus("none", False, f"the worker Python ({versions}) cannot import {names}",
                          "\n".join(f"{name}: {error}" for name, error in missing.items()) +
-                         f"\nInstall {names} for that interpreter ({python_path} -m pip install {' '.join(missing)}).")
+                         f"\nInstall {names} for that interpreter ({python_path} -m pip install "
+                         f"{' '.join(PIP_NAMES.get(name, name) for name in missing)}).")
 
 
 def _extension_wheels_dir() -> Path:

@@ -68,6 +68,23 @@ def test_probe_names_the_missing_package_and_the_versions(addon, tmp_path):
     assert not missing.usable and missing.summary == "the worker Python does not run"
 
 
+def test_probe_asks_for_the_speech_feature_packages_by_their_pip_names(addon, tmp_path):
+    """The VAD's and the pitch's packages are required too; pip knows them as silero-vad and
+    praat-parselmouth (PyPI's parselmouth is another package)."""
+    _prefs, runner = _modules(addon)
+    assert {"silero_vad", "parselmouth"} <= set(runner.REQUIRED)
+    shadow = tmp_path / "shadow"
+    shadow.mkdir()
+    for name in ("silero_vad", "parselmouth"):
+        (shadow / f"{name}.py").write_text(f"raise ImportError('no {name}')\n")
+    python = tmp_path / "python"
+    python.write_text(f'#!/bin/sh\nPYTHONPATH={shadow} exec {sys.executable} "$@"\n')
+    python.chmod(0o755)
+    status = runner.probe_worker(str(python))
+    assert not status.usable and status.summary.endswith("cannot import silero_vad, parselmouth")
+    assert "pip install silero-vad praat-parselmouth)" in status.hint
+
+
 def test_check_runtime_button_refreshes_the_cache(addon):
     _prefs, runner = _modules(addon)
     assert bpy.ops.anim.gesture_check_runtime() == {"FINISHED"}  # torch imports in the test Pythons
