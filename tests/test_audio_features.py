@@ -245,3 +245,21 @@ def test_optional_pitch_channels_find_f0_and_voicing():
     assert np.isfinite(silent).all() and (silent[:, config.n_mels + 1:config.n_mels + 3] == 0).all()
     # the default (shipped) features are unchanged by the option's existence
     assert FeatureConfig.from_dict({k: v for k, v in FeatureConfig().to_dict().items() if k != "pitch"}).pitch is False
+
+
+def test_a_few_samples_of_silence_more_change_no_feature_row():
+    """A sound strip covers whole scene frames, so the add-on hands over the speech with up to
+    half a frame of silence more (or less) than the file: every row the two share is the same
+    (speech files end in a pause; Praat's frames do not move with the length)."""
+    from core.speech.audio import over_frames
+
+    from core.paths import REPO
+
+    speech = load_audio(REPO / "assets" / "speech_sample.wav")   # ends in a pause, as speech files do
+    strip = over_frames(speech, 30.0)
+    assert len(strip) == round(n_frames(len(speech), 30.0) / 30.0 * SAMPLE_RATE) != len(speech)
+    config = FeatureConfig(vad=True, prosody=True, utterance_normalise=True, loudness_normalise=True)
+    for longer in (strip, np.concatenate([speech, np.zeros(186, np.float32)])):
+        a, b = compute_features(speech, 20, config), compute_features(longer, 20, config)
+        rows = min(len(a), len(b)) - 2 * config.subframes   # the last frame may see the padding
+        np.testing.assert_allclose(a[:rows], b[:rows], rtol=0, atol=1e-5)   # float32 sums of more rows

@@ -105,3 +105,19 @@ def test_canonical_names(name, label):
 
 def test_nothing_mappable_gives_empty_mapping():
     assert auto_map(MODEL, MODEL_PARENTS, ["Bone", "Bone.001"], [-1, 0]) == {}
+
+
+@pytest.mark.parametrize("neck_chain, expected", [
+    (["Neck", "Neck1", "Head"], {"Neck": "Neck", "Neck1": "Neck1", "Head": "Head"}),             # the core's own
+    (["neck_01", "neck_02", "head"], {"Neck": "neck_01", "Neck1": "neck_02", "Head": "head"}),    # UE 5
+    (["spine.004", "spine.005", "spine.006"], {"Neck": "spine.004", "Neck1": "spine.005", "Head": "spine.006"}),
+    (["Neck", "Head"], {"Neck": "Neck", "Head": "Head"}),                                         # one neck bone
+])
+def test_the_neck_bones_between_neck_and_head_map_in_order(neck_chain, expected):
+    from core.motion.joints import BODY_JOINTS, BODY_PARENTS
+
+    spine = ["spine", "spine.001", "spine.002", "spine.003"] if neck_chain[0] == "spine.004" else ["Hips", "Spine3"]
+    spec = [(spine[0], None)] + [(b, a) for a, b in zip(spine, spine[1:])]
+    spec += list(zip(neck_chain, spine[-1:] + neck_chain))
+    mapping = auto_map(list(BODY_JOINTS), list(BODY_PARENTS), *_rig(spec))
+    assert {j: mapping.get(j) for j in ("Neck", "Neck1", "Head") if mapping.get(j)} == expected

@@ -82,8 +82,10 @@ def option_name(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def run(args) -> int:
-    from ..speech.audio import SAMPLE_RATE, load_audio, n_frames
+def run(args, generators=None) -> int:
+    """generators: a function (kind, checkpoint) -> Generator used instead of loading the model
+    (the batch command's workers keep theirs loaded)."""
+    from ..speech.audio import SAMPLE_RATE, load_audio, n_frames, over_frames
     from ..models.generator import load_generator
     from ..motion.bvh import read_bvh, write_bvh_takes
     from ..pipeline import generate as pipeline
@@ -97,7 +99,7 @@ def run(args) -> int:
             inputs.append(check.input_file(value, option))
     paths = [check.output_file(p, "--out", inputs=inputs) for p in take_paths(args.out, args.takes)]
 
-    generator = load_generator(args.generator, args.checkpoint)
+    generator = (generators or load_generator)(args.generator, args.checkpoint)
     pipeline.sampling_options(generator, option_name, temperature=args.temperature, steps=args.steps,
                               sampler=args.sampler, speech_adherence=args.speech_adherence)
     if args.steps is not None:
@@ -109,7 +111,8 @@ def run(args) -> int:
             style = style.slice(0, int(STYLE_MAX_SECONDS * style.fps))
             print(f"note: the style reference is longer than {STYLE_MAX_SECONDS:g} s; using its first "
                   f"{STYLE_MAX_SECONDS:g} s", file=sys.stderr)
-    audio = load_audio(audio_path)
+    fps = args.fps or generator.fps
+    audio = over_frames(load_audio(audio_path), fps)
     replaced = [str(p) for p in paths if p.exists()]
     if replaced:
         print(f"note: replacing {len(replaced)} existing file(s) when all {len(paths)} take(s) are done: "
@@ -133,7 +136,6 @@ def run(args) -> int:
                                     steps=args.steps, sampler=args.sampler, speech_adherence=args.speech_adherence)
     if not args.quiet:
         print(file=sys.stderr)
-    fps = args.fps or generator.fps
     frames = n_frames(samples, fps)
     whole = []
     for take in takes:

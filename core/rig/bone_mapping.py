@@ -7,9 +7,10 @@ maps the joints of one skeleton onto another for the common naming conventions: 
 Bandai (`UpperArm_L`), the UE Mannequin (`pelvis`, `upperarm_l`, `spine_03`) and generic
 `.L/.R`, `_l/_r`, `Left/Right` sides.
 
-Three passes: (1) identical names once prefixes are stripped, (2) canonical body parts
+Four passes: (1) identical names once prefixes are stripped, (2) canonical body parts
 (`L.upperarm`, `neck`, ...), (3) the spine chain between the hips and the common ancestor of
-both upper arms, matched by relative position along the chain (rigs have 1-5 spine bones).
+both upper arms, matched by relative position along the chain (rigs have 1-5 spine bones), (4) the
+neck bones between the neck and the head, the same way.
 """
 import re
 
@@ -257,18 +258,35 @@ def auto_map(source_names, source_parents, target_names, target_parents) -> dict
         if source_names[top_s] not in mapping:
             mapping[source_names[top_s]] = target_names[top_t]
             used.add(top_t)
-        rest_s, rest_t = src_chain[:-1], tgt_chain[:-1]
-        last = -1
-        for k, i in enumerate(rest_s):
-            if source_names[i] in mapping or not rest_t:
-                continue
-            pos = max(int(round((k + 1) / (len(rest_s) + 1) * (len(rest_t) + 1))) - 1, last + 1, 0)
-            if pos >= len(rest_t):
-                break
-            j = rest_t[pos]
-            if j in used:
-                continue
-            mapping[source_names[i]] = target_names[j]
-            used.add(j)
-            last = pos
+        _pair_by_position(src_chain[:-1], tgt_chain[:-1], source_names, target_names, mapping, used)
+
+    # pass 4: neck bones between the neck and the head (ZEGGS `Neck1`, UE `neck_02`), by position
+    ends = [(_best(src_table.get(p, []), src_labels), _best(tgt_table.get(p, []), tgt_labels)) for p in ("neck", "head")]
+    if all(s is not None and t is not None and target_names[t] == mapping.get(source_names[s]) for s, t in ends):
+        (src_neck, tgt_neck), (src_head, tgt_head) = ends
+        _pair_by_position(_between(source_parents, src_head, src_neck), _between(target_parents, tgt_head, tgt_neck),
+                          source_names, target_names, mapping, used)
     return mapping
+
+
+def _between(parents, joint, ancestor) -> list:
+    """Joints strictly between `ancestor` and its descendant `joint`, top first ([] if not a descendant)."""
+    chain = _ancestors(int(parents[joint]), parents)
+    return chain[:chain.index(ancestor)][::-1] if ancestor in chain else []
+
+
+def _pair_by_position(source_chain, target_chain, source_names, target_names, mapping, used):
+    """Map the free joints of one chain onto another by relative position along it, in order."""
+    last = -1
+    for k, i in enumerate(source_chain):
+        if source_names[i] in mapping or not target_chain:
+            continue
+        pos = max(int(round((k + 1) / (len(source_chain) + 1) * (len(target_chain) + 1))) - 1, last + 1, 0)
+        if pos >= len(target_chain):
+            break
+        j = target_chain[pos]
+        if j in used:
+            continue
+        mapping[source_names[i]] = target_names[j]
+        used.add(j)
+        last = pos

@@ -159,6 +159,14 @@ def visible_audio(full: np.ndarray, first: int, count: int) -> np.ndarray:
     return audio
 
 
+def over_frames(audio: np.ndarray, fps: float) -> np.ndarray:
+    """The speech over the n_frames(len(audio), fps) whole frames a timeline shows of it (a sound
+    strip of it is that long): trimmed or padded with silence. The command line at a scene's rate
+    and the add-on then hand the pipeline the same samples, and so get the same take."""
+    count = int(round(n_frames(len(audio), fps) / fps * SAMPLE_RATE))
+    return audio if count == len(audio) else visible_audio(audio, 0, count)
+
+
 class SignalView:
     """`audio` with `before` and `after` samples of silence around it, times `gain`, read piece by
     piece: features of padded or gain-normalised speech without a padded or scaled copy of it

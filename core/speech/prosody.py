@@ -27,6 +27,7 @@ from ..errors import AudioError
 
 PROSODY_COLUMNS = ("relative energy", "F0 z (semitones)", "voicing", "onset strength", "speaking rate")
 PITCH_FLOOR, PITCH_CEILING = 60.0, 500.0   # Hz: covers low male to high female voices
+PERIODS_PER_WINDOW = 3.0                    # Praat's autocorrelation window in pitch-floor periods (not 'very accurate')
 ENERGY_FLOOR = -6.0                         # relative energy floor: 60 dB below the speech level
 SYLLABLE_PROMINENCE_DB = 3.0                # an energy peak this far above its surroundings is a syllable
 RATE_SMOOTH_S = 1.0
@@ -58,10 +59,9 @@ def pitch_track(audio16k, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Praat's autocorrelation method with one analysis frame per row (its cost grows with the rate).
     audio16k: a 1-D array or a core.speech.audio.SignalView. Speech longer than PITCH_BLOCK_SECONDS is
     tracked in blocks with PITCH_CONTEXT_SECONDS of overlap each side (Praat holds a float64 copy
-    of what it tracks: 1.4 GB for the 3-hour limit at once); shorter speech in one piece. Praat's
-    frames lie halfway between rows, so a row takes one of its two neighbouring frames by
-    rounding, which can fall differently in a block than in a whole-file analysis
-    (docs/reports/BENCHMARK.md, "Memory on long input")."""
+    of what it tracks: 1.4 GB for the 3-hour limit at once); shorter speech in one piece. The signal
+    is padded so that Praat's frames lie a quarter step from the rows (each row takes its nearest
+    frame) at the same times whatever the speech's length."""
     try:
         import parselmouth
     except ImportError as error:
@@ -70,6 +70,9 @@ def pitch_track(audio16k, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     times = np.asarray(times, dtype=np.float64)
     f0, strength = np.zeros(len(times)), np.zeros(len(times))
     step = float(times[1] - times[0]) if len(times) > 1 else 0.01
+    first_row = float(times[0]) if len(times) else 0.0
+    signal = SignalView(signal.audio, signal.before, signal.after + _grid_padding(len(signal), step, first_row),
+                        signal.gain)
     for first, stop, low, high in _pitch_blocks(len(signal), step):
         lower = first / SAMPLE_RATE if first else -np.inf
         upper = stop / SAMPLE_RATE if stop < len(signal) else np.inf
@@ -85,6 +88,19 @@ def pitch_track(audio16k, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         f0[rows] = frames["frequency"][index]
         strength[rows] = np.clip(frames["strength"][index], 0.0, 1.0)
     return f0, strength
+
+
+def _grid_padding(length: int, step: float, first_row: float) -> int:
+    """Zero samples to append so that Praat's frames, which it centres in the signal, lie a quarter
+    step from the rows whatever the length: the same speech with a few samples of silence more
+    (a strip rounded up to whole frames) then gets the same pitch on every row but the last ones."""
+    window = PERIODS_PER_WINDOW / PITCH_FLOOR
+    # Praat's first frame is at (duration - (frames - 1) * step) / 2 = (window + r) / 2 when the
+    # duration is window + whole steps + r, r in [0, step): pick r for a quarter-step offset
+    first = first_row + 0.25 * step + 0.5 * step * np.ceil((0.5 * window - first_row - 0.25 * step) / (0.5 * step))
+    duration = window + (2 * first - window) % step
+    whole_steps = max(0.0, np.ceil((length / SAMPLE_RATE - duration) / step))
+    return max(0, int(np.ceil((duration + whole_steps * step) * SAMPLE_RATE)) - length)
 
 
 def _pitch_blocks(length: int, step: float):
