@@ -1,10 +1,9 @@
 """How many torch CPU threads generation uses: decided here, for the CLI and the add-on.
 
-One thread is the default for both generators. Measured (docs/reports/BENCHMARK.md, "Threads"): on the
-2-core machine shared with other jobs, two threads were 4-13x slower than one for diffusion and
-6-17x slower for the flow (intra-op threads wait for each other whenever another process holds a
-core, and these networks are small: thousands of short operations). One thread is never the slow
-choice by much where the CPU is free, and it is the fast one wherever it is not.
+One thread is the default for both generators: these small networks run thousands of short
+operations, and intra-op threads wait for each other whenever another process holds a core, so one
+thread is never much slower where the CPU is free and is the fast choice wherever it is not
+(docs/reports/BENCHMARK.md, "Threads").
 """
 import contextlib
 

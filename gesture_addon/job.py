@@ -255,9 +255,8 @@ def take_channels(job: Job, full, target=None) -> dict:
                          settle=tuple(float(f) * step for f in job.settle_frames))
     names = job.rig.names
     times = result.pose.sample_times(job.scene_fps, job.frame_count)
-    # the local quaternions on the scene's frames: a cubic through the sign-continuous ones
-    # (within 0.1 degree of one through their exp-maps; between the generator's frames a little
-    # shorter than unit, as Blender and the conversions take them: normalised)
+    # the local quaternions on the scene's frames: a cubic through the sign-continuous ones, a little
+    # shorter than unit between the generator's frames (Blender and the conversions normalise them)
     quaternions = catmull_rom(result.quaternions, times)
 
     def at_rest(k):

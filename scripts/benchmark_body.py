@@ -29,7 +29,7 @@ sys.path.insert(0, str(REPO / "scripts"))
 
 def _cpu_seconds(fn, repeats=1):
     """Least CPU time of this process over `repeats` runs: the machine is shared, and wall-clock
-    times of one run vary 2-3x with the other jobs; CPU time varies far less."""
+    times vary with the other jobs far more than CPU time does."""
     from benchmark_addon import best_time
 
     return best_time(fn, repeats, time.process_time)

@@ -49,14 +49,14 @@ SPEED_MAX = 3.0
 VOICES_DIR = DEFAULT_DATA / "voices"
 BEGIN, END = "<!-- voices:begin -->", "<!-- voices:end -->"
 # Not in the reference: the 067 take comes from a BVH whose arm channels were re-expressed inexactly
-# (../shared/data/README.md: wrists up to 32 cm off); its wrist jerk is 3.5x that of the other takes.
+# (docs/DATA.md), which makes its wrists far jerkier than the other takes'
 REFERENCE_EXCLUDED_GROUPS = ("067_Speech_2",)
 SHIFTS = (0.25, 0.5, 0.75)
 ALL_DEGRADED = "validation, all degradations pooled"
 STYLED = "unseen voices, styled"   # with --voices-style: the same clips and seeds with each reference
 COMPACT_ROWS = ("unseen voices", STYLED, "validation speech (the actor)", ALL_DEGRADED)  # rows of an ablation table
 
-# issue 12's targets: (metric key, test on the value, text); "real" is the real motion's value
+# the unseen-voice targets: (metric key, test on the value, text); "real" is the real motion's value
 TARGETS = {
     "speed": (lambda v, real: abs(v / real - 1) <= 0.2, "within ±20 % of real"),
     "hellinger": (lambda v, real: v <= 0.20, "≤ 0.20"),

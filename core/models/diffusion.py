@@ -283,13 +283,9 @@ class WindowedDenoiser:
     """eps for a whole sequence: windows evaluated in batches, predictions blended with smooth
     weights.
 
-    Memory and reproducibility: the network sees at most `batch_windows` windows at a time (its
-    activations would otherwise grow with the speech: ~0.4 GB for 20 minutes, several GB for the
-    3-hour limit), and each take is evaluated on its own, exactly as a single run would, so take
-    k of a batch equals a single run with its seed. 32 windows (about 90 s of speech for the
-    shipped 80-frame window) are as fast per window as 256 on a CPU and their activations stay
-    small (30 minutes of speech: 19 MB above the sampler's state against 270 MB for 256;
-    docs/reports/BENCHMARK.md, "Memory on long input")."""
+    Memory and reproducibility: the network sees at most `batch_windows` windows at a time, so its
+    activations do not grow with the speech (docs/reports/BENCHMARK.md, "Memory on long input"),
+    and each take is evaluated on its own, so take k of a batch equals a single run with its seed."""
 
     batch_windows = 32
 
@@ -313,7 +309,7 @@ class WindowedDenoiser:
             for batch in self.batches():
                 windows = torch.stack([speech[s * self.k:(s + self.window) * self.k] for s in self.starts[batch]])
                 condition = model.condition_encoder.speech(windows)
-                if self.condition is None:   # filled batch by batch: no second copy (160 MB at 3 hours)
+                if self.condition is None:   # filled batch by batch: no second copy
                     self.condition = condition.new_empty((len(self.starts),) + condition.shape[1:])
                 self.condition[batch] = condition
         self.evaluations = 0

@@ -387,9 +387,8 @@ class GestureFlow(nn.Module):
         Returns (B, N, C)."""
         c = self.config
         frames = codes.shape[1]
-        # per-frame audio projection; frame i's window of it is cut out in the loop (the unfolded
-        # windows of every frame at once would hold audio_window copies of it: ~180 MB per take
-        # for three hours of speech)
+        # per-frame audio projection; frame i's window of it is cut out in the loop (unfolded
+        # windows of every frame at once would hold audio_window copies of it)
         projected = self.audio_proj(audio)                                   # (B, T, p)
         audio_code = self.global_encoder.encode_audio(audio)                # (B, N, G)
         inverses = [torch.linalg.inv(step.invconv.weight()) for step in self.steps]
@@ -470,12 +469,11 @@ class FlowGenerator(CheckpointGenerator):
     reference with words it never accompanied and make part of its movement "explained away".
     docs/reports/STYLE_TRANSFER.md measures both.
 
-    Two safeguards make codes of motion from other captures usable (both measured on retargeted
-    Bandai clips, whose raw codes have an RMS of 40+ against about 1 for a latent sample):
-    reference channels whose mean is a retargeting offset far outside the training range are
-    re-centred and clamped (reference_poses), and the codes lose their constant part and their
-    size is compressed toward that of a sample at the sampling temperature (square root of the
-    excess: normalising it away made every style equally calm, keeping it made them jitter).
+    Two safeguards make codes of motion from other captures usable: reference channels whose mean
+    is a retargeting offset far outside the training range are re-centred and clamped
+    (reference_poses), and the codes lose their constant part and their size is compressed toward
+    that of a sample at the sampling temperature (normalised away, every style would be equally
+    calm; kept, they jitter).
     """
 
     kind = "flow"
@@ -494,12 +492,10 @@ class FlowGenerator(CheckpointGenerator):
         self.audio_mean = torch.tensor(config["audio_mean"], dtype=torch.float32)
         self.audio_std = torch.tensor(config["audio_std"], dtype=torch.float32)
         self.default_temperature = float(config.get("default_temperature", 0.8))
-        # Truncated sampling: random codes are clipped to +-latent_clip * temperature. The
-        # Student-t tails occasionally drive the autoregressive flow into a burst of jitter; with
-        # 2.5 the evaluation's worst case (temperature 0.6) went from FGD 21.0 +- 23.9 to
-        # 3.7 +- 0.4 over 3 seeds (EVALUATION.md). 0 disables it.
+        # truncated sampling: random codes are clipped to +-latent_clip * temperature, as the
+        # Student-t tails can drive the autoregressive flow into a burst of jitter; 0 disables it
         self.latent_clip = float(config.get("latent_clip", 2.5))
-        # output smoothing (core.checkpoint.CheckpointGenerator.smooth); 0 in older checkpoints
+        # output smoothing (core.pipeline.shaping.smooth); 0 in older checkpoints
         self.smoothing_frames = float(config.get("smoothing_frames", 0.0))
         self.config = config
 
@@ -541,9 +537,8 @@ class FlowGenerator(CheckpointGenerator):
         full = torch.as_tensor(np.asarray(self.encoding.encode(motion)), dtype=torch.float32)
         return full[:, self.active]
 
-    # A reference channel whose mean sits further than this from the training mean (in training
-    # standard deviations) is a rest-pose/capture offset left by retargeting (measured: Bandai's
-    # Spine2 twist lands ~30 std away), not style: it is re-centred. Then channels are clamped.
+    # a reference channel whose mean sits further than this from the training mean (in training
+    # standard deviations) is a rest-pose offset left by retargeting, not style: it is re-centred
     reference_code_exponent = 0.5
     reference_offset_limit = 3.0
     reference_clamp = 4.0
@@ -595,10 +590,8 @@ class FlowGenerator(CheckpointGenerator):
             codes = codes.clamp(-self.latent_clip * temperature, self.latent_clip * temperature)
         if style is not None:
             reference = self.style_codes(style)
-            # an overconfident flow maps unseen motion far into the tails of the latent (measured
-            # RMS 3 for held-out ZEGGS, 40+ for retargeted Bandai), which decodes to jitter: codes
-            # are scaled down, as a whole sequence, toward the typical size of a sample at this
-            # temperature (the relative pattern over time and channels is kept)
+            # an overconfident flow maps unseen motion far into the latent's tails, which decodes to
+            # jitter: the whole sequence is scaled toward a sample's typical size at this temperature
             typical = temperature * math.sqrt(c.student_df / (c.student_df - 2)) if c.student_df > 2 else temperature
             reference = reference - reference.mean(0, keepdim=True)
             rms = float(reference.pow(2).mean().sqrt())
@@ -609,9 +602,8 @@ class FlowGenerator(CheckpointGenerator):
             reference = fit_codes(reference, frames)
             codes = blend_codes(reference[None].expand_as(codes), codes, style_strength)
         start = self.neutral[self.active].repeat(1, c.history, 1)
-        # take by take: a batch of takes rounds differently from a single run, and the
-        # autoregression carries that on (0.1 degrees after 15 s of speech, measured), so take k
-        # would not equal the single run with its seed
+        # take by take: a batch rounds differently from a single run and the autoregression carries
+        # that on, so take k equals the single run with its seed only this way
         return torch.cat([
             self.model.sample(features[None], start, codes[k:k + 1], progress=_take_progress(progress, k, takes),
                               should_cancel=should_cancel) for k in range(takes)])

@@ -6,10 +6,8 @@ Full channel layout per frame (C_full = 3 + 3 J):
          root = "velocity" (checkpoints before it): x and z velocity in metres per second, in the
          heading frame (yaw of joint 0 about +y), v[t] = R_heading(t)^-1 (p[t] - p[t-1]) * fps,
          v[0] = 0; decoding integrates from start_xz. Integrating generated velocities lets every
-         small bias add up (hips 0.75-2.5 m from the start after a minute); offsets stay where
-         the training speakers stood (within ~20 cm), so the drift is gone by construction
-         (each window still picks its own place to stand: the generators settle the decoded
-         root about one place, `settle_root`);
+         small bias add up; offsets stay where the training speakers stood, so they cannot drift
+         (each window still picks its own place to stand: `settle_root` settles it about one place);
   2      root height (y, metres);
   3 ...  J * 3 exp-maps (radians) of each joint's local rotation relative to a reference pose
          (`reference`, the mean local rotation per joint over the training motion): R = R_ref . exp(v).
@@ -18,9 +16,9 @@ Both make the representation invariant to where the speaker stands; the heading 
 root rotation so decoding needs nothing else.
 
 Why the reference pose: in the ZEGGS joint frames the arm bones lie along +y, so hanging arms sit
-at 2.6 rad on average and up to 2.94 rad, next to the exp-map's singularity at pi, where nearby
-poses have far-apart vectors and averaging (what a regression or a denoiser does) pulls the arms
-up. Relative to the mean pose the same data stays at 0.45 rad on average (2.0 rad at most).
+next to the exp-map's singularity at pi, where nearby poses have far-apart vectors and averaging
+(what a regression or a denoiser does) pulls the arms up; relative to the mean pose they do not
+(docs/DATA.md, "Pose representation").
 
 Normalisation: (x - mean) / std per channel; channels whose std is below `constant_std` are
 dropped (they decode to their mean), so models see `dim` channels.
@@ -39,13 +37,8 @@ from ..motion.skeleton import Skeleton
 ROOT_CHANNELS = 3
 ROOT_MODES = {"velocity": "root_vxz_heading", "offset": "root_xz_offset"}
 
-# Where the generated speaker stands (settle_root). Real ZEGGS hips (the three takes, 20 fps,
-# `python scripts/hips_excursion.py`, docs/reports/HIPS.md): their sway about a running centre grows
-# with the centre's window up to about 4 s and hardly beyond (std 2.3/3.7/4.1/4.2 cm for
-# 1/2/4/8 s, take 003), so weight shifts live within 4 s, which is also the diffusion model's
-# window; slower motion is the actor repositioning, which speech cannot predict (each generated
-# window picks its own place). About that centre the real hips stay within 13 cm in 90 % of
-# frames and 16 cm in 99 %.
+# Where the generated speaker stands (settle_root): the real hips' weight shifts live within about
+# 4 s and stay close to that running centre; slower motion is repositioning (docs/WHOLE_BODY.md, "Root")
 ROOT_SWAY_SECONDS = 4.0   # sigma of the running centre
 ROOT_SWAY_KNEE = 0.12     # metres: sways up to here are kept as generated
 ROOT_SWAY_LIMIT = 0.15    # metres: larger ones approach this smoothly (so 2 x 15 cm from any start)

@@ -64,7 +64,7 @@ class Motion:
     def resample(self, fps: float, frames: int | None = None) -> "Motion":
         """Resample to `fps`: a cubic (Catmull-Rom) curve through the exp-maps, root and
         translations, so that velocity stays continuous across the input frames (slerp's
-        straight pieces put a kink at every one: wrist jerk +55 % from 20 to 30 fps, measured).
+        straight pieces put a kink at every one, which adds jerk).
         Output frame k is the pose at time k / fps; default length round(T * fps / self.fps).
         Input frames are met exactly; times past the last one hold the last pose."""
         source = self.sample_times(fps, frames)

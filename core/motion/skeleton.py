@@ -62,7 +62,7 @@ class Skeleton:
     def rest_globals(self):
         """Global positions (1, J, 3) and rotations (1, J, 4) of the rest pose (all rotations zero).
         Kept for the last few skeletons seen: a transfer asks for them a dozen times, and a
-        rig's FK of its hundreds of bones takes 10-40 ms."""
+        rig's FK of its hundreds of bones is not free."""
         key = self.rest_key()
         if key not in _REST_CACHE:
             if len(_REST_CACHE) >= 8:

@@ -1,8 +1,8 @@
 """Speech rhythm on the motion: the hands calm down in pauses and move more on loud speech.
 
-Trained on one actor whose pauses are long (3-4 s on her validation speech), both generators
-calm down in long pauses but keep gesturing through the short phrase pauses (0.4-1 s) of other
-speakers, and follow their loudness only weakly (docs/VOICES_RHYTHM.md). Both cues are measured
+Trained on one actor whose pauses are long, both generators calm down in long pauses but keep
+gesturing through the short phrase pauses of other speakers, and follow their loudness only
+weakly (docs/VOICES_RHYTHM.md). Both cues are measured
 speaker-independently: pauses by the Silero VAD (core.speech.vad), loudness relative to the utterance's
 own speech level. Each frame's pose vector is split into a slow component (a wide Gaussian over
 time) and the gesture around it; the gesture is scaled by a per-frame gain:
@@ -14,8 +14,7 @@ time) and the gesture around it; the gesture is scaled by a per-frame gain:
 grow on stressed, loud syllables. The slow component holds too: in a pause it is read on a clock
 that runs at 1 - HOLD * pause_calm (for up to HOLD_S, then relaxing), and the time the clock lost
 is made up as the pause ends, so the posture holds and then moves to where the next phrase begins
-(the actor's hands are below 5 cm/s for half of her pauses; without the hold the slow drift kept
-the generators' at 10 cm/s in the short pauses of other speakers).
+(without the hold the slow drift kept the hands moving in other speakers' short pauses).
 Works on normalised pose vectors, the same for both generators. pause_calm = emphasis = 0 is the
 plain output, unchanged.
 """
@@ -30,12 +29,12 @@ RAMP_S = 0.06          # sigma of the pause weight's ramps: smooth, no velocity 
 SLOW_S = 0.5           # sigma of the slow component the gestures ride on
 LOUDNESS_S = 0.2       # sigma of the loudness envelope: a stressed syllable; faster gain changes add jerk
 LOUDNESS_WINDOW_S = 0.05
-# quiet speech may calm a gesture to a fifth: real speakers nearly hold still on quiet asides (at a floor
-# of 0.5 the generators had half the real share of wrist speeds under 10 cm/s; measured in docs/VOICES_RHYTHM.md)
+# quiet speech may calm a gesture to a fifth: real speakers nearly hold still on quiet asides
+# (the floor's choice: docs/VOICES_RHYTHM.md)
 GAIN_RANGE = (0.2, 1.6)
 HOLD = 0.9             # a held posture keeps a tenth of its drift: a hold, not a freeze
-HOLD_S = 1.5           # then the posture relaxes (time constant RELAX_S): in the actor's 3-4 s pauses her
-RELAX_S = 1.0          # hands are still half of the time, not all of it (chosen on her validation speech)
+HOLD_S = 1.5           # then the posture relaxes (time constant RELAX_S): in her long pauses the
+RELAX_S = 1.0          # actor's hands are still half of the time, not all of it
 PREPARATION_S = 0.25   # sigma of the move out of a hold, centred where the pause weight falls
 DEFAULT_PAUSE_CALM = 1.0
 DEFAULT_EMPHASIS = 1.0

@@ -39,12 +39,10 @@ TORSO = ("Hips", "Spine3")
 PART_STATISTICS = ("right_height", "left_height", "right_speed", "left_speed", "right_range",
                    "left_range", "torso_speed", "torso_range")
 # the statistics the generators are guided toward, in this order (the correction's vector). The
-# torso is measured but left to the model: its sway carries much of the speech coupling (guiding
-# it toward the still torsos of the Bandai references cost a third of the loudness-speed
-# correlation on unseen voices, docs/reports/STYLE_TRANSFER.md)
+# torso is measured but left to the model: its sway carries much of the speech coupling
 GUIDED_STATISTICS = PART_STATISTICS[:6]
 # the part of each arm's speed in the speech rhythm's holds: the correction keeps its share of
-# the speed, so a style scales the pauses' calm with the speech (issue 15's pause ratio)
+# the speed, so a style scales the pauses' calm with the speech
 PAUSE_STATISTICS = ("right_pause_speed", "left_pause_speed")
 # the summary a user sees and the evaluation scores
 SUMMARY_STATISTICS = ("height", "speed", "range", "balance")
@@ -53,30 +51,21 @@ BALANCE_FLOOR = 0.05
 # a target may ask for calm motion but not for none: speed and range targets keep this fraction
 # of the plain output's value (a frozen arm is a failure of the model, not a style)
 CALM_FLOOR = 0.15
-# where the speech rhythm's gain (core.pipeline.rhythm) is below this (a pause, or a quiet aside), or its
-# clock reads the posture a frame or more behind time (the catch-up after a pause), its hold is on;
-# ramped over HOLD_RAMP_S (the style correction keeps each arm's share of its speed there,
-# PAUSE_STATISTICS; counting only the pauses, the flow's styled pause ratio on unseen voices rose
-# 13-19 % instead of 3 %)
+# the speech rhythm's hold is on where its gain is below this (a pause, a quiet aside) or its clock
+# lags a frame or more (the catch-up after a pause), ramped over HOLD_RAMP_S (PAUSE_STATISTICS)
 HOLD_GAIN = 0.7
 HOLD_RAMP_S = 0.4
-# the head, which the model skeleton lacks: a sphere on the hips->chest line, HEAD_ABOVE_CHEST torso
-# lengths above the chest (the ZEGGS skeleton: Spine3 -> the middle of Head and HeadEnd), that the
-# forearm and hand keep HEAD_CLEARANCE torso lengths away from (head radius 0.1 m plus the forearm's
-# 0.05 m: a raised-hand reference had put the forearm through the head, 24 frames of 366 on the demo rig)
+# the head, which the model skeleton lacks: a sphere on the hips->chest line HEAD_ABOVE_CHEST torso lengths
+# above the chest (ZEGGS: mid-head), that forearm and hand keep HEAD_CLEARANCE from (head radius + forearm)
 HEAD_ABOVE_CHEST = 0.83
 HEAD_CLEARANCE = 0.36
 CLEARANCE_STATISTICS = ("right_clearance", "left_clearance")
 CLEARANCE_WEIGHT = 30.0
-# the correction's fallback steps (StyleCorrection.apply): damping x 1, then 100 and 10,000. Without
-# them 3 of the 14 Bandai references left the flow's raised hand where it was (wave-left-hand_active:
-# height -0.54 against -0.25 arm lengths); with them those reach the height and follow the speed less
-# (docs/reports/STYLE_TRANSFER.md: the speed's median fraction 0.87 -> 0.50, all cells' 0.90 -> 0.88)
+# the correction's fallback steps (StyleCorrection.apply): damping x 1, then 100 and 10,000, so that
+# a hand far from the target height still gets there
 DAMPINGS = (1.0, 1e2, 1e4)
 # the styled output's jerk budget (core.pipeline.style_guidance): an arm's wrist jerk may grow to this
-# multiple of the plain output's, and a faster reference is followed as far as that allows (the Bandai
-# references' own jerk averages 2.1x the flow's plain output, one clip 11x; copying their speed
-# with the model's strokes gave 4.4x on average)
+# multiple of the plain output's, and a faster reference is followed as far as that allows
 STYLE_JERK_LIMIT = 2.0
 
 
@@ -395,14 +384,10 @@ class StyleCorrection:
                         the holds, aimed at the target speed times the share of the arm's speed
                         that lay in the holds before: a faster or calmer style is as much faster
                         or calmer in the pauses and the pause/speech proportion stays the
-                        model's (one speed direction for both moved the slow drift that the
-                        hold's catch-up replays less than the gestures: the pause ratio on
-                        unseen voices rose 16 %);
+                        model's;
                 range   the slow drift around a `drift_anchor_s` local mean outside the holds.
                 What is faster than `gesture_low_s` (the model's residual jitter) is left as it
-                is. The frequency band split is measured (docs/reports/STYLE_TRANSFER.md): scaling all of
-                the movement faster than 0.2 s multiplied jitter and jerk (4.4x plain), a height
-                direction that varied over time added movement in the pauses.
+                is: scaling it too would multiply jitter and jerk.
 
     jerk_limit  (apply) the smoothness budget: an arm whose wrist jerk exceeds
                 jerk_limit x that of the sequence apply() starts from has its speed target

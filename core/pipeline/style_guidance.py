@@ -11,13 +11,9 @@ The same recipe for any checkpoint, nothing retrained:
      invertible, this is the same as sampling with the corrected sequence's latent codes.
 Strength 0 never reaches this module: the plain output, bit for bit.
 
-Measured choices (docs/reports/STYLE_TRANSFER.md): the flow starts from its random codes, not from the
-paper's latent-code swap (kept as `style_guidance=False`), which lowered the loudness-speed
-coupling on unseen voices and left nothing for the correction to gain; diffusion is corrected
-after sampling too, not guided while denoising (guided: fraction 0.98 but jerk 1.8x plain, and
-with the speech rhythm's pause hold the pause ratio +39 %; corrected: 0.82, 1.2x, +16 %, and
-with each arm's speed in the rhythm's holds corrected on its own, PAUSE_STATISTICS: 0.86,
-1.1x, -2 %).
+The flow starts from its random codes, not from the paper's latent-code swap (kept as
+`style_guidance=False`), which coupled less to the speech; diffusion is corrected after sampling
+too, not guided while denoising, which added jerk and motion in the pauses (docs/ARCHITECTURE.md).
 """
 from __future__ import annotations
 

@@ -21,8 +21,8 @@ nccl on GPU. Each rank draws different rows of the same per-epoch permutation; r
 
 The learning rate (`_lr_at`) and the EMA (`_update_ema`) are plain functions of the step rather
 than torch's `LambdaLR` / `AveragedModel`: LambdaLR computes `lr * (step + 1) / warmup` as
-`lr * ((step + 1) / warmup)`, which rounds differently (measured: 167 of 500 warm-up steps of
-the default recipe), so retraining would no longer reproduce the shipped checkpoints' bits;
+`lr * ((step + 1) / warmup)`, which rounds differently on some steps, so retraining would no
+longer reproduce the shipped checkpoints' bits;
 AveragedModel's built-in EMA uses lerp (other rounding again), keeps a deep copy of the module
 and a counter that resume would have to store, while the EMA here is the state dict that
 `model.safetensors` ships.
