@@ -101,7 +101,7 @@ class EnergyGenerator:
     """Test double of core.models.generator.Generator (tests only): deterministic motion on the model
     skeleton whose RightForeArm bends with the speech energy of each model frame, so that audio
     events can be located in the keys; core.pipeline does the rest, as for the real generators
-    (its speech rhythm and smoothing off unless a test asks). Honours seed, takes, style
+    (no smoothing; the speech rhythm as the panel sets it). Honours seed, takes, style
     (a pose offset) and should_cancel; `calls` records each sample."""
     kind = "diffusion"
     fps = 20.0

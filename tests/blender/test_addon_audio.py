@@ -70,12 +70,13 @@ def test_relative_path_is_resolved_against_the_blend(scene, addon, tmp_path):
     assert speech.source == str(wav)
 
 
-@pytest.mark.xfail(strict=True, reason="the test double now goes through core.pipeline (issue 23): its expectations were built on the double's own style and sampling path; to be rebuilt")
 def test_audio_event_lands_on_the_right_frame(scene, addon, monkeypatch, tmp_path):
     """A loud click at 2.0 s of the file: the voice-driven forearm peaks on the scene frame where
     the click plays, with trims, a late strip start and 25 fps (model 20 fps)."""
     h.needs_audaspace()
     h.use_double(monkeypatch, addon)
+    # a click in noise is no speech: the speech rhythm would calm the forearm there
+    scene.gesture.pause_calm = scene.gesture.emphasis = 0.0
     scene.render.fps, scene.render.fps_base = 25, 1.0
     rig = h.import_bvh(h.shared_path("zeggs", "067_Speech_2_x_1_0.bvh"), frame_start=1,
                        update_scene_fps=False, update_scene_duration=False)

@@ -45,9 +45,9 @@ def _import_reference(scene):
     return reference, reference.animation_data.action
 
 
-def _core_rows(addon, stats, arm):
-    style = importlib.import_module(f"{addon.__name__}.core.pipeline.style")
-    return {f"{label} ({unit})": value for label, value, unit in style.display_rows(stats, arm)}
+def _display_rows(addon, stats, arm):
+    preview = importlib.import_module(f"{addon.__name__}.gesture_addon.style_preview")
+    return {f"{label} ({unit})": value for label, value, unit in preview.display_rows(stats, arm)}
 
 
 def test_the_panel_shows_the_references_statistics_as_core_measures_the_file(scene, addon):
@@ -69,9 +69,9 @@ def test_the_panel_shows_the_references_statistics_as_core_measures_the_file(sce
     expected = reference_statistics(read_bvh(h.shared_path(*REFERENCE)), zeggs_upper9_skeleton(), STATISTICS_FPS)
     arm = preview.arm_length(target)
     assert 0.4 < arm < 0.8     # the meta-rig's arm, metres
-    core_rows = _core_rows(addon, expected, arm)
-    assert shown.keys() == core_rows.keys()
-    for label, value in core_rows.items():
+    rows = _display_rows(addon, expected, arm)
+    assert shown.keys() == rows.keys()
+    for label, value in rows.items():
         assert shown[label][0] == pytest.approx(value, abs=1.01 if "%" in label else 0.011), label
     assert shown["Right/left (% right hand)"][0] < 25      # the left hand waves
     assert any("Generate to see" in t for t in labels)
@@ -133,7 +133,6 @@ def test_bad_references_get_a_calm_note_not_an_error(scene, addon, kind, says):
         assert result.statistics["speed"] < 1e-6 and result.calm
 
 
-@pytest.mark.xfail(strict=True, reason="the test double now goes through core.pipeline (issue 23): its expectations were built on the double's own style and sampling path; to be rebuilt")
 def test_after_generate_the_last_take_and_the_target_are_shown(scene, addon, monkeypatch, tmp_path):
     h.needs_audaspace()
     ui, preview = _modules(addon)
@@ -151,7 +150,10 @@ def test_after_generate_the_last_take_and_the_target_are_shown(scene, addon, mon
     scene.gesture.style_strength = 0.6
     assert bpy.ops.anim.gesture_generate(armature=target.name, seed=4) == {"FINISHED"}
     (generator, audio), options, styled = calls[-1]
-    plain = generate(generator, audio, seed=options["seed"])[0]
+    # the same take without the style: the panel's other settings (the speech rhythm) as Generate passed them
+    unstyled = {k: v for k, v in options.items() if k not in ("style", "style_strength", "style_report", "progress",
+                                                              "should_cancel")}
+    plain = generate(generator, audio, **unstyled)[0]
     styled = styled[0]
     scene.gesture.style_strength = 0.3             # the target follows the slider, the take does not
     preview.references.measure_now(scene, action, target)
@@ -165,7 +167,7 @@ def test_after_generate_the_last_take_and_the_target_are_shown(scene, addon, mon
     reference = preview.references.lookup(scene, action, target).statistics
     for column, stats in ((1, style_statistics(plain)), (2, style_statistics(styled)),
                           (3, expected_statistics(style_statistics(plain), reference, 0.3))):
-        for label, value in _core_rows(addon, stats, arm).items():
+        for label, value in _display_rows(addon, stats, arm).items():
             assert shown[label][column] == pytest.approx(value, abs=1.01 if "%" in label else 0.011), (column, label)
     text = " ".join(labels)
     assert re.search(r"style '.+' at 0\.60", text), text
