@@ -24,7 +24,7 @@ from bpy_only_env import bpy_only_python, run_session_phase  # noqa: E402
 
 REPO = build_extension.REPO
 SPEECH = REPO / "assets" / "speech_sample.wav"
-BLENDERS = ("5.0.1", "4.2.23")
+BLENDERS = ("5.0.1", "4.5.18", "4.2.23")
 
 
 def folder_size(path: Path) -> int:

@@ -1,5 +1,5 @@
 """The Linux platform zip makes a Blender without torch generate: in a Python environment with only
-bpy and the numpy that Blender ships (5.0.1 with numpy 1.26.4, 4.2.23 with 1.24.3), install the
+bpy and the numpy that Blender ships (5.0.1 and 4.5.18 with numpy 1.26.4, 4.2.23 with 1.24.3), install the
 zip the way a user does, then in a new session press Generate with no Worker Python set, then
 uninstall. The environments and the wheels are
 cached under .cache/ (the first run downloads about 1 GB, later runs nothing); without the
@@ -15,7 +15,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 SPEECH = REPO / "assets" / "speech_sample.wav"
-BPY_VERSIONS = ("5.0.1", "4.2.23")
+BPY_VERSIONS = ("5.0.1", "4.5.18", "4.2.23")
 
 pytest.importorskip("bpy", reason="building the zip needs the extension tooling inside the bpy wheel")
 pytest.importorskip("packaging", reason="scripts/build_extension.py reads wheel metadata with packaging")
