@@ -2,7 +2,7 @@
 Python, which has no scipy): Euler channels that stay continuous and gimbal-safe, and key
 reduction within a tolerance measured on the actual rotation.
 
-Channel conventions are Blender's pose-bone channels, as `core.rig.retarget.bone_channels` makes them:
+Channel conventions are Blender's pose-bone channels, as `rig_channels.bone_channels` makes them:
 'QUATERNION' (T, 4) w, x, y, z; 'AXIS_ANGLE' (T, 4) angle, x, y, z; Euler modes 'XYZ' ... (T, 3)
 x, y, z angles in radians where mode 'XYZ' is R = Rz Ry Rx (scipy's extrinsic 'xyz'); 'LOCATION'
 (T, k) lengths; 'SCALAR' (T, k) anything else (custom properties). Rotations are (T, 4) unit

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import rig_channels as rc
 from ..core.rig import retarget as rt
 from ..core.speech.audio import n_frames, visible_audio
 from ..core.errors import GestureError, RetargetError
@@ -69,7 +70,7 @@ load_generator_hook = _load_generator
 class StyleSource:
     """Pose-bone channels of an Action as plain arrays: {bone index: (T, k)} rotation values in each
     bone's rotation mode, optional locations, sampled at `fps`."""
-    rig: rt.ArmatureRest
+    rig: rc.ArmatureRest
     modes: list
     values: dict
     locations: dict
@@ -78,8 +79,8 @@ class StyleSource:
     def motion(self):
         basis = np.zeros((next(iter(self.values.values())).shape[0], len(self.rig.names), 3))
         for k, values in self.values.items():
-            basis[:, int(k)] = rt.channels_to_expmap(values, self.modes[int(k)])
-        return rt.armature_motion(self.rig, basis, self.fps, {int(k): v for k, v in self.locations.items()} or None)
+            basis[:, int(k)] = rc.channels_to_expmap(values, self.modes[int(k)])
+        return rc.armature_motion(self.rig, basis, self.fps, {int(k): v for k, v in self.locations.items()} or None)
 
 
 def job_audio(job) -> np.ndarray:
@@ -100,7 +101,7 @@ class Job:
     frame_start: int                  # first visible scene frame (keys start here)
     frame_count: int                  # visible scene frames (keys on frame_start .. +count-1)
     scene_fps: float
-    rig: rt.ArmatureRest
+    rig: rc.ArmatureRest
     rotation_modes: list              # one per bone of `rig`
     mapping: dict                     # {model joint: bone name}
     generator: str = "diffusion"      # "diffusion" | "flow"
@@ -167,12 +168,12 @@ class Job:
         import json
 
         meta = json.loads(bytes(arrays["meta"]).decode())
-        rig = rt.ArmatureRest(meta.pop("rig_names"), arrays["rig_parents"], arrays["rig_matrix_local"],
+        rig = rc.ArmatureRest(meta.pop("rig_names"), arrays["rig_parents"], arrays["rig_matrix_local"],
                               arrays["rig_matrix_world"])
         style = None
         sm = meta.pop("style", None)
         if sm:
-            style_rig = rt.ArmatureRest(sm["names"], arrays["style_parents"], arrays["style_matrix_local"],
+            style_rig = rc.ArmatureRest(sm["names"], arrays["style_parents"], arrays["style_matrix_local"],
                                         arrays["style_matrix_world"])
             style = StyleSource(style_rig, sm["modes"], {k: arrays[f"style_v{k}"] for k in sm["values"]},
                                 {k: arrays[f"style_l{k}"] for k in sm["locations"]}, sm["fps"])
@@ -238,7 +239,7 @@ def take_channels(job: Job, full, target=None) -> dict:
     from ..core.motion.motion import catmull_rom
     from ..core.rig.transfer import body_on_rig
 
-    target = target or rt.armature_skeleton(job.rig)
+    target = target or rc.armature_skeleton(job.rig)
     mapping = {j: b for j, b in job.mapping.items() if b in job.rig.names and j in full.skeleton.names}
     if not mapping:
         raise GestureError("none of the model joints is mapped onto a bone of the armature. "
@@ -273,11 +274,11 @@ def take_channels(job: Job, full, target=None) -> dict:
     for k, j in enumerate(result.rotated):
         by_mode.setdefault(job.rotation_modes[j - 1], []).append(k)
     for mode, columns in by_mode.items():
-        converted = rt.quaternion_channels(quaternions[:, columns], mode)
+        converted = rc.quaternion_channels(quaternions[:, columns], mode)
         for c, k in enumerate(columns):
             channels[names[result.rotated[k] - 1]] = {rotation_path(mode): converted[:, c]}
     for j in result.located:
-        location = rt.bone_location(result.pose, j, job.rig.object_scale)
+        location = rc.bone_location(result.pose, j, job.rig.object_scale)
         if location is not None:   # linear in the motion's translations: resampled after
             channels[names[j - 1]]["location"] = catmull_rom(location, times)
     for bone in job.ik_controls if job.legs == "PLANTED" and job.body_parts == "ALL" else ():
@@ -291,12 +292,12 @@ def take_channels(job: Job, full, target=None) -> dict:
 @functools.lru_cache(maxsize=None)
 def _rest_channels(mode: str) -> np.ndarray:
     """(1, k) channel values of the rest pose in rotation `mode` (the same for every bone)."""
-    values = rt.bone_channels(np.zeros((1, 3)), mode)
+    values = rc.bone_channels(np.zeros((1, 3)), mode)
     values.flags.writeable = False
     return values
 
 
-def between_bones(rig: rt.ArmatureRest, mapped: set, ancestors: bool = False) -> list:
+def between_bones(rig: rc.ArmatureRest, mapped: set, ancestors: bool = False) -> list:
     """Indices of unmapped bones with a mapped descendant and a mapped ancestor (or any unmapped
     ancestor of a mapped bone when `ancestors`: e.g. a root control above the hips)."""
     count = len(rig.names)
@@ -341,7 +342,7 @@ def run_job(job: Job, progress=None, should_cancel=None) -> list:
     takes = generate_takes(generator, audio, seed=int(job.seed), takes=max(1, int(job.takes)), joints=job.mapping,
                            progress=inner, should_cancel=should_cancel, **options)
     expected = n_frames(len(audio), generator.fps)
-    target = rt.armature_skeleton(job.rig)
+    target = rc.armature_skeleton(job.rig)
     results = []
     for number, take in enumerate(takes):
         motion = take.motion

@@ -3,7 +3,7 @@ import numpy as np
 
 from . import compat
 from .job import StyleSource
-from ..core.rig import retarget as rt
+from .rig_channels import ArmatureRest, parents_first_order
 from ..core.rig.bone_mapping import auto_map
 from ..core.errors import GestureError
 
@@ -11,7 +11,7 @@ _DEFAULT_CHANNELS = {"rotation_quaternion": (1.0, 0.0, 0.0, 0.0), "rotation_axis
                      "rotation_euler": (0.0, 0.0, 0.0), "location": (0.0, 0.0, 0.0)}
 
 
-def export_rest(obj) -> rt.ArmatureRest:
+def export_rest(obj) -> ArmatureRest:
     """Bone names (parents first), parent indices, matrix_local and the object's matrix_world."""
     if obj is None or obj.type != "ARMATURE":
         raise GestureError("no armature: select the rig to animate (or set the armature in the Gesture panel).")
@@ -23,12 +23,12 @@ def export_rest(obj) -> rt.ArmatureRest:
         raise GestureError(f"armature {obj.name!r} has no bones.")
     index = {b.name: k for k, b in enumerate(bones)}
     parents = [index[b.parent.name] if b.parent else -1 for b in bones]
-    order = rt.parents_first_order(parents)
+    order = parents_first_order(parents)
     new_index = {old: new for new, old in enumerate(order)}
     names = [bones[k].name for k in order]
     new_parents = [new_index[parents[k]] if parents[k] >= 0 else -1 for k in order]
     matrices = np.array([np.array(bones[k].matrix_local, dtype=np.float64) for k in order])
-    return rt.ArmatureRest(names, new_parents, matrices, np.array(obj.matrix_world, dtype=np.float64))
+    return ArmatureRest(names, new_parents, matrices, np.array(obj.matrix_world, dtype=np.float64))
 
 
 def rotation_modes(obj, names) -> list:

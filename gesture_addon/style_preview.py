@@ -19,7 +19,7 @@ from . import compat, keyframes, rig
 from .job import reference_statistics
 from ..core.errors import GestureError
 from ..core.motion.joints import BODY_JOINTS, BODY_PARENTS
-from ..core.pipeline.style import BALANCE_FLOOR, STYLE_JERK_LIMIT, display_rows, expected_statistics
+from ..core.pipeline.style import BALANCE_FLOOR, STYLE_JERK_LIMIT, expected_statistics
 
 TAG_STYLE = "gesture_style"   # on a take's Action: JSON of its statistics and the settings that made it
 ARM_CHAIN = ("RightArm", "RightForeArm", "RightHand")
@@ -231,6 +231,26 @@ def arm_length(obj) -> float | None:
 
 
 # --- the table the panel draws ---------------------------------------------------------------
+
+DISPLAY = {
+    "height": ("Hand height", "arm lengths"),
+    "speed": ("Hand speed", "m/s"),
+    "range": ("Hand range", "m"),
+    "balance": ("Right/left", "% right hand"),
+}
+
+
+def display_rows(stats: dict, arm_length_m: float) -> list:
+    """[(label, value, unit)] in units a user reads: speeds and ranges in metres on an arm of
+    `arm_length_m` (the rig's), height in arm lengths above the shoulder, balance as the right
+    hand's share."""
+    return [
+        (DISPLAY["height"][0], round(stats["height"], 2), DISPLAY["height"][1]),
+        (DISPLAY["speed"][0], round(stats["speed"] * arm_length_m, 2), DISPLAY["speed"][1]),
+        (DISPLAY["range"][0], round(stats["range"] * arm_length_m, 2), DISPLAY["range"][1]),
+        (DISPLAY["balance"][0], round(50 * (1 + stats["balance"])), DISPLAY["balance"][1]),
+    ]
+
 
 @dataclass
 class Table:

@@ -104,7 +104,7 @@ def main(argv=None) -> int:
     generate = importlib.import_module(f"{package}.gesture_addon.generate")
     job_module = importlib.import_module(f"{package}.gesture_addon.job")
     pipeline = importlib.import_module(f"{package}.core.pipeline.generate")
-    retarget = importlib.import_module(f"{package}.core.rig.retarget")
+    rig_channels = importlib.import_module(f"{package}.gesture_addon.rig_channels")
     joints = importlib.import_module(f"{package}.core.motion.joints")
     scene, rig = demo.new_metarig_scene(fps=30)
     if not compat.can_create_sound_strips():
@@ -158,7 +158,7 @@ def main(argv=None) -> int:
         job = prepared.job
         generator = job_module.load_generator_hook(job.generator, job.checkpoint)
         motion = pipeline.generate(generator, job.audio, seed=0)[0]
-        target = retarget.armature_skeleton(job.rig)
+        target = rig_channels.armature_skeleton(job.rig)
         body = _cpu_seconds(lambda: pipeline.whole_body(motion, 0, audio16k=job.audio, joints=job.mapping), 5)
         whole = pipeline.whole_body(motion, 0, audio16k=job.audio, joints=job.mapping)
         full = _cpu_seconds(lambda: job_module.take_channels(job, whole, target), 5)

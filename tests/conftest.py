@@ -1,4 +1,6 @@
 """Shared fixtures. Blender's user folder is isolated before any test imports bpy."""
+import importlib
+import importlib.util
 import os
 import sys
 import tempfile
@@ -28,6 +30,22 @@ def shared_path(*parts) -> Path:
 @pytest.fixture
 def shared_data() -> Path:
     return shared_path()
+
+
+ADDON_PACKAGE = "gesture_repo"
+
+
+def addon_module(name: str):
+    """A bpy-free module of the add-on's side (e.g. "gesture_addon.rig_channels") in plain Python:
+    the repository root imported as the package `gesture_repo`, so that its relative imports of
+    the core resolve as they do in Blender (the core then loads a second time, as gesture_repo.core)."""
+    if ADDON_PACKAGE not in sys.modules:
+        spec = importlib.util.spec_from_file_location(ADDON_PACKAGE, REPO / "__init__.py",
+                                                      submodule_search_locations=[str(REPO)])
+        package = importlib.util.module_from_spec(spec)
+        sys.modules[ADDON_PACKAGE] = package
+        spec.loader.exec_module(package)
+    return importlib.import_module(f"{ADDON_PACKAGE}.{name}")
 
 
 _exit_status = 0

@@ -3,8 +3,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from conftest import addon_module
 from gesture_addon import curves
-from core.rig import retarget
+
+rig_channels = addon_module("gesture_addon.rig_channels")
 
 
 def _gesture_like(frames=240, seed=0):
@@ -20,9 +22,9 @@ def _gesture_like(frames=240, seed=0):
 
 def _channels(rotation, kind):
     if kind == "QUATERNION":
-        return retarget.bone_channels(rotation.as_rotvec(), "QUATERNION")
+        return rig_channels.bone_channels(rotation.as_rotvec(), "QUATERNION")
     if kind == "AXIS_ANGLE":
-        return retarget.bone_channels(rotation.as_rotvec(), "AXIS_ANGLE")
+        return rig_channels.bone_channels(rotation.as_rotvec(), "AXIS_ANGLE")
     return curves.gimbal_safe_euler(rotation.as_quat(), kind)
 
 

@@ -565,26 +565,3 @@ def rhythm_holds(decoder: PoseDecoder):
         lag = torch.arange(len(hold), dtype=torch.float64) - (lower + weight[:, 0])
         hold = torch.maximum(hold, lag.abs().clamp(0.0, 1.0))
     return smooth_time(hold[None, :, None], gaussian_kernel(HOLD_RAMP_S * decoder.fps))[0, :, 0]
-
-
-# --------------------------------------------------------------------------------------------
-# what the panel shows
-# --------------------------------------------------------------------------------------------
-DISPLAY = {
-    "height": ("Hand height", "arm lengths"),
-    "speed": ("Hand speed", "m/s"),
-    "range": ("Hand range", "m"),
-    "balance": ("Right/left", "% right hand"),
-}
-
-
-def display_rows(stats: dict, arm_length_m: float) -> list:
-    """[(label, value, unit)] in units a user reads: speeds and ranges in metres on an arm of
-    `arm_length_m` (the rig's), height in arm lengths above the shoulder, balance as the right
-    hand's share."""
-    return [
-        (DISPLAY["height"][0], round(stats["height"], 2), DISPLAY["height"][1]),
-        (DISPLAY["speed"][0], round(stats["speed"] * arm_length_m, 2), DISPLAY["speed"][1]),
-        (DISPLAY["range"][0], round(stats["range"] * arm_length_m, 2), DISPLAY["range"][1]),
-        (DISPLAY["balance"][0], round(50 * (1 + stats["balance"])), DISPLAY["balance"][1]),
-    ]

@@ -1,8 +1,8 @@
 """A generated take on a rig: whole body, rotation transfer, planted feet (bpy-free).
 
 `body_on_rig` is the one path from the whole-body motion (core.rig.body, full ZEGGS skeleton) to the
-rig's joints, used by the add-on (target = `retarget.armature_skeleton`) and usable on any
-core Skeleton. It decides which target joints get keys:
+rig's joints, used by the add-on (target = `gesture_addon.rig_channels.armature_skeleton`) and
+usable on any core Skeleton. It decides which target joints get keys:
 - upper body, clavicles; neck and head if `head`; fingers if `hands`;
 - legs: "PLANTED" two-bone IK with the ankles held (core.rig.legs), "FOLLOW" rigid under the
   moving hips (straight at their mean pose, core.rig.legs.hang_legs), "UNTOUCHED" no keys at all;

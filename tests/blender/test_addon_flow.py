@@ -87,9 +87,9 @@ def test_worker_process_matches_in_process(scene, addon, tiny_flow, tmp_path):
 def test_worker_process_reports_user_errors(addon, tmp_path):
     jobs = importlib.import_module(f"{addon.__name__}.gesture_addon.job")
     runner = importlib.import_module(f"{addon.__name__}.gesture_addon.runner")
-    rt = importlib.import_module(f"{addon.__name__}.core.rig.retarget")
+    rc = importlib.import_module(f"{addon.__name__}.gesture_addon.rig_channels")
     errors = importlib.import_module(f"{addon.__name__}.core.errors")
-    rest = rt.ArmatureRest(["Hips"], [-1], np.eye(4)[None], np.eye(4))
+    rest = rc.ArmatureRest(["Hips"], [-1], np.eye(4)[None], np.eye(4))
     job = jobs.Job(audio=np.zeros(16000, np.float32), frame_start=1, frame_count=24, scene_fps=24.0,
                    rig=rest, rotation_modes=["QUATERNION"], mapping={"Hips": "Hips"}, generator="flow",
                    checkpoint=str(tmp_path / "missing.safetensors"))

@@ -92,12 +92,12 @@ def test_zeggs_rig_world_orientations_match_generator_fk(scene, addon, monkeypat
     # first compared frame: the model's rest (identity rotations, arms along +y) and the rig's rest
     # (T-pose) differ by the rest alignment, which cancels in P(t) P(t0)^-1 = A G(t) G(t0)^-1 A^T.
     core_skeleton = importlib.import_module(f"{addon.__name__}.core.motion.skeleton")
-    rt = importlib.import_module(f"{addon.__name__}.core.rig.retarget")
+    rc = importlib.import_module(f"{addon.__name__}.gesture_addon.rig_channels")
     audio = importlib.import_module(f"{addon.__name__}.gesture_addon.sound").SoundStripAudio.from_strip(scene, strip).audio
     motion = pipeline.generate(double, audio, seed=3, pause_calm=0.25, emphasis=0.75)[0]
     _, g = core_skeleton.fk(motion)
     from scipy.spatial.transform import Rotation
-    a = rt.Y_UP_TO_Z_UP
+    a = rc.Y_UP_TO_Z_UP
     # inside the full-strength part of the strip (it blends in and out over 0.5 s at its edges, and
     # the hips ease from the rig's pose over 0.5 s more: core.rig.legs.settle_hips)
     frames = [20, 25, 30, 35, motion.num_frames - 21]

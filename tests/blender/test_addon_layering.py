@@ -285,14 +285,14 @@ def _near_gimbal_lock_take(frames):
 def test_zxy_forearm_curves_do_not_jump_near_gimbal_lock(scene, addon, monkeypatch):
     h.use_double(monkeypatch, addon)
     curves = _mod(addon, "gesture_addon.curves")
-    retarget = _mod(addon, "core.rig.retarget")
+    rig_channels = _mod(addon, "gesture_addon.rig_channels")
     rig = h.rigify_metarig()
     for side in ("L", "R"):
         rig.pose.bones[f"forearm.{side}"].rotation_mode = "ZXY"
     results = _takes(addon, rig)
     count = len(results[0].channels["forearm.L"]["rotation_euler"])
     path = _near_gimbal_lock_take(count)
-    naive = retarget.bone_channels(path.as_rotvec(), "ZXY")  # closest exact triple, frame by frame
+    naive = rig_channels.bone_channels(path.as_rotvec(), "ZXY")  # closest exact triple, frame by frame
     assert curves.largest_jump_deg(naive, "ZXY") > 10.0  # the case is hard: exact angles jump
     results[0].channels["forearm.L"]["rotation_euler"] = naive
     for keys in ("EVERY_FRAME", "REDUCED"):

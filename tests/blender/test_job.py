@@ -95,9 +95,9 @@ def test_background_job_reports_progress_and_cancels(scene, addon, monkeypatch):
 
 def test_unmapped_bones_on_the_chain_are_keyed_at_rest(addon):
     jobs = _jobs(addon)
-    rt = importlib.import_module(f"{addon.__name__}.core.rig.retarget")
+    rc = importlib.import_module(f"{addon.__name__}.gesture_addon.rig_channels")
     # root -> hips -> spine -> chest -> arm ; hips, chest and arm mapped; "spine" between, "root" above
-    rest = rt.ArmatureRest(["root", "hips", "spine", "chest", "arm", "tail"], [-1, 0, 1, 2, 3, 1],
+    rest = rc.ArmatureRest(["root", "hips", "spine", "chest", "arm", "tail"], [-1, 0, 1, 2, 3, 1],
                            np.tile(np.eye(4), (6, 1, 1)), np.eye(4))
     mapped = {"hips", "chest", "arm"}
     assert [rest.names[k] for k in jobs.between_bones(rest, mapped)] == ["spine"]

@@ -57,7 +57,7 @@ def _wrap(angle):
 def pose_rig(addon, rig, motion, mapping, drive_hips=True):
     """Transfer `motion` onto `rig` as Generate does (core.rig.transfer), set each frame's pose and
     yield once it is evaluated."""
-    rt = _core(addon, "rig.retarget")
+    rc = importlib.import_module(f"{addon.__name__}.gesture_addon.rig_channels")
     rest = importlib.import_module(f"{addon.__name__}.gesture_addon.rig").export_rest(rig)
     take = _core(addon, "rig.transfer").body_on_rig(motion, rest.skeleton(), mapping, drive_hips=drive_hips,
                                                 legs="UNTOUCHED")
@@ -67,7 +67,7 @@ def pose_rig(addon, rig, motion, mapping, drive_hips=True):
     bones = [rig.pose.bones[rest.names[j - 1]] for j in take.rotated]
     for bone in bones:
         bone.rotation_mode = "QUATERNION"
-    channels = [rt.bone_channels(take.motion.rotations[:, j], "QUATERNION") for j in take.rotated]
+    channels = [rc.bone_channels(take.motion.rotations[:, j], "QUATERNION") for j in take.rotated]
     for t in range(motion.num_frames):
         for bone, values in zip(bones, channels):
             bone.rotation_quaternion = values[t]
