@@ -11,6 +11,7 @@ from ..errors import ArgumentError, GestureError
 COMMANDS = {
     "info": ("info", "summarise a BVH file, a motion array or a dataset folder"),
     "generate": ("generate", "turn speech (WAV/FLAC/OGG/MP3) into a BVH of gestures"),
+    "batch": ("batch", "many speech files (a CSV manifest) -> gestures on a Dask cluster, resumable"),
     "train": ("train", "train a generator (diffusion or flow) on a dataset"),
     "benchmark": ("benchmark", "time each stage of generation on this machine"),
     "evaluate": ("evaluate", "objective evaluation (FGD, beat alignment, ...) -> docs/reports/EVALUATION.md"),
