@@ -1,6 +1,7 @@
 """Animation curves for keyframe writers (bpy-free, numpy only: this runs in Blender's own
-Python, which has no scipy): Euler channels that stay continuous and gimbal-safe, and key
-reduction within a tolerance measured on the actual rotation.
+Python, which has no scipy; the rotation maths is the numpy part of core.motion.rotations): Euler
+channels that stay continuous and gimbal-safe, and key reduction within a tolerance measured on
+the actual rotation.
 
 Channel conventions are Blender's pose-bone channels, as `rig_channels.bone_channels` makes them:
 'QUATERNION' (T, 4) w, x, y, z; 'AXIS_ANGLE' (T, 4) angle, x, y, z; Euler modes 'XYZ' ... (T, 3)
@@ -19,7 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-EULER_MODES = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+from ..core.motion import rotations as rot
+from ..core.motion.rotations import EULER_MODES
+
 ROTATION_KINDS = ("QUATERNION", "AXIS_ANGLE") + EULER_MODES
 # Rotation error (degrees) an Euler triple may carry to stay near the previous frame's triple where
 # the exact triple would jump (close to gimbal lock, where two of the three axes nearly coincide).
@@ -49,40 +52,6 @@ SCALAR_TOLERANCE = 1e-6
 _SAMPLES = 8
 
 
-# --- quaternions (x, y, z, w), numpy only --------------------------------------------------------
-
-def quat_multiply(a, b):
-    ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
-    bx, by, bz, bw = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], -1)
-
-
-def quat_conjugate(q):
-    return np.asarray(q) * [-1.0, -1.0, -1.0, 1.0]
-
-
-def quat_rotvec(q) -> np.ndarray:
-    """Rotation vectors (axis * angle, angle <= pi) of unit quaternions."""
-    q = np.asarray(q, dtype=np.float64)
-    q = np.where(q[..., 3:] < 0, -q, q)
-    sine = np.linalg.norm(q[..., :3], axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(sine, q[..., 3:])
-    scale = np.where(sine > 1e-12, angle / np.maximum(sine, 1e-12), 2.0)
-    return q[..., :3] * scale
-
-
-def rotation_between(a, b) -> np.ndarray:
-    """Angle (radians) of the rotation from unit quaternions b to a."""
-    dot = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
-    return 2.0 * np.arccos(np.minimum(dot, 1.0))
-
-
-def _euler_order(mode: str) -> list[int]:
-    """Axis indices (0 = x) in the order Blender applies them: mode 'XYZ' applies x first."""
-    return ["XYZ".index(a) for a in mode]
-
-
 def channel_rotations(values, kind: str) -> np.ndarray:
     """(T, 3|4) channel values -> (T, 4) unit quaternions, as Blender turns them into a bone matrix
     (quaternions and axes are normalised)."""
@@ -97,80 +66,13 @@ def channel_rotations(values, kind: str) -> np.ndarray:
         half = 0.5 * v[:, :1]
         return np.concatenate([axis * np.sin(half), np.cos(half)], axis=1)
     if kind in EULER_MODES:
-        return np.stack(_euler_quaternion(v.T, kind), axis=1)
+        return rot.euler_mode_to_quat(v, kind)
     raise ValueError(f"{kind!r} is not a rotation kind ({', '.join(ROTATION_KINDS)})")
-
-
-def _euler_quaternion(angles, mode: str) -> tuple:
-    """Components x, y, z, w of the quaternions of Euler `angles` (rows x, y, z) in Blender mode
-    `mode`: R = Rk(c) Rj(b) Ri(a) for axes i, j, k applied in that order, the product of the
-    three axis rotations written out (no quaternion products with zero components)."""
-    i, j, k = _euler_order(mode)
-    sign = 1.0 if (j - i) % 3 == 1 else -1.0   # e_i x e_j = sign e_k
-    ca, sa = np.cos(0.5 * angles[i]), np.sin(0.5 * angles[i])
-    cb, sb = np.cos(0.5 * angles[j]), np.sin(0.5 * angles[j])
-    cc, sc = np.cos(0.5 * angles[k]), np.sin(0.5 * angles[k])
-    cbca, sbsa, cbsa, sbca = cb * ca, sb * sa, cb * sa, sb * ca
-    q = [None, None, None, cc * cbca + sign * (sc * sbsa)]
-    q[i] = cc * cbsa - sign * (sc * sbca)
-    q[j] = cc * sbca + sign * (sc * cbsa)
-    q[k] = sc * cbca - sign * (cc * sbsa)
-    return tuple(q)
-
-
-def _matrices(q):
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-                     np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-                     np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
-
-
-def _euler_values(q, mode: str) -> np.ndarray:
-    """One Euler triple (channels x, y, z) per quaternion; at gimbal lock the last angle is 0."""
-    i, j, k = _euler_order(mode)  # R = Rk(c) Rj(b) Ri(a)
-    sign = 1.0 if (j - i) % 3 == 1 else -1.0  # even permutation of x, y, z
-    m = _matrices(np.asarray(q, dtype=np.float64))
-    b = np.arcsin(np.clip(-sign * m[:, k, i], -1.0, 1.0))
-    locked = np.abs(m[:, k, i]) > 1.0 - 1e-12
-    a = np.where(locked, np.arctan2(-sign * m[:, j, k], m[:, j, j]), np.arctan2(sign * m[:, k, j], m[:, k, k]))
-    c = np.where(locked, 0.0, np.arctan2(sign * m[:, j, i], m[:, i, i]))
-    values = np.empty((len(m), 3))
-    values[:, i], values[:, j], values[:, k] = a, b, c
-    return values
-
-
-def _continuous_exact(rotation, mode: str) -> np.ndarray:
-    """(T, 3) Euler channels (x, y, z): each frame the one of its rotation's two Euler triples,
-    shifted by multiples of 2 pi, nearest the previous frame's (the first frame: the principal
-    triple). The step to a triple does not depend on the 2 pi shifts (angles are compared modulo
-    2 pi), so the choice is a walk over two states with the steps computed vectorised beforehand,
-    and the shifts are an unwrap of the chosen triples."""
-    i, j, k = _euler_order(mode)
-    first = _euler_values(rotation, mode)
-    second = first.copy()
-    second[:, i], second[:, j], second[:, k] = first[:, i] + np.pi, np.pi - first[:, j], first[:, k] + np.pi
-    triples = (first, second)
-
-    def step(previous, current):   # largest channel change between consecutive frames, modulo 2 pi
-        change = current[1:] - previous[:-1]
-        return np.abs((change + np.pi) % (2 * np.pi) - np.pi).max(axis=1)
-
-    # after frame t-1 chose triple s, frame t takes the second triple where it is strictly nearer
-    after_first, after_second = (step(triples[s], second) < step(triples[s], first) for s in (0, 1))
-    # the walk without a loop: where both choices agree the state is set whatever came before;
-    # elsewhere it stays (second after second, first after first) or flips, so the state is the
-    # last set value, flipped once per flip since
-    setting = np.concatenate([[True], after_first == after_second])
-    flips = np.cumsum(np.concatenate([[False], after_first & ~after_second]))
-    value = np.concatenate([[False], after_first])
-    last_set = np.maximum.accumulate(np.where(setting, np.arange(len(setting)), 0))
-    chosen = value[last_set] ^ ((flips - flips[last_set]) % 2 == 1)
-    return np.unwrap(np.where(chosen[:, None], second, first), axis=0)
 
 
 def _errors(angles: np.ndarray, target: np.ndarray, mode: str) -> np.ndarray:
     """(n, 3) rotation vectors (world frame) from the rotation of `angles` to `target`."""
-    return quat_rotvec(quat_multiply(target, quat_conjugate(channel_rotations(angles, mode))))
+    return rot.quat_to_expmap_numpy(rot.quat_mul(target, rot.quat_inv(channel_rotations(angles, mode))))
 
 
 def _project(angles: np.ndarray, target: np.ndarray, mode: str, slack: float) -> np.ndarray:
@@ -185,12 +87,12 @@ def _project(angles: np.ndarray, target: np.ndarray, mode: str, slack: float) ->
         if not active.any():
             break
         a, r = angles[active], residual[active]
-        base = quat_conjugate(channel_rotations(a, mode))
+        base = rot.quat_inv(channel_rotations(a, mode))
         jacobian = np.empty((len(a), 3, 3))
         for i in range(3):
             moved = a.copy()
             moved[:, i] += step
-            jacobian[:, :, i] = quat_rotvec(quat_multiply(channel_rotations(moved, mode), base)) / step
+            jacobian[:, :, i] = rot.quat_to_expmap_numpy(rot.quat_mul(channel_rotations(moved, mode), base)) / step
         normal = np.einsum("nji,njk->nik", jacobian, jacobian) + 1e-3 * np.eye(3)
         angles[active] = a + np.linalg.solve(normal, np.einsum("nji,nj->ni", jacobian, r)[..., None])[..., 0]
     return angles
@@ -224,13 +126,13 @@ def gimbal_safe_euler(rotation: np.ndarray, mode: str, slack_deg: float = EULER_
         return np.empty((0, 3))
     rotation = np.asarray(rotation, dtype=np.float64)
     if count > 1 and (rotation == rotation[0]).all():   # held still (a bone keyed at rest): one triple
-        return np.repeat(_continuous_exact(rotation[:1], mode), count, axis=0)
-    out = _continuous_exact(rotation, mode)
+        return np.repeat(rot.quat_to_euler_mode_continuous(rotation[:1], mode), count, axis=0)
+    out = rot.quat_to_euler_mode_continuous(rotation, mode)
     slack = np.radians(slack_deg)
     if slack <= 0 or count < 3:
         return out
     step = np.abs(np.diff(out, axis=0)).max(axis=1)
-    change = rotation_between(rotation[1:], rotation[:-1])
+    change = rot.angle_between_unit_quats(rotation[1:], rotation[:-1])
     steps = (step > np.radians(_EULER_STEP_DEG)) & (step > _EULER_STEP_RATIO * change)
     for first, last in _windows(np.flatnonzero(steps), count, _EULER_WINDOW):
         out[first:last + 1] = _smooth_window(out[first:last + 1], rotation[first:last + 1], mode, slack)
@@ -256,7 +158,7 @@ def largest_jump_deg(values, kind: str, rotation_change_below_deg: float = 5.0) 
     if len(values) < 2:
         return 0.0
     rotation = channel_rotations(values, kind)
-    change = np.degrees(rotation_between(rotation[1:], rotation[:-1]))
+    change = np.degrees(rot.angle_between_unit_quats(rotation[1:], rotation[:-1]))
     jumps = np.degrees(np.abs(np.diff(values, axis=0)).max(axis=1))
     calm = change < rotation_change_below_deg
     return float(jumps[calm].max()) if calm.any() else 0.0
@@ -292,7 +194,7 @@ def curve_error(approx, exact, kind: str, exact_rotation: np.ndarray | None = No
     rotation between them for rotation kinds, else the largest absolute difference."""
     if kind in ROTATION_KINDS:
         reference = exact_rotation if exact_rotation is not None else channel_rotations(exact, kind)
-        return np.degrees(rotation_between(channel_rotations(approx, kind), reference))
+        return np.degrees(rot.angle_between_unit_quats(channel_rotations(approx, kind), reference))
     if kind == "LOCATION":
         return np.linalg.norm(np.asarray(approx) - np.asarray(exact), axis=1)
     return np.abs(np.asarray(approx) - np.asarray(exact)).max(axis=1)
@@ -327,7 +229,7 @@ def _misfits(approx, exact, kind: str, reference) -> np.ndarray:
     or a square root per frame; else curve_error against `exact` (k, n)."""
     if kind not in ROTATION_KINDS:
         return curve_error(approx.T, exact.T, kind)
-    q = approx if kind == "QUATERNION" else _euler_quaternion(approx, kind) if kind in EULER_MODES \
+    q = approx if kind == "QUATERNION" else rot.euler_mode_components(approx, kind) if kind in EULER_MODES \
         else channel_rotations(approx.T, kind).T
     dot = q[0] * reference[0] + q[1] * reference[1] + q[2] * reference[2] + q[3] * reference[3]
     if kind != "QUATERNION":   # unit quaternions

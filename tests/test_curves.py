@@ -4,8 +4,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from conftest import addon_module
-from gesture_addon import curves
+from core.motion import rotations as rot
 
+curves = addon_module("gesture_addon.curves")
 rig_channels = addon_module("gesture_addon.rig_channels")
 
 
@@ -146,7 +147,7 @@ def test_euler_solution_closest_to_the_previous_frame():
                                                 np.full(100, -0.1)], 1))
     values = curves.gimbal_safe_euler(bend.as_quat(), "ZXY")
     assert np.abs(np.diff(values, axis=0)).max() < np.radians(3)
-    error = np.degrees(curves.rotation_between(curves.channel_rotations(values, "ZXY"), bend.as_quat()))
+    error = np.degrees(rot.angle_between_unit_quats(curves.channel_rotations(values, "ZXY"), bend.as_quat()))
     assert error.max() <= curves.EULER_SLACK_DEG
 
 
@@ -166,7 +167,7 @@ def test_no_jump_near_gimbal_lock_within_the_slack():
     assert curves.largest_jump_deg(exact, "ZXY") > 30.0
     safe = curves.gimbal_safe_euler(rotation, "ZXY")
     assert curves.largest_jump_deg(safe, "ZXY") <= 10.0
-    error = np.degrees(curves.rotation_between(curves.channel_rotations(safe, "ZXY"), rotation))
+    error = np.degrees(rot.angle_between_unit_quats(curves.channel_rotations(safe, "ZXY"), rotation))
     assert error.max() <= curves.EULER_SLACK_DEG + 1e-6
 
 
@@ -182,25 +183,3 @@ def test_bad_kinds_are_rejected():
         curves.channel_rotations(np.zeros((2, 3)), "LOCATION")
     with pytest.raises(ValueError, match="Euler mode"):
         curves.gimbal_safe_euler(Rotation.identity(3).as_quat(), "QUATERNION")
-
-
-@pytest.mark.parametrize("mode", curves.EULER_MODES)
-def test_numpy_rotations_agree_with_scipy(mode):
-    """Blender mode 'XYZ' is scipy's extrinsic 'xyz'; channels stay in x, y, z order."""
-    rotation = Rotation.random(200, random_state=1)
-    columns = ["xyz".index(a) for a in mode.lower()]
-    values = np.empty((200, 3))
-    values[:, columns] = rotation.as_euler(mode.lower())
-    q = curves.channel_rotations(values, mode)
-    assert np.degrees(curves.rotation_between(q, rotation.as_quat())).max() < 1e-5  # arccos: ~1e-6 floor
-    # the written-out product of the three axis rotations: the same quaternions to rounding
-    exact = Rotation.from_euler(mode.lower(), values[:, columns]).as_quat()
-    np.testing.assert_allclose(q, exact * np.sign(np.sum(q * exact, axis=1))[:, None], atol=1e-14)
-    back = curves._euler_values(rotation.as_quat(), mode)
-    assert np.degrees(curves.rotation_between(curves.channel_rotations(back, mode), rotation.as_quat())).max() < 1e-5
-    locked = values.copy()
-    locked[:, columns[1]] = np.pi / 2  # gimbal lock: still a triple of the same rotation
-    q = curves.channel_rotations(locked, mode)
-    back = curves._euler_values(q, mode)
-    assert np.degrees(curves.rotation_between(curves.channel_rotations(back, mode), q)).max() < 1e-4
-    assert np.allclose(curves.quat_rotvec(rotation.as_quat()), rotation.as_rotvec())

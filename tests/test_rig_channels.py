@@ -14,7 +14,7 @@ def _angle(a, b):
     return rot.angle_between_quats(a, b)
 
 
-@pytest.mark.parametrize("mode", ["QUATERNION", "AXIS_ANGLE", *rc.EULER_MODES])
+@pytest.mark.parametrize("mode", ["QUATERNION", "AXIS_ANGLE", *rot.EULER_MODES])
 def test_channels_round_trip_and_continuity(mode):
     # a spin of 3 pi about z with wobbles: quaternions cross hemispheres, eulers cross +-pi
     t = np.linspace(0, 1, 400)
@@ -25,7 +25,7 @@ def test_channels_round_trip_and_continuity(mode):
     assert np.max(_angle(rot.expmap_to_quat(r), rot.expmap_to_quat(back))) < 1e-6
     step = np.abs(np.diff(values, axis=0)).max()
     assert step < 0.5  # no sign flips of quaternions, no 2 pi jumps of eulers
-    if mode in rc.EULER_MODES:
+    if mode in rot.EULER_MODES:
         # the euler channels reproduce Blender's convention R = Rz Ry Rx for 'XYZ'
         order = mode.lower()
         m = Rotation.from_euler(order, values[:, ["xyz".index(a) for a in order]]).as_matrix()

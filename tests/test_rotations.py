@@ -1,9 +1,13 @@
 """Rotations, skeleton FK, subset, mirroring and resampling (no shared data needed)."""
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from conftest import REPO
 from core.motion import rotations as rot
 from core.motion.motion import Motion
 from core.motion.skeleton import Skeleton, fk, fk_torch, mirror_name
@@ -248,3 +252,35 @@ def test_pruned_motion_keeps_the_kept_joints_poses():
     np.testing.assert_array_equal(pruned_positions, positions[:, kept])
     np.testing.assert_array_equal(pruned_globals, globals_[:, kept])
     assert motion.pruned(skeleton.names) is motion
+
+
+@pytest.mark.parametrize("mode", rot.EULER_MODES)
+def test_euler_modes_in_numpy_agree_with_scipy(mode):
+    """Mode 'XYZ' is scipy's extrinsic 'xyz'; angles stay in x, y, z order."""
+    rotation = Rotation.random(200, random_state=1)
+    columns = ["xyz".index(a) for a in mode.lower()]
+    values = np.empty((200, 3))
+    values[:, columns] = rotation.as_euler(mode.lower())
+    q = rot.euler_mode_to_quat(values, mode)
+    assert np.degrees(rot.angle_between_unit_quats(q, rotation.as_quat())).max() < 1e-5  # arccos: ~1e-6 floor
+    # the written-out product of the three axis rotations: the same quaternions to rounding
+    exact = Rotation.from_euler(mode.lower(), values[:, columns]).as_quat()
+    np.testing.assert_allclose(q, exact * np.sign(np.sum(q * exact, axis=1))[:, None], atol=1e-14)
+    back = rot.quat_to_euler_mode(rotation.as_quat(), mode)
+    assert np.degrees(rot.angle_between_unit_quats(rot.euler_mode_to_quat(back, mode), rotation.as_quat())).max() < 1e-5
+    locked = values.copy()
+    locked[:, columns[1]] = np.pi / 2  # gimbal lock: still a triple of the same rotation
+    q = rot.euler_mode_to_quat(locked, mode)
+    back = rot.quat_to_euler_mode(q, mode)
+    assert np.degrees(rot.angle_between_unit_quats(rot.euler_mode_to_quat(back, mode), q)).max() < 1e-4
+    assert np.allclose(rot.quat_to_expmap_numpy(rotation.as_quat()), rotation.as_rotvec())
+
+
+def test_the_numpy_part_needs_no_scipy():
+    """Blender's main thread imports this module with the add-on; a stock Blender has no scipy."""
+    script = ("import sys\nsys.modules['scipy'] = None\n"
+              "from core.motion import rotations as rot\n"
+              "q = rot.euler_mode_to_quat([[0.1, 0.2, 0.3]], 'XYZ')\n"
+              "print(rot.quat_to_euler_mode(q, 'XYZ'), rot.angle_between_unit_quats(rot.quat_mul(q, q), q))\n")
+    result = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from scipy.spatial.transform import Rotation
 
 from ..motion import rotations as rot
 from ..errors import GestureError
@@ -169,7 +168,7 @@ class PoseEncoding:
             for motion in given:
                 self._check(motion)
             quats = np.concatenate([rot.expmap_to_quat(m.rotations) for m in given], axis=0)
-            self.reference = np.stack([Rotation.from_quat(quats[:, j]).mean().as_quat()
+            self.reference = np.stack([rot.quat_mean(quats[:, j])
                                        for j in range(self.skeleton.num_joints)])
         raws = [m if isinstance(m, np.ndarray) else self.to_raw(m) for m in motions]
         stacked = np.concatenate(raws, axis=0)

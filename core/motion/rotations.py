@@ -1,13 +1,27 @@
-"""Rotation conversions. numpy side uses scipy's Rotation (quaternions xyzw); torch side for training.
+"""Rotations and quaternion maths, the one home of both: numpy on scipy's Rotation (quaternions
+xyzw); torch versions (`*_torch`) for training.
 
 Euler orders are BVH channel orders: order "ZYX" means the channels are (z, y, x) and the local
-rotation is R = Rz @ Ry @ Rx (scipy's intrinsic upper-case convention).
-Every numpy function accepts any leading batch shape.
+rotation is R = Rz @ Ry @ Rx (scipy's intrinsic upper-case convention). Euler modes are Blender's
+rotation modes, the same six names: mode "XYZ" applies x first, R = Rz @ Ry @ Rx (scipy's
+extrinsic "xyz", order "ZYX" above), and its angles are always (x, y, z).
+The conversions accept any leading batch shape; the Euler-mode functions take (T, 3) / (T, 4).
+Functions marked "numpy only" need no scipy: Blender's main thread uses them (the keyframe curves).
 """
+import warnings
+
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+EULER_MODES = EULER_ORDERS   # Blender's rotation modes have the same names (the mode convention above)
+
+
+def _scipy_rotation():
+    """scipy's Rotation, imported on first use: Blender's main thread imports this module with the
+    add-on, and a stock Blender has no scipy (where it has, loading it would slow every start)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 
 def _flat(array, width):
@@ -41,44 +55,42 @@ def euler_to_quat(angles, order="ZYX", degrees=True):
 
 def quat_to_euler(q, order="ZYX", degrees=True):
     """(..., 4) xyzw -> (..., 3) angles in channel order (gimbal lock resolved by scipy)."""
-    import warnings
-
     flat, batch = _flat(q, (4,))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "Gimbal lock detected": the result is still a valid euler triple
-        angles = Rotation.from_quat(flat).as_euler(_check_order(order), degrees=degrees)
+        angles = _scipy_rotation().from_quat(flat).as_euler(_check_order(order), degrees=degrees)
     return angles.reshape(*batch, 3)
 
 
 def euler_to_matrix(angles, order="ZYX", degrees=True):
     flat, batch = _flat(angles, (3,))
-    return Rotation.from_euler(_check_order(order), flat, degrees=degrees).as_matrix().reshape(*batch, 3, 3)
+    return _scipy_rotation().from_euler(_check_order(order), flat, degrees=degrees).as_matrix().reshape(*batch, 3, 3)
 
 
 def quat_to_matrix(q):
     flat, batch = _flat(q, (4,))
-    return Rotation.from_quat(flat).as_matrix().reshape(*batch, 3, 3)
+    return _scipy_rotation().from_quat(flat).as_matrix().reshape(*batch, 3, 3)
 
 
 def matrix_to_quat(m):
     flat, batch = _flat(m, (3, 3))
-    return Rotation.from_matrix(flat).as_quat().reshape(*batch, 4)
+    return _scipy_rotation().from_matrix(flat).as_quat().reshape(*batch, 4)
 
 
 def expmap_to_quat(r):
     flat, batch = _flat(r, (3,))
-    return Rotation.from_rotvec(flat).as_quat().reshape(*batch, 4)
+    return _scipy_rotation().from_rotvec(flat).as_quat().reshape(*batch, 4)
 
 
 def quat_to_expmap(q):
     """Shortest exp-map (angle in [0, pi]); use quat_to_expmap_continuous for time series."""
     flat, batch = _flat(q, (4,))
-    return Rotation.from_quat(flat).as_rotvec().reshape(*batch, 3)
+    return _scipy_rotation().from_quat(flat).as_rotvec().reshape(*batch, 3)
 
 
 def expmap_to_matrix(r):
     flat, batch = _flat(r, (3,))
-    return Rotation.from_rotvec(flat).as_matrix().reshape(*batch, 3, 3)
+    return _scipy_rotation().from_rotvec(flat).as_matrix().reshape(*batch, 3, 3)
 
 
 # --- numpy: algebra -------------------------------------------------------------------------
@@ -301,6 +313,170 @@ def angle_between_quats(a, b):
     """Rotation angle (radians) of a^-1 b."""
     d = quat_mul(quat_inv(a), b)
     return 2.0 * np.arctan2(np.linalg.norm(d[..., :3], axis=-1), np.abs(d[..., 3]))
+
+
+def angle_between_unit_quats(a, b):
+    """Rotation angle (radians) between unit quaternions a and b from their dot product, 2 arccos
+    |a . b| (numpy only, no product; coarser than angle_between_quats below about 1e-7 radians)."""
+    dot = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
+    return 2.0 * np.arccos(np.minimum(dot, 1.0))
+
+
+def quat_to_expmap_numpy(q):
+    """Shortest exp-maps (angle <= pi) of unit quaternions, as quat_to_expmap (numpy only)."""
+    q = np.asarray(q, dtype=np.float64)
+    q = np.where(q[..., 3:] < 0, -q, q)
+    sine = np.linalg.norm(q[..., :3], axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(sine, q[..., 3:])
+    scale = np.where(sine > 1e-12, angle / np.maximum(sine, 1e-12), 2.0)
+    return q[..., :3] * scale
+
+
+def quat_mean(q):
+    """The mean rotation (4,) xyzw of quaternions (N, 4) (scipy's Rotation.mean)."""
+    return _scipy_rotation().from_quat(q).mean().as_quat()
+
+
+# --- numpy: Euler modes (Blender's rotation modes, angles x, y, z) ---------------------------
+
+def _mode_axes(mode: str) -> list:
+    """Axis indices (0 = x) in the order mode `mode` applies them: mode 'XYZ' applies x first."""
+    return ["XYZ".index(a) for a in mode]
+
+
+def euler_mode_components(angles, mode: str) -> tuple:
+    """Components x, y, z, w of the quaternions of Euler `angles` (rows x, y, z) in mode `mode`:
+    R = Rk(c) Rj(b) Ri(a) for axes i, j, k applied in that order, the product of the three axis
+    rotations written out (no quaternion products with zero components). Numpy only."""
+    i, j, k = _mode_axes(mode)
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0   # e_i x e_j = sign e_k
+    ca, sa = np.cos(0.5 * angles[i]), np.sin(0.5 * angles[i])
+    cb, sb = np.cos(0.5 * angles[j]), np.sin(0.5 * angles[j])
+    cc, sc = np.cos(0.5 * angles[k]), np.sin(0.5 * angles[k])
+    cbca, sbsa, cbsa, sbca = cb * ca, sb * sa, cb * sa, sb * ca
+    q = [None, None, None, cc * cbca + sign * (sc * sbsa)]
+    q[i] = cc * cbsa - sign * (sc * sbca)
+    q[j] = cc * sbca + sign * (sc * cbsa)
+    q[k] = sc * cbca - sign * (cc * sbsa)
+    return tuple(q)
+
+
+def euler_mode_to_quat(angles, mode: str) -> np.ndarray:
+    """(T, 3) Euler angles x, y, z in mode `mode` -> (T, 4) xyzw (numpy only)."""
+    return np.stack(euler_mode_components(np.asarray(angles, dtype=np.float64).T, mode), axis=1)
+
+
+def _matrices_numpy(q):
+    """quat_to_matrix of unit quaternions (..., 4), numpy only."""
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+                     np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+                     np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def quat_to_euler_mode(q, mode: str) -> np.ndarray:
+    """One Euler triple (T, 3) x, y, z in mode `mode` per quaternion (T, 4); at gimbal lock the last
+    angle is 0. Numpy only."""
+    i, j, k = _mode_axes(mode)  # R = Rk(c) Rj(b) Ri(a)
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0  # even permutation of x, y, z
+    m = _matrices_numpy(np.asarray(q, dtype=np.float64))
+    b = np.arcsin(np.clip(-sign * m[:, k, i], -1.0, 1.0))
+    locked = np.abs(m[:, k, i]) > 1.0 - 1e-12
+    a = np.where(locked, np.arctan2(-sign * m[:, j, k], m[:, j, j]), np.arctan2(sign * m[:, k, j], m[:, k, k]))
+    c = np.where(locked, 0.0, np.arctan2(sign * m[:, j, i], m[:, i, i]))
+    values = np.empty((len(m), 3))
+    values[:, i], values[:, j], values[:, k] = a, b, c
+    return values
+
+
+def quat_to_euler_mode_continuous(q, mode: str) -> np.ndarray:
+    """(T, 3) Euler channels (x, y, z) of quaternions (T, 4) in mode `mode`: each frame the one of
+    its rotation's two Euler triples, shifted by multiples of 2 pi, nearest the previous frame's
+    by the largest channel change (the first frame: the principal triple). Numpy only. The step
+    to a triple does not depend on the 2 pi shifts (angles are compared modulo 2 pi), so the
+    choice is a walk over two states with the steps computed vectorised beforehand, and the
+    shifts are an unwrap of the chosen triples."""
+    i, j, k = _mode_axes(mode)
+    first = quat_to_euler_mode(q, mode)
+    second = first.copy()
+    second[:, i], second[:, j], second[:, k] = first[:, i] + np.pi, np.pi - first[:, j], first[:, k] + np.pi
+    triples = (first, second)
+
+    def step(previous, current):   # largest channel change between consecutive frames, modulo 2 pi
+        change = current[1:] - previous[:-1]
+        return np.abs((change + np.pi) % (2 * np.pi) - np.pi).max(axis=1)
+
+    # after frame t-1 chose triple s, frame t takes the second triple where it is strictly nearer
+    after_first, after_second = (step(triples[s], second) < step(triples[s], first) for s in (0, 1))
+    # the walk without a loop: where both choices agree the state is set whatever came before;
+    # elsewhere it stays (second after second, first after first) or flips, so the state is the
+    # last set value, flipped once per flip since
+    setting = np.concatenate([[True], after_first == after_second])
+    flips = np.cumsum(np.concatenate([[False], after_first & ~after_second]))
+    value = np.concatenate([[False], after_first])
+    last_set = np.maximum.accumulate(np.where(setting, np.arange(len(setting)), 0))
+    chosen = value[last_set] ^ ((flips - flips[last_set]) % 2 == 1)
+    return np.unwrap(np.where(chosen[:, None], second, first), axis=0)
+
+
+# --- numpy on scipy: Euler modes --------------------------------------------------------------
+
+def euler_mode_to_expmap(angles, mode: str) -> np.ndarray:
+    """(T, 3) Euler angles x, y, z in mode `mode` -> (T, 3) shortest exp-maps."""
+    order = mode.lower()
+    v = np.asarray(angles, dtype=np.float64)
+    return _scipy_rotation().from_euler(order, v[:, ["xyz".index(a) for a in order]]).as_rotvec()
+
+
+def quat_to_euler_mode_nearest(q, mode: str) -> np.ndarray:
+    """(T, 3) Euler channels (x, y, z) of quaternions (T, 4) in mode `mode` (scipy's triples): each
+    frame picks, of the two equivalent angle triples and their 2 pi shifts, the one closest to the
+    previous frame (squared distance; the first frame: the smaller of the two principal triples)."""
+    order = mode.lower()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gimbal lock: still a valid triple
+        first = _scipy_rotation().from_quat(np.asarray(q, dtype=np.float64)).as_euler(order)
+    second = np.stack([first[:, 0] + np.pi, np.pi - first[:, 1], first[:, 2] + np.pi], axis=1)
+    out = _euler_first_family(first, second)
+    previous = None
+    for t in range(len(first) if out is None else 0):
+        best = None
+        for candidate in (first[t], second[t]):
+            if previous is not None:
+                candidate = candidate + 2 * np.pi * np.round((previous - candidate) / (2 * np.pi))
+            else:
+                candidate = (candidate + np.pi) % (2 * np.pi) - np.pi
+            cost = 0.0 if previous is None else float(np.sum((candidate - previous) ** 2))
+            if previous is None:
+                cost = float(np.sum(candidate ** 2))
+            if best is None or cost < best[0]:
+                best = (cost, candidate)
+        if out is None:
+            out = np.empty_like(first)
+        out[t] = previous = best[1]
+    result = np.empty_like(out)
+    for k, axis in enumerate(order):
+        result[:, "xyz".index(axis)] = out[:, k]
+    return result
+
+
+def _euler_first_family(first, second):
+    """The frame-by-frame choice of `quat_to_euler_mode_nearest` in one go when it never leaves the
+    first family of triples (no frame near gimbal lock): each angle unwrapped by whole turns. None
+    when some frame would take the other family (the caller then walks the frames)."""
+    turn = 2 * np.pi
+    start = (first[0] + np.pi) % turn - np.pi
+    if np.sum(start ** 2) > np.sum(((second[0] + np.pi) % turn - np.pi) ** 2):
+        return None
+    turns = np.round((start - first[0]) / turn) + np.concatenate(
+        [np.zeros((1, 3)), np.cumsum(np.round((first[:-1] - first[1:]) / turn), axis=0)])
+    out = first + turn * turns
+    out[0] = start
+    previous = out[:-1]
+    other = second[1:] + turn * np.round((previous - second[1:]) / turn)
+    if (np.sum((other - previous) ** 2, axis=1) < np.sum((out[1:] - previous) ** 2, axis=1)).any():
+        return None
+    return out
 
 
 # --- torch (training) -----------------------------------------------------------------------

@@ -26,7 +26,6 @@ from pathlib import Path
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from scipy.spatial.transform import Rotation
 
 from ..motion import rotations as rot
 from ..errors import GestureError
@@ -123,10 +122,6 @@ def wrist_clock(speed: np.ndarray, mean_speed: float, max_speed: float) -> np.nd
 def deviation(local_q: np.ndarray, mean_q: np.ndarray) -> np.ndarray:
     """exp-map deviation of local rotations from a mean: q = mean * exp(dev)."""
     return rot.quat_to_expmap(rot.quat_mul(rot.quat_inv(mean_q)[None], local_q))
-
-
-def mean_rotation(q: np.ndarray) -> np.ndarray:
-    return Rotation.from_quat(q).mean().as_quat()
 
 
 def with_bias(x: np.ndarray) -> np.ndarray:

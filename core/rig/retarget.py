@@ -15,20 +15,16 @@ Unmapped target joints keep their rest. Blender armatures come as ordinary core 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from .bone_mapping import auto_map, side_of
+from .legs import find_legs, pelvis as pelvis_joint
 from ..errors import RetargetError
-
-if TYPE_CHECKING:
-    from ..motion.motion import Motion
-    from ..motion.skeleton import Skeleton
-
-# scipy (and the core modules built on it) are imported inside the functions that use them:
-# Blender's own Python has numpy but not scipy, and the add-on's main-thread side (rest export,
-# exchange with a worker) needs only numpy.
+from ..motion import rotations as rot
+from ..motion.motion import Motion
+from ..motion.skeleton import Skeleton, fk, with_ancestors
 
 
 # --- the transfer -----------------------------------------------------------------------------
@@ -148,8 +144,6 @@ def _pelvis(source: Skeleton, target: Skeleton, pairs: dict):
     other bones are, tipped the pelvis and whatever hangs from it by their difference: the rest
     poses are aligned by the pelvis's frame instead (across the hip joints, up to the torso's
     topmost mapped joint)."""
-    from .legs import find_legs, pelvis
-
     if 0 not in pairs:
         return None
     j = pairs[0]
@@ -158,7 +152,7 @@ def _pelvis(source: Skeleton, target: Skeleton, pairs: dict):
         legs = [leg for leg in find_legs(skeleton) if _descends_from(skeleton, leg.thigh, joint)]
         # the joint the thighs hang from (a generated Rigify rig's hips control turns about the
         # waist above it: its torso's lean depends on that pivot, which the aim gets right)
-        if {leg.side for leg in legs} != {"L", "R"} or pelvis(skeleton, legs) != joint:
+        if {leg.side for leg in legs} != {"L", "R"} or pelvis_joint(skeleton, legs) != joint:
             return None
         thighs.append({leg.side: leg.thigh for leg in legs})
     torso = [i for i in pairs if i != 0 and not side_of(source.names[i]) and _descends_from(source, i, 0)]
@@ -169,9 +163,7 @@ def _pelvis(source: Skeleton, target: Skeleton, pairs: dict):
     top = max(torso, key=lambda i: np.linalg.norm(src_pos[i] - src_pos[0]))
     frame_src = _pelvis_frame(src_pos, 0, thighs[0]["L"], thighs[0]["R"], top)
     frame_tgt = _pelvis_frame(tgt_pos, j, thighs[1]["L"], thighs[1]["R"], pairs[top])
-    from scipy.spatial.transform import Rotation
-
-    return 0, Rotation.from_matrix(frame_src @ frame_tgt.T).as_quat()
+    return 0, rot.matrix_to_quat(frame_src @ frame_tgt.T)
 
 
 def _descends_from(skeleton: Skeleton, joint: int, ancestor: int) -> bool:
@@ -260,9 +252,6 @@ class LocalTransfer(NamedTuple):
 
     def motion(self, target: Skeleton, fps: float) -> Motion:
         """The Motion on `target`: the unmoved joints at rest, exp-maps continuous in time."""
-        from ..motion import rotations as rot
-        from ..motion.motion import Motion
-
         rotations = np.zeros((len(self.local), target.num_joints, 3))
         rotations[:, self.moved] = rot.quat_to_expmap_continuous(self.local, axis=0)
         return Motion(target, rotations, self.root_positions, float(fps), self.translations)
@@ -291,9 +280,6 @@ def retarget_locals(source_motion: Motion, target_skeleton: Skeleton, mapping=No
                     root_motion: bool | str = True, anchor: str | None = None) -> LocalTransfer:
     """retarget_motion without its last step, the exp-maps (a third of its time): the moved
     joints' local quaternions, for callers that want rotations as quaternions anyway."""
-    from ..motion import rotations as rot
-    from ..motion.skeleton import fk
-
     source = source_motion.skeleton
     target = target_skeleton
     pairs = resolve_mapping(source, target, mapping)
@@ -431,8 +417,6 @@ def _transfer_plan(source, target, pairs: dict, align_rest: bool, anchor, rigid_
 
 def _make_plan(source, target, pairs, align_rest, anchor, rigid_ok):
     """_transfer_plan's work."""
-    from ..motion.skeleton import with_ancestors
-
     src_rest_pos, s_src = _rest_globals(source)
     _, s_tgt = _rest_globals(target)
     align = rest_alignment(source, target, pairs) if align_rest else {}
@@ -483,8 +467,6 @@ def _chained_joints(source, target, target_from_source: dict, order: list, corre
     neither is aimed): {mapped joint: (its mapped target ancestor, product (4,) of the rest
     rotations of the unmapped joints in between)}, {unmapped joint: None}. `corrected`: the
     aimed source joints; `read`: target joints whose world rotation or position is used."""
-    from ..motion import rotations as rot
-
     identity = np.array([0.0, 0.0, 0.0, 1.0])
     links = {}
     for j, i in target_from_source.items():

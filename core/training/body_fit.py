@@ -75,7 +75,7 @@ def fit(full, audio16k) -> dict:
     level = bd.loudness(audio16k, full.num_frames, full.fps)
 
     # head: linear in chest motion and speech onsets, plus loudness-scaled smooth residual
-    means = [bd.mean_rotation(_local_q(full, n)) for n in bd.HEAD_JOINTS]
+    means = [rot.quat_mean(_local_q(full, n)) for n in bd.HEAD_JOINTS]
     y = np.concatenate([bd.deviation(_local_q(full, n), m) for n, m in zip(bd.HEAD_JOINTS, means)], axis=1)
     x = bd.with_bias(np.concatenate([bd.chest_motion(chest), bd.speech_features(level)], axis=1))
     weights = _ridge(x, y)
@@ -83,13 +83,13 @@ def fit(full, audio16k) -> dict:
 
     clavicle, fingers = {}, {}
     for side in bd.SIDES:
-        mean = bd.mean_rotation(_local_q(full, f"{side}Shoulder"))
+        mean = rot.quat_mean(_local_q(full, f"{side}Shoulder"))
         direction = bd.arm_directions(positions, chest, skeleton.index(f"{side}Arm"), skeleton.index(f"{side}ForeArm"))
         target = bd.deviation(_local_q(full, f"{side}Shoulder"), mean)
         clavicle[side] = {"mean": mean.tolist(), "weights": _ridge(bd.with_bias(direction), target, 1e-3).tolist()}
 
-        wrist_mean = bd.mean_rotation(_local_q(full, f"{side}Hand"))
-        finger_means = [bd.mean_rotation(_local_q(full, f"{side}Hand{f}")) for f in bd.FINGERS]
+        wrist_mean = rot.quat_mean(_local_q(full, f"{side}Hand"))
+        finger_means = [rot.quat_mean(_local_q(full, f"{side}Hand{f}")) for f in bd.FINGERS]
         target = np.concatenate([bd.deviation(_local_q(full, f"{side}Hand{f}"), m)
                                  for f, m in zip(bd.FINGERS, finger_means)], axis=1)
         wrist_q = _local_q(full, f"{side}Hand")
@@ -123,7 +123,7 @@ def head_on_chest(motion) -> np.ndarray:
     _, g = fk(motion)
     s = motion.skeleton
     relative = rot.quat_mul(rot.quat_inv(g[:, s.index("Spine3")]), g[:, s.index("Head")])
-    return np.degrees(bd.deviation(rot.quat_continuity(relative, axis=0), bd.mean_rotation(relative)))
+    return np.degrees(bd.deviation(rot.quat_continuity(relative, axis=0), rot.quat_mean(relative)))
 
 
 def head_speed(motion) -> np.ndarray:
@@ -215,7 +215,7 @@ def evaluate(data: Path) -> tuple[dict, str]:
     for name in ("RightShoulder", "LeftShoulder", "RightHandIndex1", "RightHandMiddle2", "LeftHandIndex1",
                  "LeftHandThumb2"):
         real = _local_q(real_tail, name)
-        mean = bd.mean_rotation(real)
+        mean = rot.quat_mean(real)
         a = bd.deviation(real, mean)
         b = bd.deviation(_local_q(pred_full, name), mean)
         axis = int(np.argmax(a.std(axis=0)))
