@@ -230,8 +230,24 @@ def test_a_killed_worker_s_lines_run_again_on_another(tmp_path):
             assert (out / f"clip{k}.bvh").read_bytes() == reference(audio[k], tmp_path / f"r{k}.bvh", "--seed", str(k))
         for a in audio:
             assert read_bvh(out / f"{a.stem}.bvh").num_frames == 60
+        # the survivor alone: every line is skipped
+        assert main(["batch", str(manifest), "--out", str(out), "--scheduler", running.address, "--report",
+                     str(report), "--quiet"]) == 0
+        assert {line["status"] for line in report_of(report).values()} == {"skipped"}
     finally:
         running.close()
+
+
+def test_every_generate_option_is_a_known_kind_of_column():
+    """A new generate option must be sorted into value, file sent with the line, or path on the
+    worker before a manifest can use it (a path read as a value would miss the record's hash)."""
+    from core.commands import batch
+    from core.commands.batch import _generate_parser
+
+    known = set(batch.VALUE_COLUMNS + batch.FILE_COLUMNS + batch.PATH_COLUMNS + batch.VALUE_OR_FILE_COLUMNS
+                + batch.NOT_COLUMNS)
+    options = {action.dest for action in _generate_parser()._actions if action.option_strings}
+    assert options - known == set()
 
 
 def test_a_bad_manifest_is_refused_before_any_work(tmp_path, capsys):

@@ -2,14 +2,14 @@
 speech -> gestures on a Dask cluster (docs/BATCH.md).
 
 MANIFEST is a CSV file with a header: `audio` (required), `name` (default: the audio's stem) and
-any option of the generate command as a column (seed, generator, style, style_strength, fps,
+an option of the generate command as a column (seed, generator, style, style_strength, fps,
 ...; dashes or underscores), parsed and checked by the generate command's own parser; paths are
 relative to the manifest. Each line writes DIR/<name>.bvh, the same bytes as `python -m core
 generate` with the same options (takes after the first: <name>_take2.bvh, ...). With --blend, each
 line runs the add-on's batch entry on the scene instead and writes DIR/<name>.blend and .fbx.
 
 The client (this process) reads the inputs, sends each line to a worker with its speech and
-style reference as bytes, and writes what comes back atomically: a worker that dies leaves no
+other input files (style reference, ...) as bytes, and writes what comes back atomically: a worker that dies leaves no
 file in DIR, and Dask runs its lines again on another worker. DIR/.gesture-batch.json records
 the hashes of each line's inputs (speech, options, checkpoint, style reference, scene) and
 outputs; a rerun skips a line whose inputs and outputs are unchanged. Exit status 0 when every
@@ -34,8 +34,15 @@ RECORD = ".gesture-batch.json"
 RECORD_VERSION = 1
 FAILED_STATUS = 3
 NAME_COLUMNS = ("audio", "name")
-# generate's options that a manifest cannot set: the batch chooses these
-NOT_COLUMNS = ("audio", "out", "quiet")
+# every option of the generate command is one of these (tests/test_batch.py checks it): a plain
+# value; a file sent to the worker with the line (content hashed); a file opened by path on the
+# worker (a checkpoint: large, shared by many lines; content hashed); not a column (the batch's own)
+VALUE_COLUMNS = ("generator", "seed", "steps", "sampler", "speech_adherence", "pause_calm", "emphasis", "takes",
+                 "fps", "temperature", "style_strength", "style_fps", "threads", "upper_body", "regenerate")
+FILE_COLUMNS = ("style", "keys", "previous")
+PATH_COLUMNS = ("checkpoint",)
+NOT_COLUMNS = ("audio", "out", "quiet", "help")
+VALUE_OR_FILE_COLUMNS = ("energy",)   # a number, or a file sent with the line
 # what a Blender line takes; the scene's Speech Gestures settings decide everything else
 BLEND_COLUMNS = ("generator", "seed", "takes", "checkpoint", "style_action")
 TRUE, FALSE = ("1", "true", "yes", "y", "on"), ("0", "false", "no", "n", "off")
@@ -70,9 +77,8 @@ class Line:
     outputs: list               # file names in DIR
     audio: Path = None
     audio_label: str = ""       # the speech file as the manifest gives it
-    options: list = field(default_factory=list)   # generate's arguments (without --audio/--out/--style)
-    style: Path = None
-    style_label: str = ""
+    options: list = field(default_factory=list)   # generate's arguments but --audio, --out and the sent files
+    files: dict = field(default_factory=dict)     # option -> (path, as the manifest gives it): sent with the line
     batch: list = field(default_factory=list)     # the add-on batch entry's arguments (Blender lines)
     scene: str = None           # Blender lines: the scene and the Blender executable (None: bpy module)
     blender: str = None
@@ -114,7 +120,8 @@ def _generate_parser():
 def _columns(parser, header, blend: bool) -> dict:
     """column as written -> its normalised name; unknown columns are refused with the list."""
     options = {action.dest: action for action in parser._actions if action.option_strings}
-    allowed = set(NAME_COLUMNS) | (set(BLEND_COLUMNS) if blend else set(options) - set(NOT_COLUMNS) - {"help"})
+    takes = set(VALUE_COLUMNS) | set(FILE_COLUMNS) | set(PATH_COLUMNS) | set(VALUE_OR_FILE_COLUMNS)
+    allowed = set(NAME_COLUMNS) | (set(BLEND_COLUMNS) if blend else set(options) & takes)
     columns = {}
     for column in header:
         name = (column or "").strip().lower().replace("-", "_")
@@ -196,27 +203,41 @@ def _bvh_line(line, cells, folder, parser, actions, out_dir, generate):
         if column in NAME_COLUMNS or value == "":
             continue
         option = generate.option_name(column)
-        if column == "style":
-            line.style, line.style_label = check.input_file(_path(value, folder), "style"), value
-        elif actions[column].nargs == 0:   # a flag: true / false
+        action = actions[column]
+        if column in FILE_COLUMNS or (column in VALUE_OR_FILE_COLUMNS and not _is_number(value)):
+            line.files[option] = (check.input_file(_path(value, folder), column), value)
+        elif action.nargs == 0:   # a flag: true / false
             if value.lower() not in TRUE + FALSE:
                 raise ArgumentError(f"column {column}: give true or false, not {value!r}")
             if value.lower() in TRUE:
                 line.options.append(option)
+        elif column in PATH_COLUMNS:
+            line.options += [option, str(check.input_file(_path(value, folder), column).resolve())]
+        elif isinstance(action.nargs, int) or action.nargs in ("+", "*"):   # several values in one cell
+            line.options += [option, *value.split()]
         else:
-            if column == "checkpoint":
-                value = str(check.input_file(_path(value, folder), "checkpoint").resolve())
             line.options += [option, value]
     argv = ["--audio", str(line.audio), "--out", str(out_dir / f"{line.name}.bvh"), *line.options]
-    if line.style is not None:
-        argv += ["--style", str(line.style)]
+    for option, (path, _label) in line.files.items():
+        argv += [option, str(path)]
     args = parser.parse_args(argv)
     generate.check_options(args)
     line.outputs = [path.name for path in generate.take_paths(Path(f"{line.name}.bvh"), args.takes)]
-    options = {k: v for k, v in sorted(vars(args).items()) if k not in ("audio", "out", "quiet", "style", "checkpoint")}
-    line.inputs = {"kind": "bvh", "options": options, "style": line.style and _file_hash(line.style),
+    files = {generate.option_name(c) for c in FILE_COLUMNS + PATH_COLUMNS} | set(line.files)
+    options = {k: v for k, v in sorted(vars(args).items())
+               if k not in NOT_COLUMNS and generate.option_name(k) not in files}
+    line.inputs = {"kind": "bvh", "options": options,
+                   "files": {option: _file_hash(path) for option, (path, _label) in line.files.items()},
                    "checkpoint": _file_hash(_checkpoint(args.generator, args.checkpoint)),
                    "body": None if args.upper_body else _file_hash(_body_model())}
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _blend_line(line, cells, folder, parser, blend):
@@ -255,7 +276,7 @@ def _body_model():
 
 def _check_outputs(lines, out_dir, blend):
     """Two lines may not write the same file, and no output may be one of the inputs."""
-    inputs = [p for line in lines for p in (line.audio, line.style) if p is not None]
+    inputs = [p for line in lines for p in [line.audio] + [path for path, _ in line.files.values()] if p is not None]
     inputs += [Path(line.options[i + 1]) for line in lines for i, o in enumerate(line.options) if o == "--checkpoint"]
     inputs += [blend["scene"]] if blend else []
     for line in lines:
@@ -376,7 +397,9 @@ class Progress:
                 print(f"\r\033[K{message}", file=sys.stderr)
             print(f"\r\033[K{self.text()}", end="", file=sys.stderr, flush=True)
         else:
-            print(f"{self.text()}{'  ' + message if message else ''}", file=sys.stderr, flush=True)
+            if message:
+                print(message, file=sys.stderr)
+            print(self.text(), file=sys.stderr, flush=True)
 
     def close(self) -> None:
         if not self.quiet and self.terminal:
@@ -490,16 +513,16 @@ def _run_on_cluster(client, lines, out_dir, record, progress):
 
 
 def _task(line: Line) -> dict:
-    """What a worker needs for the line; the speech and style travel as bytes, and the hashes are
-    those of the bytes sent."""
+    """What a worker needs for the line; the speech and the other input files travel as bytes,
+    and the record's hashes are those of the bytes sent."""
     audio = line.audio.read_bytes()
     line.inputs["audio"] = hashlib.sha256(audio).hexdigest()
     task = {"name": line.name, "kind": line.kind, "audio": audio, "audio_name": line.audio.name,
-            "audio_label": line.audio_label, "options": line.options, "style": None}
-    if line.style is not None:
-        style = line.style.read_bytes()
-        line.inputs["style"] = hashlib.sha256(style).hexdigest()
-        task.update(style=style, style_name=line.style.name, style_label=line.style_label)
+            "audio_label": line.audio_label, "options": line.options, "files": []}
+    for option, (path, label) in line.files.items():
+        data = path.read_bytes()
+        line.inputs["files"][option] = hashlib.sha256(data).hexdigest()
+        task["files"].append({"option": option, "name": path.name, "data": data, "label": label})
     if line.kind == "blend":
         task.update(blend=line.scene, batch=line.batch, blender=line.blender)
     return task

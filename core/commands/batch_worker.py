@@ -1,7 +1,7 @@
 """One line of `python -m core batch`, on a Dask worker (or any process).
 
 A BVH line is the generate command itself (core.commands.generate.run) on the line's options,
-with its speech and style reference written to a private temporary folder outside the batch's
+with its speech and other input files written to a private temporary folder outside the batch's
 output folder; the files it writes come back as bytes, so the client writes them atomically
 and a worker that dies leaves nothing in the output folder. The generators stay loaded in the
 worker process, one per checkpoint file, so each is loaded once per worker.
@@ -76,9 +76,9 @@ def _memory() -> dict:
 
 def run_line(line: dict) -> dict:
     """line (from core.commands.batch): name, kind "bvh" | "blend", audio (bytes), audio_name,
-    audio_label (for messages), options (generate's arguments without --audio/--out/--style),
-    style (bytes or None), style_name, and for Blender lines blend, armature, blender, batch (the
-    batch entry's arguments). Returns name, status "done" | "failed", worker, seconds, error,
+    audio_label (for messages), options (generate's arguments but --audio, --out and the files),
+    files [{option, name, data (bytes), label}], and for Blender lines blend, blender and batch
+    (the batch entry's arguments). Returns name, status "done" | "failed", worker, seconds, error,
     files {file name: bytes}, loads (generators loaded so far in this process) and memory."""
     start = time.perf_counter()
     folder = Path(tempfile.mkdtemp(prefix="gesture-batch-"))
@@ -107,9 +107,14 @@ def run_line(line: dict) -> dict:
 def _readable(message: str, audio: Path, line: dict) -> str:
     """Messages name the manifest's files, not the private copies."""
     message = message.replace(str(audio), line["audio_label"])
-    if line.get("style_label"):
-        message = message.replace(str(audio.parent.parent / "style" / line["style_name"]), line["style_label"])
+    for file, copy in zip(line.get("files", ()), _copies(audio.parent.parent, line)):
+        message = message.replace(str(copy), file["label"])
     return message
+
+
+def _copies(folder: Path, line: dict) -> list:
+    """Where the line's input files are written in its private folder."""
+    return [folder / f"input{k}" / file["name"] for k, file in enumerate(line.get("files", ()))]
 
 
 def _bvh_line(line: dict, audio: Path, folder: Path) -> dict:
@@ -119,11 +124,10 @@ def _bvh_line(line: dict, audio: Path, folder: Path) -> dict:
     out = folder / "out" / f"{line['name']}.bvh"
     out.parent.mkdir()
     argv = ["--audio", str(audio), "--out", str(out), "--quiet", *line["options"]]
-    if line.get("style") is not None:
-        style = folder / "style" / line["style_name"]
-        style.parent.mkdir()
-        style.write_bytes(line["style"])
-        argv += ["--style", str(style)]
+    for file, copy in zip(line["files"], _copies(folder, line)):
+        copy.parent.mkdir()
+        copy.write_bytes(file["data"])
+        argv += [file["option"], str(copy)]
     parser = _Parser(prog="python -m core generate")
     generate.add_arguments(parser)
     args = parser.parse_args(argv)
