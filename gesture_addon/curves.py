@@ -36,19 +36,14 @@ _EULER_WINDOW = 8
 # stay put (the hips and legs of planted feet): the ankle moves by up to the sum of each bone's
 # error times its distance to the ankle, 0.1 degree on hips, thigh and shin of a 0.9 m leg <= 4 mm.
 CHAIN_TOLERANCE_DEG = 0.1
-# Fingers are keyed within this many times the general rotation tolerance: their bones are short
-# (a 10 cm finger against a 60 cm arm), so the same angle moves the fingertip far less than the
-# wrist. At the default 0.5 degree (3 on the fingers) the fingertips stay within 5.1 mm (99th
-# percentile, 7.8 mm at most) of keys on every frame in the hand's frame, less than the general
-# tolerance lets the hand itself move in the world (its knuckles: 7-8 mm at the 99th percentile,
-# 9-10 mm at most); the fingers keep 98 % of their angular speed (scripts/benchmark_body.py).
+# Fingers are keyed within this many times the general rotation tolerance: their bones are short,
+# so the same angle moves a fingertip far less than the wrist (docs/reports/BENCHMARK_BODY.md).
 FINGER_TOLERANCE_SCALE = 6.0
 # Tolerance for curves that are not rotations: lengths (armature units) and plain values.
 LOCATION_TOLERANCE = 1e-3
 SCALAR_TOLERANCE = 1e-6
 # Key reduction judges a segment of more than twice this many frames on about this many of them
-# first (gesture_addon.curves.reduce_key_groups): 8 instead of 16 costs 1-2 % more keys (a split at the
-# worst sampled frame, not the worst of all) and saves about 15 % of the reduction's time.
+# first (reduce_key_groups): fewer samples, a little more keys, less time.
 _SAMPLES = 8
 
 
