@@ -112,7 +112,9 @@ def throughput(folder: Path, manifest: Path, lines: list, repeats: int) -> list:
             runs.append((seconds, report, uptime()))
         best = min(runs, key=lambda run: run[0])
         memory = [w.get("peak_rss_mib") for w in best[1]["workers"].values() if w.get("peak_rss_mib")]
+        times = sorted(line["seconds"] for line in best[1]["lines"])
         rows.append({"what": f"`core batch --workers {workers}` (local cluster)", "seconds": best[0],
+                     "line": times[len(times) // 2],
                      "lines": len(best[1]["lines"]),
                      "all": [run[0] for run in runs], "memory": memory, "load": best[2]})
     runs = []
@@ -122,6 +124,7 @@ def throughput(folder: Path, manifest: Path, lines: list, repeats: int) -> list:
         runs.append((seconds, uptime()))
     best = min(runs, key=lambda run: run[0])
     rows.append({"what": "one `core generate` process per line, one after another", "seconds": best[0],
+                 "line": best[0] / len(lines),
                  "lines": len(lines),
                  "all": [run[0] for run in runs], "memory": [], "load": best[1]})
     return rows
@@ -200,7 +203,7 @@ def acceptance(folder: Path, lines: list) -> dict:
         stdout, stderr = running.communicate()
         result["seconds"] = time.perf_counter() - start_time
         result["exit"] = running.returncode
-        result["summary"] = stdout.strip().splitlines()[-1] if stdout.strip() else ""
+        result["summary"] = (stdout.strip().splitlines()[-1] if stdout.strip() else "").replace(str(folder) + "/", "")
         rows = json.loads(report.read_text())["lines"]
         result["statuses"] = sorted({row["status"] for row in rows})
         result["workers"] = sorted({row["worker"] for row in rows if row["worker"]})
@@ -254,16 +257,18 @@ def markdown(args, rows, accepted, lines) -> str:
         "## Throughput", "",
         f"Wall time of the whole command (cluster start, model loads, every line), best of {args.repeats}:", "",
         "| how | lines | wall time (s) | lines per minute | speech seconds per second | all runs (s) "
-        "| peak memory per worker (MiB) | load at the end |",
-        "|---|---|---|---|---|---|---|---|",
+        "| median line (s) | peak memory per worker (MiB) | load at the end |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         memory = ", ".join(f"{m:.0f}" for m in row["memory"]) or "(a process per line)"
         text.append(f"| {row['what']} | {row['lines']} | {row['seconds']:.1f} | {60 * row['lines'] / row['seconds']:.1f} | "
                     f"{row['lines'] * args.seconds / row['seconds']:.1f} | {', '.join(f'{s:.1f}' for s in row['all'])} | "
-                    f"{memory} | {row['load'].split('load average:')[-1].strip()} |")
+                    f"{row['line']:.2f} | {memory} | {row['load'].split('load average:')[-1].strip()} |")
     one, two = rows[0]["seconds"], rows[1]["seconds"]
-    text += ["", f"Two workers against one: {one / two:.2f}x the throughput on this machine (2 cores, shared). "
+    text += ["", "Median line: a line's time on its worker (its first line includes torch's import and the model "
+             "load); for the one-process-per-line row, the wall time per line.", "",
+             f"Two workers against one: {one / two:.2f}x the throughput on this machine (2 cores, shared). "
              "Each worker is a process with one thread (one torch thread per line, as `core generate` uses); a "
              "worker loads each checkpoint once and keeps it, so after its first line a line costs only its "
              "generation, where one `core generate` process per line pays Python, torch and the model load "
