@@ -25,6 +25,7 @@ SPEECH_ADHERENCE_RANGE = (0.0, 10.0)
 PAUSE_CALM_RANGE = (0.0, 1.0)
 EMPHASIS_RANGE = (0.0, 2.0)
 STYLE_STRENGTH_RANGE = (0.0, 1.0)   # 0 = the plain output, 1 = the reference's statistics
+ENERGY_RANGE = (0.0, 2.0)           # gesture amplitude over time: 0.2 a calm aside, 1 unchanged, 2 emphatic
 MAX_FPS = 1000.0
 MIN_FPS = 1.0
 MAX_TEMPERATURE = 10.0   # noise scale; far beyond anything trained (1.0)

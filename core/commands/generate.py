@@ -2,7 +2,8 @@
 
 The pipeline the add-on uses (core.pipeline.generate.generate_takes: the generator's joints and the
 whole body), then core.rig.legs (feet planted) -> core.motion.bvh.write_bvh_takes. Takes after the
-first go to OUT_take2.bvh, OUT_take3.bvh, ...; take k is the single run with seed + k - 1. Every
+first go to OUT_take2.bvh, OUT_take3.bvh, ...; take k is the single run with seed + k - 1.
+--energy, --keys and --regenerate direct the take (core.pipeline.directing) on the output skeleton. Every
 option is checked before the speech is read, and the outputs are replaced together, atomically,
 only when every take is complete.
 """
@@ -56,6 +57,18 @@ def add_arguments(parser):
     parser.add_argument("--threads", type=check.cli_int(1, 1024), default=None,
                         help="torch CPU threads (default: core.threads.DEFAULT_THREADS, the fast choice "
                              "on a shared CPU)")
+    parser.add_argument("--energy", default=None, metavar="VALUE|CSV",
+                        help="gesture amplitude on top of the speech rhythm: a constant (0 to 2; 0.2 a calm "
+                             "aside, 1 unchanged, 2 emphatic) or a CSV file of 'time in seconds, energy' rows "
+                             "(linear between them)")
+    parser.add_argument("--keys", default=None, metavar="POSES.json",
+                        help="poses the take passes through: JSON {\"poses\": {frame: {joint: [x, y, z, w]}}}, "
+                             "output frames from 0 at --fps, local rotations of the output skeleton's joints")
+    parser.add_argument("--regenerate", type=check.cli_int(0), nargs=2, default=None, metavar=("START", "END"),
+                        help="sample output frames START to END (inclusive) again with --seed and join them to "
+                             "--previous; frames more than 0.25 s outside the range stay as they were")
+    parser.add_argument("--previous", default=None, metavar="TAKE.bvh",
+                        help="the take to regenerate a range of (a BVH this command wrote for the same speech)")
     parser.add_argument("--upper-body", action="store_true",
                         help="write only the generators' 9 joints (no head, hands or legs)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -72,6 +85,13 @@ def check_options(args):
     if args.sampler == "ddpm" and args.steps is not None:
         raise ArgumentError("--steps does not apply to --sampler ddpm (always the model's full "
                             "500-step chain); leave --steps out or choose dpmpp / ddim")
+    if (args.regenerate is None) != (args.previous is None):
+        raise ArgumentError("--regenerate START END and --previous TAKE.bvh go together: give both or neither")
+    if args.regenerate is not None:
+        if args.takes != 1:
+            raise ArgumentError("--regenerate makes one take: leave --takes out")
+        if args.regenerate[1] < args.regenerate[0]:
+            raise ArgumentError(f"--regenerate {args.regenerate[0]} {args.regenerate[1]}: END must not come before START")
     if args.style is None:
         for option, value in (("--style-strength", args.style_strength), ("--style-fps", args.style_fps)):
             if value is not None:
@@ -94,7 +114,12 @@ def run(args, generators=None) -> int:
     check_options(args)
     audio_path = check.input_file(args.audio, "--audio")
     inputs = [audio_path]
-    for option, value in (("--style", args.style), ("--checkpoint", args.checkpoint)):
+    energy = energy_option(args.energy)
+    poses = None
+    if args.keys is not None:
+        from ..pipeline.directing import read_poses
+        poses = read_poses(check.input_file(args.keys, "--keys"))
+    for option, value in (("--style", args.style), ("--checkpoint", args.checkpoint), ("--previous", args.previous)):
         if value is not None:
             inputs.append(check.input_file(value, option))
     paths = [check.output_file(p, "--out", inputs=inputs) for p in take_paths(args.out, args.takes)]
@@ -133,7 +158,8 @@ def run(args, generators=None) -> int:
                                     body=not args.upper_body, progress=progress, threads=args.threads,
                                     style=style, style_strength=1.0 if args.style_strength is None else args.style_strength,
                                     pause_calm=args.pause_calm, emphasis=args.emphasis, temperature=args.temperature,
-                                    steps=args.steps, sampler=args.sampler, speech_adherence=args.speech_adherence)
+                                    steps=args.steps, sampler=args.sampler, speech_adherence=args.speech_adherence,
+                                    energy=energy)
     if not args.quiet:
         print(file=sys.stderr)
     frames = n_frames(samples, fps)
@@ -147,8 +173,43 @@ def run(args, generators=None) -> int:
             motion = plant_feet(motion, find_legs(motion.skeleton), hips=0, follow_seconds=FOLLOW_SECONDS,
                                 in_place=True)
         whole.append(motion)
+    whole = directed(args, whole, poses)
     write_bvh_takes(paths, whole)
     for path, motion in zip(paths, whole):
         print(f"wrote {path} ({motion.num_frames} frames at {fps:g} fps)")
     print(f"{samples / SAMPLE_RATE:.1f} s of speech in {time.perf_counter() - start:.1f} s")
     return 0
+
+
+def energy_option(value):
+    """--energy: None, a constant, or a CSV file of time and energy (core.pipeline.directing.Energy)."""
+    from ..pipeline.directing import Energy
+
+    if value is None:
+        return None
+    try:
+        number = float(value)
+    except ValueError:
+        return Energy.read_csv(check.input_file(value, "--energy"))
+    try:
+        return Energy.constant(number)
+    except ArgumentError as error:
+        raise ArgumentError(f"--energy {value}: {error}") from None
+
+
+def directed(args, takes, poses):
+    """The takes after --keys and --regenerate (core.pipeline.directing), on the output skeleton."""
+    from ..motion.bvh import read_bvh
+    from ..pipeline import directing
+
+    keys = directing.motion_keys(takes[0], poses) if poses else {}
+    if args.regenerate is None:
+        return [directing.follow_motion_keys(take, keys) for take in takes]
+    previous = read_bvh(args.previous)
+    if abs(previous.fps - takes[0].fps) > 1e-3 * takes[0].fps:
+        raise ArgumentError(f"--previous {args.previous} is at {previous.fps:g} fps and this take at {takes[0].fps:g}: "
+                            f"give --fps {previous.fps:g}")
+    start, last = args.regenerate
+    if last >= previous.num_frames:
+        raise ArgumentError(f"--regenerate {start} {last}: the previous take has frames 0 to {previous.num_frames - 1}")
+    return [directing.join_motion(previous, takes[0], start, last + 1, keys)]

@@ -16,7 +16,7 @@ from pathlib import Path
 from .. import validation as check
 from ..errors import ArgumentError
 from ..models.representation import settle_root
-from . import shaping
+from . import directing, shaping
 from .rhythm import rhythm_map
 
 # the options of a generator's sampling; each generator names those it takes (sampling_options)
@@ -42,7 +42,7 @@ def sampling_options(generator, spell=lambda name: name, **options) -> dict:
 def generate(generator, audio16k, *, seed=0, takes=1, temperature=None, steps=None, sampler=None,
              speech_adherence=None, pause_calm=None, emphasis=None, style=None, style_strength=1.0,
              style_guidance=True, smoothing_frames=None, threads=None, progress=None, should_cancel=None,
-             style_report=None) -> list:
+             style_report=None, energy=None) -> list:
     """The generator's joints for every take: a Motion on its skeleton at its rate, exactly
     n_frames(len(audio16k), generator.fps) long; the same seed gives the same bits.
 
@@ -51,6 +51,8 @@ def generate(generator, audio16k, *, seed=0, takes=1, temperature=None, steps=No
     False, the reference's latent codes are sampled (the flow paper's style transfer).
     style_report: a dict that a styled run fills with the plain takes' statistics ("plain").
     pause_calm, emphasis: the speech rhythm (core.pipeline.rhythm; None = the checkpoint's).
+    energy: gesture amplitude over time on top of the rhythm (core.pipeline.directing.Energy or a
+    number; None or 1 everywhere = the take unchanged, bit for bit).
     threads: torch threads (None: core.threads' default). Errors users can cause raise
     core.errors.GestureError; should_cancel() returning True raises core.errors.Cancelled."""
     import torch
@@ -65,11 +67,15 @@ def generate(generator, audio16k, *, seed=0, takes=1, temperature=None, steps=No
     sampling.update({name: options[name] for name in sampling}, seed=options["seed"], takes=options["takes"],
                     progress=progress, should_cancel=should_cancel)
     strength = options["style_strength"] if style is not None else 0.0
+    energy = directing.energy_curve(energy)   # refused before the long work when out of range
     sigma = generator.output_smoothing(sampler) if smoothing_frames is None else float(smoothing_frames)
     with torch_threads(options["threads"]), torch.inference_mode():
         features = generator.speech_features(audio16k)
-        rhythm = rhythm_map(generator, audio16k, generator.frames(features), options["pause_calm"],
+        frames = generator.frames(features)
+        rhythm = rhythm_map(generator, audio16k, frames, options["pause_calm"],
                             options["emphasis"], features=generator.rhythm_features(features))
+        # the energy acts on the output only: the style correction measures the rhythm's take
+        shaped = directing.with_energy(rhythm, directing.energy_gain(energy, frames, generator.fps))
         # a caller that handed over its only reference (the CLI does) gets the speech's memory back
         # before sampling: 0.7 GB for the 3-hour limit
         del audio16k
@@ -80,7 +86,7 @@ def generate(generator, audio16k, *, seed=0, takes=1, temperature=None, steps=No
         poses = shaping.gesture_gain(generator, poses)
 
         def finish(poses):
-            poses = shaping.with_rhythm(shaping.smooth(poses, sigma), rhythm, generator.fps)
+            poses = shaping.with_rhythm(shaping.smooth(poses, sigma), shaped, generator.fps)
             return [settle_root(generator.decode(p)) for p in poses]
 
         if strength > 0 and style_guidance:
@@ -134,7 +140,8 @@ def whole_body(motion, seed: int, *, audio16k=None, level=None, joints=None):
 
 def generate_takes(generator, audio16k, *, seed=0, takes=1, body=True, joints=None, temperature=None, steps=None,
                    sampler=None, speech_adherence=None, pause_calm=None, emphasis=None, style=None,
-                   style_strength=1.0, threads=None, progress=None, should_cancel=None, style_report=None) -> list:
+                   style_strength=1.0, threads=None, progress=None, should_cancel=None, style_report=None,
+                   energy=None) -> list:
     """Every take of generate() (the same options), each with its whole body (body=True) drawn
     with the take's own seed: [Take]. joints: the names a rig maps (see whole_body)."""
     from ..rig.body import loudness
@@ -151,6 +158,6 @@ def generate_takes(generator, audio16k, *, seed=0, takes=1, body=True, joints=No
     motions = generate(generator, speech.pop(), seed=seed, takes=takes, temperature=temperature, steps=steps,
                        sampler=sampler, speech_adherence=speech_adherence, pause_calm=pause_calm,
                        emphasis=emphasis, style=style, style_strength=style_strength, threads=threads,
-                       progress=progress, should_cancel=should_cancel, style_report=style_report)
+                       progress=progress, should_cancel=should_cancel, style_report=style_report, energy=energy)
     return [Take(s, m, whole_body(m, s, level=level, joints=joints) if body else None)
             for s, m in zip(take_seeds(seed, len(motions)), motions)]

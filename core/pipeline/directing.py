@@ -1,0 +1,422 @@
+"""Directing a take, on any skeleton (bpy-free): energy over time, keyed poses the take passes
+through, and a range sampled again and joined to the take around it.
+
+The same functions serve the command line (its output skeleton) and the add-on's job (a rig's
+bones, each in its own local rotation space), so a constraint holds for the bones it names
+whatever the rig. Rotations are xyzw quaternions (T, J, 4) of each joint's local rotation.
+docs/reports/DIRECTING.md says why each works as it does and what it costs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import validation as check
+from ..errors import ArgumentError
+from ..motion import rotations as rot
+from .rhythm import RhythmMap
+
+KEY_REACH_S = 0.6        # a keyed pose reaches at least this far into the take on each side
+MAX_KEY_REACH_S = 1.5    # and at most this far, however far the key lies from the take
+# the pull toward a key moves a bone at most this share of its own 99th-percentile speed in the
+# take (a far key reaches further), so that the approach is no faster than the take's gestures
+KEY_SPEED_SHARE = 0.4
+JOIN_MARGIN_S = 0.25     # a regenerated range joins the take this far outside it on each side
+MIN_JOIN_S = 0.3         # the shortest join from the old take into the new sample
+SMOOTHSTEP_SLOPE = 15.0 / 8.0   # the largest slope of the quintic smoothstep over a unit interval
+
+
+# --- energy ---------------------------------------------------------------------------------
+
+@dataclass
+class Energy:
+    """Gesture amplitude over time: `values` (check.ENERGY_RANGE, 1 = the take unchanged) at
+    `times` in seconds, linear in between and held beyond the ends."""
+    times: np.ndarray
+    values: np.ndarray
+
+    def __post_init__(self):
+        self.times = np.atleast_1d(np.asarray(self.times, dtype=np.float64))
+        self.values = np.atleast_1d(np.asarray(self.values, dtype=np.float64))
+        if self.times.ndim != 1 or self.times.shape != self.values.shape or len(self.times) == 0:
+            raise ArgumentError("an energy curve needs one value per time (two equal-length lists, at least one point)")
+        if not (np.isfinite(self.times).all() and np.isfinite(self.values).all()):
+            raise ArgumentError("the energy curve holds a value that is not a finite number")
+        if np.any(np.diff(self.times) <= 0):
+            raise ArgumentError("the energy curve's times must increase from one point to the next")
+        low, high = check.ENERGY_RANGE
+        if self.values.min() < low or self.values.max() > high:
+            raise ArgumentError(f"energy must be between {low:g} and {high:g} (1 = unchanged), "
+                                f"got {self.values.min():g} .. {self.values.max():g}")
+
+    @classmethod
+    def constant(cls, value) -> "Energy":
+        return cls(np.zeros(1), np.array([check.number("energy", value)]))
+
+    @classmethod
+    def per_frame(cls, values, fps: float) -> "Energy":
+        """One value per frame of a take at `fps` (frame k at k / fps seconds)."""
+        values = np.asarray(values, dtype=np.float64).reshape(-1)
+        return cls(np.arange(len(values)) / float(fps), values)
+
+    @classmethod
+    def read_csv(cls, path) -> "Energy":
+        """Rows `time in seconds, energy`; a header row, blank lines and '#' comments are skipped."""
+        try:
+            text = Path(path).read_text(encoding="utf-8-sig")
+        except (OSError, UnicodeDecodeError) as error:
+            raise ArgumentError(f"cannot read the energy curve {path}: {error}") from error
+        rows, header = [], True
+        for number, line in enumerate(text.splitlines(), start=1):
+            line = line.split("#", 1)[0].strip()
+            if not line:
+                continue
+            cells = [c.strip() for c in line.replace(";", ",").split(",")]
+            try:
+                rows.append((float(cells[0]), float(cells[1])))
+            except (ValueError, IndexError):
+                if not header:
+                    raise ArgumentError(f"{path}: line {number} is not 'time, energy' ({line!r})") from None
+            header = False   # only the first row may be a header
+        if not rows:
+            raise ArgumentError(f"{path}: no 'time, energy' rows")
+        times, values = np.array(rows).T
+        return cls(times, values)
+
+    def at(self, times) -> np.ndarray:
+        return np.interp(np.asarray(times, dtype=np.float64), self.times, self.values)
+
+
+def energy_curve(energy) -> Energy | None:
+    """An Energy from what a caller gives: None, a number, or an Energy."""
+    if energy is None or isinstance(energy, Energy):
+        return energy
+    return Energy.constant(energy)
+
+
+def energy_gain(energy, frames: int, fps: float) -> np.ndarray | None:
+    """(frames,) energy at each frame of a take at `fps`; None where it is 1 on every frame, so
+    that the take is left as it is, bit for bit."""
+    energy = energy_curve(energy)
+    if energy is None:
+        return None
+    gain = energy.at(np.arange(int(frames)) / float(fps))
+    return None if np.all(gain == 1.0) else gain
+
+
+def with_energy(rhythm: RhythmMap | None, gain: np.ndarray | None) -> RhythmMap | None:
+    """The speech rhythm's map with the energy on top: its gain times the energy (the gestures
+    scaled around their slow component, core.pipeline.rhythm.apply_rhythm)."""
+    if gain is None:
+        return rhythm
+    if rhythm is None:
+        return RhythmMap(gain, None)
+    scaled = rhythm.gain * (gain if np.ndim(rhythm.gain) == 1 else gain[:, None])
+    return RhythmMap(scaled, rhythm.clock)
+
+
+# --- shared curves --------------------------------------------------------------------------
+
+def smoothstep(u):
+    """The quintic 0 -> 1 on [0, 1] with zero first and second derivatives at both ends."""
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * u * (u * (6.0 * u - 15.0) + 10.0)
+
+
+def step_speed(quaternions) -> np.ndarray:
+    """(T - 1, J) angle in radians between consecutive frames of (T, J, 4) rotations."""
+    q = rot.quat_normalize(quaternions)
+    dots = np.abs(np.sum(q[1:] * q[:-1], axis=-1))
+    return 2.0 * np.arccos(np.clip(dots, -1.0, 1.0))
+
+
+def _typical_speed(quaternions) -> np.ndarray:
+    """(J,) each joint's 99th-percentile step in radians per frame (a floor for still joints)."""
+    if len(quaternions) < 2:
+        return np.full(quaternions.shape[1], 1e-3)
+    return np.maximum(np.percentile(step_speed(quaternions), 99, axis=0), 1e-3)
+
+
+def _reach(size, speed, fps, shortest_s, longest_s) -> float:
+    """Frames over which an offset of `size` radians fades so that it adds at most
+    KEY_SPEED_SHARE x `speed` (radians per frame), within [shortest_s, longest_s] seconds."""
+    wanted = SMOOTHSTEP_SLOPE * float(size) / (KEY_SPEED_SHARE * float(speed))
+    return float(np.clip(wanted, shortest_s * fps, max(longest_s, shortest_s) * fps))
+
+
+# --- keyed poses ----------------------------------------------------------------------------
+
+def follow_keys(quaternions, keys: dict, fps: float, anchors=()) -> np.ndarray:
+    """The take passing through keyed poses: `quaternions` (T, J, 4) local rotations, `keys`
+    {joint: {frame: (4,) xyzw}}. At each key the rotation from the take to the keyed pose (an
+    exp-map) becomes an offset that fades in before the key and out after it over its reach
+    (KEY_REACH_S .. MAX_KEY_REACH_S, longer for a key far from the take), on a quintic that is
+    smooth to the second derivative; between keys closer than their reaches the offsets are
+    interpolated, so that every key is hit exactly and none holds. The take's own motion goes
+    on under the offset: it moves through the key. `anchors`: frames where the take must stay
+    as it is (a regenerated range's ends). Frames the offsets do not reach are returned as given,
+    bit for bit."""
+    q = np.array(quaternions, dtype=np.float64, copy=True)
+    frames = q.shape[0]
+    if frames == 0 or not keys:
+        return q
+    speed = _typical_speed(q)
+    anchors = sorted({int(a) for a in anchors if 0 <= int(a) < frames})
+    for joint, poses in keys.items():
+        joint = int(joint)
+        own = sorted((int(f), np.asarray(v, dtype=np.float64)) for f, v in poses.items() if 0 <= int(f) < frames)
+        own = [(f, v) for f, v in own if f not in anchors]
+        if not own:
+            continue
+        take = rot.quat_normalize(q[:, joint])
+        targets = rot.quat_normalize(np.stack([v for _f, v in own]))
+        at = np.array([f for f, _v in own])
+        deltas = rot.quat_to_expmap_continuous(rot.quat_continuity(rot.quat_mul(targets, rot.quat_inv(take[at]))))
+        points = [(f, d, _reach(np.linalg.norm(d), speed[joint], fps, KEY_REACH_S, MAX_KEY_REACH_S))
+                  for f, d in zip(at, deltas)]
+        points += [(a, np.zeros(3), 0.0) for a in anchors]
+        offset, reached = _offsets(frames, sorted(points, key=lambda p: p[0]))
+        if not reached.any():
+            continue
+        moved = rot.quat_mul(rot.expmap_to_quat(offset[reached]), take[reached])
+        # the hemisphere of the take's own quaternions: channels stay continuous
+        moved *= np.where(np.sum(moved * q[reached, joint], axis=-1, keepdims=True) < 0, -1.0, 1.0)
+        q[reached, joint] = moved
+    return q
+
+
+def _offsets(frames, points):
+    """(frames, 3) offsets through `points` [(frame, offset, reach in frames)] and the mask of
+    the frames they reach."""
+    offset = np.zeros((frames, 3))
+    reached = np.zeros(frames, dtype=bool)
+    t = np.arange(frames, dtype=np.float64)
+
+    def fade(centre, value, reach, direction):
+        """value at `centre`, fading to 0 over `reach` frames toward `direction` (+1 / -1)."""
+        if reach <= 0 or not np.any(value):
+            return
+        lo, hi = (centre, centre + reach) if direction > 0 else (centre - reach, centre)
+        span = (t > lo - 1e-9) & (t < hi + 1e-9) & (t != centre)
+        weight = 1.0 - smoothstep(np.abs(t[span] - centre) / reach)
+        offset[span] += weight[:, None] * value
+        reached[span] = True
+
+    first, last = points[0], points[-1]
+    fade(first[0], first[1], first[2], -1)
+    fade(last[0], last[1], last[2], +1)
+    for (f0, d0, r0), (f1, d1, r1) in zip(points[:-1], points[1:]):
+        if f1 - f0 <= r0 + r1:   # close keys: one curve from the first offset to the next
+            span = (t > f0) & (t < f1)
+            weight = smoothstep((t[span] - f0) / (f1 - f0))
+            offset[span] += (1.0 - weight)[:, None] * d0 + weight[:, None] * d1
+            reached[span] |= bool(np.any(d0) or np.any(d1))
+        else:
+            fade(f0, d0, r0, +1)
+            fade(f1, d1, r1, -1)
+    for f, d, _r in points:
+        offset[f] = d
+        reached[f] |= bool(np.any(d))
+    return offset, reached
+
+
+def motion_keys(motion, poses: dict) -> dict:
+    """{joint index: {frame: xyzw}} from {frame: {joint name: xyzw}} on `motion`'s skeleton
+    (the command line's poses file), with a clear error for a name or frame it lacks."""
+    names = motion.skeleton.names
+    keys = {}
+    for frame, pose in poses.items():
+        frame = int(frame)
+        if not 0 <= frame < motion.num_frames:
+            raise ArgumentError(f"keyed pose at frame {frame}: the take has frames 0 to {motion.num_frames - 1}")
+        for name, quaternion in pose.items():
+            if name not in names:
+                raise ArgumentError(f"keyed pose at frame {frame}: no joint {name!r} in the output skeleton "
+                                    f"(its joints: {', '.join(names[:12])}{', ...' if len(names) > 12 else ''})")
+            keys.setdefault(names.index(name), {})[frame] = quaternion
+    return keys
+
+
+def follow_motion_keys(motion, keys: dict, anchors=()):
+    """follow_keys on a core Motion's local rotations (exp-maps): a new Motion."""
+    if not keys:
+        return motion
+    q = follow_keys(rot.expmap_to_quat(motion.rotations), keys, motion.fps, anchors)
+    out = _copy_motion(motion)
+    changed = sorted(int(j) for j in keys)
+    out.rotations[:, changed] = rot.quat_to_expmap_continuous(q[:, changed], axis=0)
+    return out
+
+
+def _copy_motion(motion):
+    from dataclasses import replace
+    return replace(motion, rotations=motion.rotations.copy(), root_positions=motion.root_positions.copy())
+
+
+def read_poses(path) -> dict:
+    """A poses file (JSON): {"poses": {frame: {joint: [x, y, z, w]}}} (or the mapping itself),
+    frames counted from 0 at the output's frame rate, local rotations of the output skeleton as
+    quaternions xyzw (or {"expmap": [x, y, z]}, axis times angle in radians)."""
+    import json
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as error:
+        raise ArgumentError(f"cannot read the poses file {path}: {error}") from error
+    poses = data.get("poses", data) if isinstance(data, dict) else None
+    if not isinstance(poses, dict) or not poses:
+        raise ArgumentError(f"{path}: expected {{\"poses\": {{frame: {{joint: [x, y, z, w]}}}}}}")
+    out = {}
+    for frame, pose in poses.items():
+        try:
+            number = int(frame)
+        except ValueError:
+            raise ArgumentError(f"{path}: {frame!r} is not a frame number") from None
+        if not isinstance(pose, dict):
+            raise ArgumentError(f"{path}: the pose at frame {frame} must map joint names to rotations")
+        for joint, value in pose.items():
+            out.setdefault(number, {})[joint] = _rotation(value, f"{path}: frame {frame}, joint {joint!r}")
+    return out
+
+
+def _rotation(value, where) -> np.ndarray:
+    if isinstance(value, dict) and "expmap" in value:
+        r = np.asarray(value["expmap"], dtype=np.float64)
+        if r.shape != (3,) or not np.isfinite(r).all():
+            raise ArgumentError(f"{where}: an exp-map is three finite numbers")
+        return rot.expmap_to_quat(r)
+    q = np.asarray(value, dtype=np.float64) if isinstance(value, (list, tuple)) else np.zeros(0)
+    if q.shape != (4,) or not np.isfinite(q).all() or np.linalg.norm(q) < 1e-6:
+        raise ArgumentError(f"{where}: a rotation is a quaternion [x, y, z, w] or {{\"expmap\": [x, y, z]}}")
+    return q / np.linalg.norm(q)
+
+
+# --- regenerate a range ---------------------------------------------------------------------
+
+def join_window(frames: int, start: int, end: int, fps: float) -> tuple:
+    """(first, stop): the frames a regenerated [start, end) may change, JOIN_MARGIN_S beyond it
+    on each side within the take."""
+    start, end = int(start), int(end)
+    if not 0 <= start < end <= frames:
+        raise ArgumentError(f"the range to regenerate, frames {start} to {end - 1}, must lie inside the take "
+                            f"(frames 0 to {frames - 1}) and hold at least one frame")
+    margin = int(round(JOIN_MARGIN_S * fps))
+    return max(0, start - margin), min(frames, end + margin)
+
+
+def join_rotations(old, new, start: int, end: int, fps: float) -> np.ndarray:
+    """(T, J, 4): the old take outside the join window of [start, end) (join_window), the new
+    sample inside it, carried on an offset that starts as the rotation from the new sample to the
+    old take at each end of the window, with its velocity and acceleration, and fades into the
+    window on a quintic (longer for a larger offset, as follow_keys). Continuous in value and
+    velocity at both ends; frames outside the window are the old ones, bit for bit."""
+    old = np.asarray(old, dtype=np.float64)
+    new = rot.quat_normalize(np.asarray(new, dtype=np.float64))
+    first, stop = join_window(len(old), start, end, fps)
+    out = old.copy()
+    window = slice(first, stop)
+    # the differences one frame beyond the window too: central derivatives at its ends
+    wide = slice(max(first - 1, 0), min(stop + 1, len(old)))
+    a, n = rot.quat_normalize(old[wide]), new[wide]
+    diff = rot.quat_to_expmap_continuous(rot.quat_continuity(rot.quat_mul(a, rot.quat_inv(n))), axis=0)
+    offset = _join_offset(diff, _typical_speed(old), fps, first > 0, stop < len(old))
+    joined = rot.quat_mul(rot.expmap_to_quat(offset), new[window])
+    joined *= np.where(np.sum(joined * old[window], axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    out[window] = joined
+    return out
+
+
+def join_values(old, new, start: int, end: int, fps: float) -> np.ndarray:
+    """join_rotations for values that add (positions, scalars): (T, ...) arrays."""
+    old = np.asarray(old, dtype=np.float64)
+    new = np.asarray(new, dtype=np.float64)
+    first, stop = join_window(len(old), start, end, fps)
+    out = old.copy()
+    shape = old.shape[1:]
+    wide = slice(max(first - 1, 0), min(stop + 1, len(old)))
+    diff = (old[wide] - new[wide]).reshape(wide.stop - wide.start, -1, 1)
+    scale = np.maximum(np.percentile(np.abs(np.diff(old.reshape(len(old), -1), axis=0)), 99, axis=0), 1e-6) \
+        if len(old) > 1 else np.full(diff.shape[1], 1e-6)
+    offset = _join_offset(diff, scale, fps, first > 0, stop < len(old))
+    out[first:stop] = new[first:stop] + offset.reshape(stop - first, *shape)
+    return out
+
+
+def _join_offset(diff, speed, fps, left: bool, right: bool) -> np.ndarray:
+    """(N, J, k) offsets over the window from the differences (old - new) `diff`, which holds one
+    frame more on each side that has a take beyond the window (`left`, `right`): from each such
+    end a quintic Hermite runs from the difference's value, slope and curvature there (central
+    differences) to zero inside, so the joined take continues the old one to second order."""
+    inner = slice(1 if left else 0, len(diff) - (1 if right else 0))
+    count = inner.stop - inner.start
+    offset = np.zeros((count,) + diff.shape[1:])
+    longest = max((count - 1) / fps, MIN_JOIN_S)
+    t = np.arange(count, dtype=np.float64)
+    for side, present in ((0, left), (1, right)):
+        if not present or count < 2:
+            continue
+        d = diff if side == 0 else diff[::-1]        # d[0] lies beyond the window, d[1] is its end
+        value, slope, curve = d[1], (d[2] - d[0]) / 2, d[2] - 2 * d[1] + d[0]
+        for joint in range(diff.shape[1]):
+            length = min(_reach(np.linalg.norm(value[joint]), speed[joint], fps, MIN_JOIN_S, longest), count - 1)
+            u = t / max(length, 1.0)
+            near = u < 1.0
+            h = _hermite_to_zero(u[near], value[joint], slope[joint] * length, curve[joint] * length ** 2)
+            frames = np.flatnonzero(near) if side == 0 else count - 1 - np.flatnonzero(near)
+            offset[frames, joint] += h
+    return offset
+
+
+def _hermite_to_zero(u, value, slope, curve):
+    """The quintic on [0, 1] from (value, slope, curvature) at 0 to (0, 0, 0) at 1 (in units of
+    the interval); u (N,), the rest (k,) -> (N, k)."""
+    u = u[:, None]
+    h0 = 1 - 10 * u ** 3 + 15 * u ** 4 - 6 * u ** 5
+    h1 = u - 6 * u ** 3 + 8 * u ** 4 - 3 * u ** 5
+    h2 = 0.5 * u ** 2 - 1.5 * u ** 3 + 1.5 * u ** 4 - 0.5 * u ** 5
+    return h0 * value + h1 * slope + h2 * curve
+
+
+def join_motion(old, new, start: int, end: int, anchors_keys: dict | None = None):
+    """A regenerated range on core Motions of one skeleton and rate: rotations joined as
+    join_rotations, root positions (and per-frame translations) as join_values; then the keyed
+    poses `anchors_keys` ({joint: {frame: xyzw}}) inside the window are followed again, the
+    window's ends held. Frames outside the window are the old take's, bit for bit."""
+    if old.skeleton.names != new.skeleton.names:
+        raise ArgumentError("the previous take and the new one are on different skeletons "
+                            f"({len(old.skeleton.names)} and {len(new.skeleton.names)} joints): generate the "
+                            "previous take with the same options (--upper-body or not)")
+    if old.num_frames != new.num_frames:
+        raise ArgumentError(f"the previous take has {old.num_frames} frames and the speech gives {new.num_frames}: "
+                            "give the take made from this speech at this frame rate")
+    fps = old.fps
+    first, stop = join_window(old.num_frames, start, end, fps)
+    q = join_rotations(rot.expmap_to_quat(old.rotations), rot.expmap_to_quat(new.rotations), start, end, fps)
+    if anchors_keys:
+        inside = {j: {f: v for f, v in k.items() if first < int(f) < stop - 1} for j, k in anchors_keys.items()}
+        q = follow_keys(q, {j: k for j, k in inside.items() if k}, fps, anchors=(first, stop - 1))
+    out = _copy_motion(old)
+    window = slice(first, stop)
+    # the window's exp-maps continue the old take's at its first frame
+    rotations = rot.quat_to_expmap_continuous(rot.quat_continuity(q[max(first - 1, 0):stop]), axis=0)
+    rotations = rotations[1:] if first > 0 else rotations
+    if first > 0:   # the same turn of the exp-map as the frame before the window
+        rotations = _nearest_turn(rotations, old.rotations[first - 1])
+    out.rotations[window] = rotations
+    out.root_positions = join_values(old.root_positions, new.root_positions, start, end, fps)
+    if old.translations is not None and new.translations is not None:
+        out.translations = join_values(old.translations, new.translations, start, end, fps)
+    return out
+
+
+def _nearest_turn(rotations, previous):
+    """Exp-maps (N, J, 3) with each joint's first frame as close as an equivalent exp-map gets to
+    `previous` (J, 3): whole turns along its axis added or removed, then continued."""
+    first = rotations[0]
+    angle = np.linalg.norm(first, axis=-1, keepdims=True)
+    axis = np.where(angle > 1e-9, first / np.maximum(angle, 1e-12), 0.0)
+    turn = 2 * np.pi * np.round((np.sum(previous * axis, axis=-1, keepdims=True) - angle) / (2 * np.pi))
+    shifted = rotations + (turn * axis)[None]
+    return rot.expmap_continuity(shifted, axis=0)
