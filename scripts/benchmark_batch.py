@@ -186,13 +186,11 @@ def acceptance(folder: Path, lines: list) -> dict:
         with Client(address, timeout="10s") as observer:
             while running.poll() is None and "killed" not in result:
                 if out.is_dir() and any(out.glob("*.bvh")):
-                    # the worker that has finished the most lines and holds another: its output
-                    # so far must stay, and the line it runs must be done again elsewhere
-                    busy = {a for a, keys in observer.processing().items() if keys}
+                    # worker0, as a user would pick one: the lines it runs must be done elsewhere
                     executed = observer.run(_executed)
                     info = observer.scheduler_info()["workers"]
-                    victim = max(info, key=lambda a: (a in busy, executed.get(a, 0)))
-                    number = int(str(info[victim]["name"]).removeprefix("worker"))
+                    victim = next(a for a, w in info.items() if str(w["name"]) == "worker0")
+                    number = 0
                     result["killed"] = {"worker": victim, "lines_it_held": len(observer.processing().get(victim, ())),
                                         "lines_it_finished": executed.get(victim, 0),
                                         "outputs_before": len(list(out.glob("*.bvh"))),
@@ -206,7 +204,8 @@ def acceptance(folder: Path, lines: list) -> dict:
         result["summary"] = (stdout.strip().splitlines()[-1] if stdout.strip() else "").replace(str(folder) + "/", "")
         rows = json.loads(report.read_text())["lines"]
         result["statuses"] = sorted({row["status"] for row in rows})
-        result["workers"] = sorted({row["worker"] for row in rows if row["worker"]})
+        result["workers"] = sorted({w for row in rows for w in [row["worker"], *row.get("attempts", [])] if w})
+        result["retried"] = [row["name"] for row in rows if len(row.get("attempts", [])) > 1]
         result["memory"] = [w.get("peak_rss_mib") for w in json.loads(report.read_text())["workers"].values()]
         valid = 0
         for line in lines:
@@ -281,15 +280,17 @@ def markdown(args, rows, accepted, lines) -> str:
         *a["commands"], a["batch"], "```", "",
         f"Load before: `{a['load_before']}`; after: `{a['load_after']}`.", "",
         f"- A worker was killed (SIGKILL to its nanny and process) {killed.get('after_s', float('nan')):.1f} s "
-        f"after the start, once the first output existed ({killed.get('outputs_before', '?')} then): the worker "
-        f"that had run {killed.get('lines_it_finished', '?')} line(s) and held {killed.get('lines_it_held', '?')} "
-        "more on the scheduler.",
+        f"after the start, once the first output existed ({killed.get('outputs_before', '?')} then): worker0, "
+        f"which had finished {killed.get('lines_it_finished', '?')} line(s) and held "
+        f"{killed.get('lines_it_held', '?')} on the scheduler. Lines it had started and ran again on the other "
+        f"worker (the report's `attempts`): {', '.join(a['retried']) or 'none'}.",
         f"- Exit status {a['exit']}; `{a['summary']}`; statuses: {', '.join(a['statuses'])} "
         f"({a['seconds']:.1f} s in all).",
         f"- Valid BVHs (read back, {int(round(args.seconds * 20))} frames at 20 fps each): {a['valid_bvh']} of {n}.",
         "- Byte-identical to `python -m core generate --audio ... --seed ...`: "
         + ", ".join(f"{name} {'yes' if same else 'NO'}" for name, same in a["identical"]) + ".",
-        f"- Workers named in the report: {len(a['workers'])} ({', '.join(a['workers'])}); peak memory per worker "
+        f"- Workers named in the report (`worker` and `attempts`): {len(a['workers'])} ({', '.join(a['workers'])}); "
+        "peak memory per worker that finished lines "
         + ", ".join(f"{m:.0f} MiB" for m in a["memory"] if m) + ".",
         f"- Left in the output folder besides the BVHs and `.gesture-batch.json`: {', '.join(a['left']) or 'nothing'}.",
         f"- The same command again: exit status {a['rerun_exit']}, statuses {', '.join(a['rerun_statuses'])}, "

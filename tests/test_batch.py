@@ -225,6 +225,7 @@ def test_a_killed_worker_s_lines_run_again_on_another(tmp_path):
         assert sorted(line["name"] for line in lines) == sorted(a.stem for a in audio)   # each line once
         assert {line["status"] for line in lines} == {"done"}
         assert interrupted and all(line["worker"] != killed for line in lines if line["name"] in interrupted)
+        assert all(line["attempts"][-1] == line["worker"] for line in lines)   # each start announced
         assert sorted(p.name for p in out.iterdir()) == sorted([".gesture-batch.json"] + [f"{a.stem}.bvh" for a in audio])
         for k in (0, 7):
             assert (out / f"clip{k}.bvh").read_bytes() == reference(audio[k], tmp_path / f"r{k}.bvh", "--seed", str(k))

@@ -87,6 +87,7 @@ class Line:
     status: str = "pending"
     worker: str = None
     seconds: float = 0.0
+    attempts: list = field(default_factory=list)   # the workers that started the line, in order
 
     def key(self) -> str:
         return hashlib.sha256(json.dumps(self.inputs, sort_keys=True).encode()).hexdigest()
@@ -457,12 +458,26 @@ def _run_on_cluster(client, lines, out_dir, record, progress):
     running = {}
     completed = as_completed()
     saved = time.monotonic()
+    # each worker announces the lines it starts: a line started twice lost its first worker
+    topic = f"gesture-batch-{os.urandom(6).hex()}"
+    by_name = {line.name: line for line in lines}
+    notes = []
+
+    def started(event):
+        line = by_name.get(event[1].get("line"))
+        if line is not None:
+            line.attempts.append(event[1].get("worker"))
+            if len(line.attempts) > 1:
+                notes.append(f"line {line.number} ({line.name}) runs again on {line.attempts[-1]}: "
+                             f"{line.attempts[-2]} was lost while running it")
+
+    client.subscribe_topic(topic, started)
 
     def submit():
         window = max(4, 2 * sum(client.nthreads().values()))
         while queue and len(running) < window:
             line = queue.pop(0)
-            task = _task(line)
+            task = dict(_task(line), topic=topic)
             future = client.submit(pickle.loads, batch_remote.call(package, str(REPO), task), pure=False,
                                    key=f"gesture-line-{line.number}-{os.urandom(4).hex()}")
             running[future.key] = line
@@ -492,6 +507,8 @@ def _run_on_cluster(client, lines, out_dir, record, progress):
         if time.monotonic() - saved > 1.0:   # the record every second: an interrupted run keeps its lines
             _save_record(out_dir, record)
             saved = time.monotonic()
+        while notes:
+            progress.show(notes.pop(0))
         progress.show(f"line {line.number} ({line.name}) failed: {line.error}" if line.status == "failed" else "")
 
     submit()
@@ -510,6 +527,11 @@ def _run_on_cluster(client, lines, out_dir, record, progress):
         future.release()
         finished(line, result)
         submit()
+    client.unsubscribe_topic(topic)
+    for line in lines:   # workers that started lines they did not finish (the lost ones) are named too
+        for worker in line.attempts:
+            entry = progress.workers.setdefault(worker, {"lines": 0})
+            entry["started"] = entry.get("started", 0) + 1
 
 
 def _task(line: Line) -> dict:
@@ -589,7 +611,7 @@ def run(args) -> int:
     counts = {status: sum(line.status == status for line in lines) for status in ("done", "skipped", "failed")}
     if report is not None:
         rows = [{"name": line.name, "status": line.status, "worker": line.worker, "seconds": round(line.seconds, 3),
-                 "error": line.error} for line in lines]
+                 "error": line.error, "attempts": line.attempts} for line in lines]
         write_text(report, json.dumps({"lines": rows, "workers": progress.workers}, indent=1) + "\n")
     print(f"{len(lines)} line(s): {counts['done']} done, {counts['skipped']} skipped, {counts['failed']} failed "
           f"in {time.perf_counter() - start:.1f} s -> {out_dir}" + (f" (report: {report})" if report else ""))

@@ -62,6 +62,18 @@ def worker_name() -> str:
         return f"pid {os.getpid()}"
 
 
+def _announce(line: dict) -> None:
+    """Tell the batch (through the scheduler's event log) that this worker starts the line."""
+    if not line.get("topic"):
+        return
+    try:
+        from distributed import get_worker
+
+        get_worker().log_event(line["topic"], {"line": line["name"], "worker": worker_name()})
+    except (ImportError, ValueError):
+        pass
+
+
 def _memory() -> dict:
     """This process's resident memory now and at its peak, MiB."""
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024   # KiB on Linux
@@ -81,6 +93,7 @@ def run_line(line: dict) -> dict:
     (the batch entry's arguments). Returns name, status "done" | "failed", worker, seconds, error,
     files {file name: bytes}, loads (generators loaded so far in this process) and memory."""
     start = time.perf_counter()
+    _announce(line)
     folder = Path(tempfile.mkdtemp(prefix="gesture-batch-"))
     result = {"name": line["name"], "status": "done", "worker": worker_name(), "error": None, "files": {}}
     try:
