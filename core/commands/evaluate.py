@@ -17,7 +17,7 @@ import numpy as np
 from ..speech.audio import SAMPLE_RATE
 from .. import validation as check
 from ..errors import GestureError
-from ..evaluation import voices
+from ..evaluation import naturalness_report, voices
 from ..evaluation.common import positions_of, progress, relative
 from ..evaluation.fgd import FGD_DIR, load_extractors
 from ..evaluation.markdown import write_report
@@ -53,9 +53,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--include-mirrors", action="store_true",
                         help="also score the mirrored validation clips (same speech as their originals)")
     parser.add_argument("--threads", type=check.cli_int(1, 1024), default=1, help="torch CPU threads (default 1)")
-    parser.add_argument("--sections", nargs="*", default=["validation", "voices"], choices=["validation", "voices"],
-                        help="report sections to (re)compute (default: both)")
+    parser.add_argument("--sections", nargs="*", default=["validation", "voices", "naturalness"],
+                        choices=["validation", "voices", "naturalness"],
+                        help="report sections to (re)compute (default: all; naturalness writes its own report, "
+                             "--naturalness-out)")
     voices.add_arguments(parser)
+    naturalness_report.add_arguments(parser)
 
 
 def _generate(generator, segments, seeds, label, **kwargs):
@@ -128,9 +131,11 @@ def run(args) -> int:
     if "validation" in args.sections:
         run_validation(args)
     if "voices" in args.sections:
-        return voices.run(args)
-    if kept:
+        voices.run(args)
+    elif kept:
         voices.replace_section(Path(args.out), kept)
+    if "naturalness" in args.sections:
+        naturalness_report.run(args)
     return 0
 
 
