@@ -563,9 +563,10 @@ def run(args) -> int:
         if not args.armature:
             raise ArgumentError("--blend needs --armature NAME (the armature to animate)")
         scene = check.input_file(args.blend, "--blend", suffixes=(".blend",)).resolve()
+        # the executable is the workers' (a bare name is looked up on their PATH), so not checked here
         blender = args.blender
-        if blender is not None:
-            blender = str(Path(check.input_file(blender, "--blender")).resolve())
+        if blender and os.sep in blender:
+            blender = os.path.abspath(os.path.expanduser(blender))
         blend = {"scene": scene, "armature": args.armature, "blender": blender}
     out_dir = check.output_folder(args.out, "--out").resolve()
     report = None
