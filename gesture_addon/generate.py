@@ -6,9 +6,13 @@ import bpy
 
 from types import SimpleNamespace
 
+import numpy as np
+
 from . import keyframes, rig, sound, style_preview
 from .job import Job
 from ..core.errors import GestureError
+from ..core.pipeline.directing import JOIN_MARGIN_S
+from ..core.validation import ENERGY_RANGE, MAX_SEED
 from ..core.motion.joints import BODY_JOINTS, BODY_PARENTS
 
 LEG_BONES = ("UpLeg", "Leg", "Foot")
@@ -25,6 +29,7 @@ class Request:
     takes: int | None = None
     checkpoint: str | None = None
     write: dict = field(default_factory=dict)  # keyframes.WriteOptions fields set by the caller
+    follow_keys: bool | None = None            # None = panel setting
 
 
 @dataclass
@@ -36,12 +41,14 @@ class Prepared:
     scene: object = None
     strip_timing: tuple = ()   # what the job was read from, checked again before writing (`finish`)
     style_name: str = ""       # the style reference Action (recorded on the takes)
+    take: object = None        # Regenerate Range: the take Action whose range is replaced
+    keyed: int = 0             # keyed poses the take follows
 
 
 def write_options(settings, overrides: dict) -> keyframes.WriteOptions:
     """The panel's result settings, with what the caller set instead."""
     values = {name: getattr(settings, name) for name in ("placement", "keys", "tolerance", "blend_in",
-                                                         "blend_out", "keep_previous")}
+                                                         "blend_out", "keep_previous", "edge_pose")}
     values.update(overrides)
     values["tolerance_deg"] = values.pop("tolerance")
     return keyframes.WriteOptions(**values)
@@ -189,6 +196,9 @@ def prepare(context, request: Request) -> Prepared:
             raise GestureError(f"the bones of {style_rig.name!r} (style reference) match no model joint; "
                                "fill in its bone mapping in the Gesture panel.")
     constants = rigify_fk_switches(obj, mapping)
+    follow = settings.follow_keys if request.follow_keys is None else request.follow_keys
+    keys = rig.keyed_poses(obj, keyframes.own_action(obj), set(mapping_used.values()), speech.frame_start,
+                           speech.frame_count) if follow else {}
     planted = settings.legs == "PLANTED" and settings.body_parts == "ALL"
     ik_controls = rigify_ik_legs(obj, mapping) if planted else []
     for control in ik_controls:
@@ -200,13 +210,14 @@ def prepare(context, request: Request) -> Prepared:
         scene_fps=speech.fps, rig=rest, rotation_modes=rig.rotation_modes(obj, rest.names), mapping=mapping,
         generator=kind, checkpoint=checkpoint, seed=int(settings.seed if request.seed is None else request.seed),
         takes=int(settings.takes if request.takes is None else request.takes),
-        steps=(settings.steps or None) if kind == "diffusion" else None,
-        temperature=(settings.temperature if settings.temperature >= 0 else None) if kind == "flow" else None,
+        steps=(None if settings.steps_auto else settings.steps) if kind == "diffusion" else None,
+        temperature=(None if settings.temperature_auto else settings.temperature) if kind == "flow" else None,
         speech_adherence=settings.speech_adherence if kind == "diffusion" else None,
         pause_calm=settings.pause_calm, emphasis=settings.emphasis,
         style=style, style_mapping=style_mapping or {}, style_strength=settings.style_strength,
         body_parts=settings.body_parts, root_motion=settings.root_motion, constants=constants,
-        legs=settings.legs, head=settings.head, hands=settings.hands, ik_controls=ik_controls)
+        legs=settings.legs, head=settings.head, hands=settings.hands, ik_controls=ik_controls,
+        keys=keys, energy=scene_energy(scene, speech.frame_start, speech.frame_count))
     options = write_options(settings, request.write)
     if planted:  # the feet stay put only if the hips, thighs and shins are keyed close to the solved ones
         # (the foot's own rotation does not move the ankle: it keeps the general tolerance)
@@ -217,7 +228,7 @@ def prepare(context, request: Request) -> Prepared:
     if options.placement == "LAYER":
         job.settle_frames = keyframes.blend_frames(options, job.scene_fps, job.frame_count - 1)
     return Prepared(job, obj, strip.name, options, scene, _strip_timing(scene, strip),
-                    style_action.name if style_action is not None else "")
+                    style_action.name if style_action is not None else "", keyed=sum(len(p) for p in keys.values()))
 
 
 def check_unchanged(prepared: Prepared) -> None:
@@ -255,4 +266,158 @@ def finish(prepared: Prepared, results) -> keyframes.Written:
                                      [f"seed {result.seed}" for result in results], prepared.options)
     for action, result in zip(written.actions, results):   # what the Style Reference panel compares
         style_preview.record_take(action, result, job, prepared.style_name)
+        action[keyframes.TAG_FOLLOWED] = int(bool(job.keys))
+    return written
+
+
+# --- directing: energy, keyed poses, Regenerate Range -------------------------------------------
+
+ENERGY_PATH = "gesture.energy"
+# how far beyond a regenerated range an old key may carry its join (core.pipeline.directing's
+# JOIN_MARGIN_S where no key lies that far): nothing further from the range changes
+JOIN_REACH_S = 0.5
+
+
+def scene_energy(scene, frame_start: int, frame_count: int):
+    """The scene's Energy on each frame of the strip (its F-curve where it is animated), or None
+    where it is 1 on every frame."""
+    curve = None
+    anim = scene.animation_data
+    if anim is not None and anim.action is not None:
+        curve = next((c for c in keyframes.compat.action_fcurves(anim.action, scene) if c.data_path == ENERGY_PATH
+                      and not c.mute), None)
+    if curve is not None:
+        values = np.array([curve.evaluate(float(f)) for f in range(frame_start, frame_start + frame_count)])
+    else:
+        values = np.full(frame_count, float(scene.gesture.energy))
+    values = np.clip(values, *ENERGY_RANGE)   # a curve's Bezier overshoot: the property's own range
+    return None if np.all(values == 1.0) else values
+
+
+def keyed_in_strip(context):
+    """(keyed poses, keyed bones, the strip's frames) of the rig's own Action on mapped bones
+    within the strip (the panel's note beside Follow My Keys), or None without a rig or strip."""
+    scene = context.scene
+    try:
+        obj = _resolve_armature(context, "")
+        strip = _resolve_strip(scene, "")
+    except GestureError:
+        return None
+    first = int(strip.frame_final_start)
+    bones = set(rig.mapping_for(obj, model_skeleton()).values())
+    found = rig.keyed_frames(obj, keyframes.own_action(obj), bones, first, int(strip.frame_final_end) - first)
+    return sum(len(frames) for _curves, frames in found.values()), len(found), int(strip.frame_final_end) - first
+
+
+_defaults = {}   # {config file identity: {"steps": .., "temperature": ..}}
+
+
+def checkpoint_defaults(kind: str, checkpoint: str = "") -> dict:
+    """The sampling defaults of the checkpoint Generate would use (steps, temperature), read from
+    its config beside it (no model loaded); {} when there is none."""
+    import json
+    from pathlib import Path
+
+    from ..core.models.generator import DEFAULT_CHECKPOINTS
+
+    path = Path(bpy.path.abspath(checkpoint)) if checkpoint else DEFAULT_CHECKPOINTS.get(kind.lower())
+    if path is None:
+        return {}
+    config = path.with_name(path.name.replace(".safetensors", ".config.json"))
+    try:
+        key = (str(config), config.stat().st_mtime_ns)
+    except OSError:
+        return {}
+    if key not in _defaults:
+        try:
+            data = json.loads(config.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            data = {}
+        _defaults.clear()
+        _defaults[key] = {name: data[field] for name, field in (("steps", "default_steps"),
+                                                                  ("temperature", "default_temperature"))
+                          if field in data}
+    return _defaults[key]
+
+
+def take_seed(action, fallback: int = 0) -> int:
+    label = str(action.get(keyframes.TAG_TAKE, ""))
+    return int(label.split()[-1]) if label.startswith("seed ") and label.split()[-1].isdigit() else fallback
+
+
+def prepare_range(context, request: Request, frame_first: int, frame_last: int) -> Prepared:
+    """Regenerate Range: the job of a new sample (request.seed; None = the take's seed plus the
+    ranges regenerated so far plus one) for the playing take of the strip, frames frame_first ..
+    frame_last (scene frames, both regenerated), joined to the take around it; the keyed poses it
+    followed are followed again inside the range."""
+    scene = context.scene
+    obj = _resolve_armature(context, request.armature)
+    strip = _resolve_strip(scene, request.strip)
+    take = next((t for t in keyframes.result_takes(obj, strip.name) if t.active), None)
+    if take is None:
+        raise GestureError(f"no take of sound strip {strip.name!r} plays on {obj.name!r}: Generate first, "
+                           "or play one of its takes (Result and Takes).")
+    action = take.action
+    seed = request.seed
+    if seed is None:
+        seed = min(take_seed(action) + int(action.get(keyframes.TAG_REGENERATED, 0)) + 1, MAX_SEED)
+    followed = bool(action.get(keyframes.TAG_FOLLOWED, 0))
+    prepared = prepare(context, Request(strip=strip.name, armature=obj.name, generator=request.generator, seed=seed,
+                                        style_action=request.style_action, takes=1, checkpoint=request.checkpoint,
+                                        write=request.write, follow_keys=followed))
+    job = prepared.job
+    first, last = int(frame_first), int(frame_last)
+    strip_last = job.frame_start + job.frame_count - 1
+    if last < first:
+        raise GestureError(f"the range to regenerate ends (frame {last}) before it starts (frame {first}).")
+    if last < job.frame_start or first > strip_last:
+        raise GestureError(f"frames {first}-{last} lie outside the take of {strip.name!r} (frames "
+                           f"{job.frame_start}-{strip_last}): set the preview range over the part to regenerate.")
+    first, last = max(first, job.frame_start), min(last, strip_last)
+    job.regenerate = (first - job.frame_start, last - job.frame_start + 1)
+    job.previous = _take_values(obj, action, job.frame_start, job.frame_count)
+    margin, reach = (int(round(s * job.scene_fps)) for s in (JOIN_MARGIN_S, JOIN_REACH_S))
+    job.join = keyframes.join_windows(obj, action, job.frame_start, job.frame_count, *job.regenerate, margin, reach)
+    prepared.take = action
+    return prepared
+
+
+def _take_values(obj, action, frame_start, frame_count) -> dict:
+    """{bone: {path: (frame_count, k)}}: what the take plays on each of its frames, per channel group."""
+    groups = {}
+    for curve in keyframes.compat.action_fcurves(action, obj):
+        bone, path = rig._bone_of(curve.data_path)
+        if bone is not None and path in ("rotation_quaternion", "rotation_euler", "rotation_axis_angle", "location"):
+            groups.setdefault(bone, {}).setdefault(path, {})[curve.array_index] = curve
+    frames = range(frame_start, frame_start + frame_count)
+    values = {}
+    for bone, entry in groups.items():
+        for path, curves in entry.items():
+            width = 4 if path != "rotation_euler" and path != "location" else 3
+            if sorted(curves) != list(range(width)):
+                continue
+            values.setdefault(bone, {})[path] = np.array([[curves[i].evaluate(float(f)) for i in range(width)]
+                                                          for f in frames])
+    return values
+
+
+def finish_range(prepared: Prepared, results) -> int:
+    """The regenerated range written into the take (keyframes.replace_range); returns the keys written."""
+    job = prepared.job
+    check_unchanged(prepared)
+    action = prepared.take
+    try:
+        action.name  # noqa: B018 (raises ReferenceError once the Action is gone)
+    except ReferenceError:
+        raise GestureError("the take was deleted during the generation; nothing was written.") from None
+    if keyframes.playing_take(prepared.obj) is not action:
+        raise GestureError(f"another take plays on {prepared.obj.name!r} now; nothing was written: "
+                           "regenerate the range again.")
+    result = results[0]
+    unedited = not keyframes.is_edited(action)
+    written = keyframes.replace_range(prepared.obj, action, job.frame_start, job.join, result.channels,
+                                      prepared.options)
+    action[keyframes.TAG_REGENERATED] = int(action.get(keyframes.TAG_REGENERATED, 0)) + 1
+    if unedited:   # the range is ours: the take still counts as unedited
+        action[keyframes.TAG_FINGERPRINT] = keyframes.fingerprint(action)
     return written

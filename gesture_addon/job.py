@@ -130,6 +130,15 @@ class Job:
                                       # (a generated Rigify rig: its IK holds the planted feet)
     settle_frames: tuple = (0.0, 0.0)  # frames at the start / end where the NLA strip blends with
                                       # the rig's own pose: the hips hold it there (core.rig.legs.settle_hips)
+    # directing (core.pipeline.directing): the rig's own keyed poses {bone: {frame: channel values
+    # in the bone's rotation mode}} (frames from frame_start), the energy on each frame, and a
+    # range (first, stop) to regenerate in the take `previous` {bone: {path: (frame_count, k)}},
+    # each channel group joined to it over its own frames `join` {bone: {path: (first, stop)}}
+    keys: dict = field(default_factory=dict)
+    energy: np.ndarray | None = None
+    regenerate: tuple = ()
+    previous: dict = field(default_factory=dict)
+    join: dict = field(default_factory=dict)
 
     # --- exchange with a worker process: arrays + JSON, no pickle --------------------------
     def to_arrays(self) -> dict:
@@ -139,13 +148,19 @@ class Job:
                                               "mapping", "generator", "checkpoint", "seed", "takes", "steps",
                                               "temperature", "speech_adherence", "pause_calm", "emphasis", "style_mapping", "style_strength",
                                               "body_parts", "root_motion", "constants", "legs", "head",
-                                              "hands", "ik_controls", "settle_frames")}
+                                              "hands", "ik_controls", "settle_frames", "regenerate", "join")}
+        meta["keys"] = {bone: {str(f): [float(x) for x in v] for f, v in poses.items()} for bone, poses in self.keys.items()}
+        meta["previous"] = [[bone, path] for bone, entry in self.previous.items() for path in entry]
         meta["rig_names"] = self.rig.names
         meta.update(encoded_first=self.encoded_first, encoded_count=self.encoded_count)
         arrays = {"rig_parents": self.rig.parents,
                   "rig_matrix_local": self.rig.matrix_local, "rig_matrix_world": self.rig.matrix_world}
         if self.audio is not None:
             arrays["audio"] = self.audio
+        if self.energy is not None:
+            arrays["energy"] = np.asarray(self.energy, dtype=np.float64)
+        for number, (bone, path) in enumerate(meta["previous"]):
+            arrays[f"previous{number}"] = self.previous[bone][path]
         if self.encoded is not None:
             arrays["encoded"] = np.frombuffer(self.encoded, dtype=np.uint8)
         if self.style is not None:
@@ -179,7 +194,14 @@ class Job:
                                 {k: arrays[f"style_l{k}"] for k in sm["locations"]}, sm["fps"])
         audio = np.asarray(arrays["audio"], dtype=np.float32) if "audio" in arrays else None
         encoded = bytes(arrays["encoded"]) if "encoded" in arrays else None
-        return cls(audio=audio, encoded=encoded, rig=rig, style=style, **meta)
+        meta["keys"] = {bone: {int(f): v for f, v in poses.items()} for bone, poses in meta["keys"].items()}
+        previous = {}
+        for number, (bone, path) in enumerate(meta.pop("previous")):
+            previous.setdefault(bone, {})[path] = np.asarray(arrays[f"previous{number}"])
+        meta["regenerate"] = tuple(meta["regenerate"])
+        meta["join"] = {bone: {path: tuple(w) for path, w in entry.items()} for bone, entry in meta["join"].items()}
+        energy = np.asarray(arrays["energy"]) if "energy" in arrays else None
+        return cls(audio=audio, encoded=encoded, rig=rig, style=style, energy=energy, previous=previous, **meta)
 
 
 @dataclass
@@ -190,6 +212,7 @@ class TakeResult:
     plain_statistics: dict | None = None  # those of the same take without the style (= statistics
                                           # when it had none): what the style changed
     seed: int = 0                         # the seed that makes this take alone (its label)
+    window: tuple = ()                    # a regenerated range: the frames (first, stop) that changed
 
 
 def rotation_path(mode: str) -> str:
@@ -259,6 +282,7 @@ def take_channels(job: Job, full, target=None) -> dict:
     # the local quaternions on the scene's frames: a cubic through the sign-continuous ones, a little
     # shorter than unit between the generator's frames (Blender and the conversions normalise them)
     quaternions = catmull_rom(result.quaternions, times)
+    quaternions = directed_rotations(job, quaternions, [names[j - 1] for j in result.rotated])
 
     def at_rest(k):
         mode = job.rotation_modes[k]
@@ -280,7 +304,8 @@ def take_channels(job: Job, full, target=None) -> dict:
     for j in result.located:
         location = rc.bone_location(result.pose, j, job.rig.object_scale)
         if location is not None:   # linear in the motion's translations: resampled after
-            channels[names[j - 1]]["location"] = catmull_rom(location, times)
+            channels[names[j - 1]]["location"] = directed_values(job, names[j - 1], "location",
+                                                                 catmull_rom(location, times))
     for bone in job.ik_controls if job.legs == "PLANTED" and job.body_parts == "ALL" else ():
         channels[bone] = {**at_rest(names.index(bone)), "location": np.zeros((job.frame_count, 3))}
     for bone, values in job.constants.items():
@@ -339,6 +364,9 @@ def run_job(job: Job, progress=None, should_cancel=None) -> list:
     style_report = {}
     if style is not None:
         options.update(style=style, style_strength=float(job.style_strength), style_report=style_report)
+    if job.energy is not None:
+        from ..core.pipeline.directing import Energy
+        options["energy"] = Energy.per_frame(job.energy, job.scene_fps)
     takes = generate_takes(generator, audio, seed=int(job.seed), takes=max(1, int(job.takes)), joints=job.mapping,
                            progress=inner, should_cancel=should_cancel, **options)
     expected = n_frames(len(audio), generator.fps)
@@ -355,7 +383,8 @@ def run_job(job: Job, progress=None, should_cancel=None) -> list:
         report(0.9 + 0.1 * number / len(takes), f"retargeting take {number + 1}")
         statistics = take_statistics(motion)
         plain = style_report["plain"][number] if number < len(style_report.get("plain", ())) else statistics
-        results.append(TakeResult(take_channels(job, take.body, target), motion, statistics, plain, take.seed))
+        window = join_window(job) if job.regenerate else ()
+        results.append(TakeResult(take_channels(job, take.body, target), motion, statistics, plain, take.seed, window))
     report(1.0, "done")
     return results
 
@@ -371,7 +400,7 @@ def results_to_arrays(results) -> dict:
                 key = f"c{len(index)}"
                 arrays[key] = values
                 index.append([t, bone, path, key])
-    statistics = [[r.statistics, r.plain_statistics, r.seed] for r in results]
+    statistics = [[r.statistics, r.plain_statistics, r.seed, list(r.window)] for r in results]
     arrays["index"] = np.frombuffer(json.dumps([len(results), index, statistics]).encode(), dtype=np.uint8)
     return arrays
 
@@ -384,4 +413,65 @@ def results_from_arrays(arrays) -> list:
     takes = [{} for _ in range(count)]
     for t, bone, path, key in index:
         takes[t].setdefault(bone, {})[path] = np.asarray(arrays[key])
-    return [TakeResult(channels, None, *stats) for channels, stats in zip(takes, statistics)]
+    return [TakeResult(channels, None, *stats[:3], tuple(stats[3]) if len(stats) > 3 else ())
+            for channels, stats in zip(takes, statistics)]
+
+
+# --- directing: keyed poses, a regenerated range (core.pipeline.directing) ------------------------
+
+def join_window(job, bone=None, path=None) -> tuple:
+    """(first, stop): the take frames a regenerated range changes (on `bone`'s `path`: its own
+    join, job.join; all of them: the widest)."""
+    from ..core.pipeline.directing import join_window as window
+
+    if bone is not None and path in job.join.get(bone, {}):
+        return tuple(job.join[bone][path])
+    if bone is None and job.join:
+        windows = [w for entry in job.join.values() for w in entry.values()]
+        return min(w[0] for w in windows), max(w[1] for w in windows)
+    return window(job.frame_count, *job.regenerate, job.scene_fps)
+
+
+def _bone_quaternions(job, bone, values):
+    """(T, 4) xyzw local rotations of `bone` from channel values in its rotation mode."""
+    from ..core.motion import rotations as rot
+
+    mode = job.rotation_modes[job.rig.names.index(bone)]
+    return rot.expmap_to_quat(rc.channels_to_expmap(np.atleast_2d(np.asarray(values, dtype=np.float64)), mode))
+
+
+def directed_rotations(job, quaternions, bones) -> np.ndarray:
+    """A take's local rotations (T, n, 4) of `bones`, joined into job.previous around a
+    regenerated range (job.regenerate), then passing through the rig's keyed poses (job.keys;
+    inside the changed frames only, their ends held, when a range is regenerated)."""
+    from ..core.pipeline import directing
+
+    q = np.array(quaternions, dtype=np.float64, copy=True)
+    for c, bone in enumerate(bones):
+        path = rotation_path(job.rotation_modes[job.rig.names.index(bone)])
+        window = None
+        if job.regenerate:
+            window = join_window(job, bone, path)
+            old = job.previous.get(bone, {}).get(path)
+            if old is None:
+                continue   # a bone the take does not key: the range leaves it alone
+            q[:, c:c + 1] = directing.join_rotations(_bone_quaternions(job, bone, old)[:, None], q[:, c:c + 1],
+                                                     *job.regenerate, job.scene_fps, window)
+        poses = {int(f): v for f, v in job.keys.get(bone, {}).items()
+                 if window is None or window[0] < int(f) < window[1] - 1}
+        if poses:
+            frames = sorted(poses)
+            keys = {0: dict(zip(frames, _bone_quaternions(job, bone, [poses[f] for f in frames])))}
+            q[:, c:c + 1] = directing.follow_keys(q[:, c:c + 1], keys, job.scene_fps,
+                                                  anchors=() if window is None else (window[0], window[1] - 1))
+    return q
+
+
+def directed_values(job, bone, path, values) -> np.ndarray:
+    """A channel that adds (a location) joined into job.previous around a regenerated range."""
+    old = job.previous.get(bone, {}).get(path) if job.regenerate else None
+    if old is None:
+        return values
+    from ..core.pipeline.directing import join_values
+
+    return join_values(old, values, *job.regenerate, job.scene_fps, join_window(job, bone, path))

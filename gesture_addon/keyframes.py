@@ -41,16 +41,23 @@ from . import curves as cv
 PLACEMENTS = ("LAYER", "REPLACE")
 KEY_MODES = ("REDUCED", "EVERY_FRAME")
 # enum values of Keyframe.interpolation / handle_*_type as foreach_set takes them
+INTERPOLATION_CONSTANT = 0
 INTERPOLATION_LINEAR = 1
 INTERPOLATION_BEZIER = 2
+HANDLE_FREE = 0
 HANDLE_ALIGNED = 3
 # custom properties on the Actions this module makes: what they are a result of
 TAG_STRIP = "gesture_strip"   # sound strip name (a take)
 TAG_TAKE = "gesture_take"     # take label
 TAG_ORDER = "gesture_order"   # take number (0 = the first take)
 TAG_KEPT = "gesture_kept"     # 1: an earlier result kept by "Keep previous" (never replaced)
-TAG_POSE = "gesture_pose"     # 1: the "Gestures: pose" Action of a rig
+TAG_POSE = "gesture_pose"     # the "Gestures: pose" Action of a rig: 1 the rig's pose, 2 the takes' edges
+TAG_FINGERPRINT = "gesture_fingerprint"   # the keys as written: a take whose keys differ was edited
+TAG_FOLLOWED = "gesture_follow_keys"      # 1: the take follows the rig's own keyed poses
+TAG_REGENERATED = "gesture_regenerated"   # ranges regenerated so far on the take
+EDGE_POSES = ("TAKE", "RIG")
 POSE_TRACK = "Gestures: pose"
+BEFORE_PREFIX = "Before gestures: "   # Replace keeps the user's own Action on a muted track of this name
 
 
 @dataclass
@@ -63,6 +70,8 @@ class WriteOptions:
     keep_previous: bool = False
     chain_bones: tuple = ()    # bones keyed within gesture_addon.curves.CHAIN_TOLERANCE_DEG (hips, planted thighs, shins)
     finger_bones: tuple = ()   # bones keyed within gesture_addon.curves.FINGER_TOLERANCE_SCALE x tolerance_deg
+    edge_pose: str = "RIG"     # Layer, outside the strip, bones no animation of the user's drives hold:
+                               # "TAKE" the take's first / last pose, "RIG" the pose the rig had
 
 
 @dataclass
@@ -72,6 +81,7 @@ class Written:
     key_count: int = 0         # keys of the active take
     curve_count: int = 0       # F-curves of the active take
     seconds: float = 0.0       # length of the take
+    kept_edited: tuple = ()    # names of earlier takes the user had edited, kept (muted) instead of replaced
 
     @property
     def keys_per_second(self) -> float:
@@ -369,9 +379,12 @@ class _Changes:
         self.fake_user = self.action.use_fake_user if self.action else None
         self.actions = []
         self.tracks = []
+        self.restores = []   # functions that put back what was changed in place
 
     def undo(self):
         anim = self.obj.animation_data
+        for restore in reversed(self.restores):
+            restore()
         if anim is not None:
             for track in self.tracks:
                 if track in list(anim.nla_tracks):
@@ -394,27 +407,97 @@ def _driven(channels):
             for path, values in entry.items() for i in range(np.shape(values)[1])}
 
 
-def _pose_action(obj, anim, driven, changes):
-    """A new "Gestures: pose" Action when `driven` holds channels that neither the user's
-    animation nor the present pose Action drives: one key each, of the value they show now."""
+def _pose_action(obj, anim, driven, changes, edges=None, span=(0, 1), gestures_playing=False):
+    """A new "Gestures: pose" Action for the `driven` channels that no animation of the user's
+    drives. `edges` None: when the present pose Action lacks some of them, one key each of the
+    value they show now (their rest value while a Replace result plays: that is no pose of the
+    rig's). `edges` {channel: [(frame, value), ...]}: the take's first and last values at the
+    strip's edges (`span`, scene frames), with the keys an earlier pose Action of edges holds
+    outside it, eased from one strip's edge to the next. Returns (action, slot, old track, frames
+    the strip covers) or None."""
     old = _pose_track(anim)
     old_action = old.strips[0].action if old is not None else None
     have = {(c.data_path, c.array_index): c for c in (compat.slot_fcurves(old_action) if old_action else [])}
-    missing = sorted(driven - _user_channels(anim) - set(have))
-    if not missing:
-        return None
+    free = driven - _user_channels(anim)
+    if edges is None:
+        missing = sorted(free - set(have))
+        if not missing:
+            return None
+        keys = {key: [(0.0, curve.evaluate(curve.keyframe_points[0].co[0]))] for key, curve in have.items()}
+        for path, index in missing:
+            keys[(path, index)] = [(0.0, _rest_value(path, index) if gestures_playing else _current(obj, path, index))]
+        frames = (span[0], span[0] + 1)
+    else:
+        keys = {}
+        edged = old_action is not None and old_action.get(TAG_POSE) == 2
+        for key, curve in have.items():   # other strips' edges; the rig's pose where no take has edges
+            if edged:
+                points = [tuple(k.co) for k in curve.keyframe_points if not span[0] <= k.co[0] <= span[1]]
+            else:
+                points = [tuple(k.co) for k in curve.keyframe_points] if key not in free else []
+            if points:
+                keys[key] = points
+        for key in free:
+            keys[key] = sorted(keys.get(key, []) + list(edges[key]))
+        if not keys:
+            return None
+        every = [f for points in keys.values() for f, _v in points]
+        frames = (min(every), max(max(every), min(every) + 1))
     action = bpy.data.actions.new(f"{obj.name} pose before gestures")
     changes.actions.append(action)
-    action[TAG_POSE] = 1
+    action[TAG_POSE] = 1 if edges is None else 2
     writer = compat.ChannelWriter(action, obj)
-    values = {key: curve.evaluate(curve.keyframe_points[0].co[0]) for key, curve in have.items()}
-    for path, index in missing:
-        prop = obj.path_resolve(path)
-        values[(path, index)] = float(prop[index]) if hasattr(prop, "__len__") else float(prop)
-    for (path, index), value in sorted(values.items()):
+    for (path, index), points in sorted(keys.items()):
         bone = path.split('"')[1]
-        write_curve(writer.fcurve(path, index, bone), np.zeros(1), np.array([value]))
-    return action, writer.slot, old
+        at, values = np.array(points, dtype=np.float64).T
+        # flat Bezier handles: the pose eases from one strip's edge to the next
+        write_curve(writer.fcurve(path, index, bone), at, values, None if len(at) == 1 else np.zeros(len(at)))
+    return action, writer.slot, old, frames
+
+
+def _current(obj, path, index):
+    prop = obj.path_resolve(path)
+    return float(prop[index]) if hasattr(prop, "__len__") else float(prop)
+
+
+_REST = {"rotation_quaternion": (1.0, 0.0, 0.0, 0.0), "rotation_axis_angle": (0.0, 0.0, 1.0, 0.0),
+         "rotation_euler": (0.0, 0.0, 0.0), "location": (0.0, 0.0, 0.0), "scale": (1.0, 1.0, 1.0)}
+
+
+def _rest_value(path, index):
+    """A pose-bone channel's value at rest (custom properties: 0)."""
+    for name, values in _REST.items():
+        if path.endswith("." + name):
+            return values[index]
+    return 0.0
+
+
+def _edge_keys(channels, frame_start, count):
+    """{(data path, index): [(first frame, first value), (last frame, last value)]} of a take."""
+    last = frame_start + count - 1
+    edges = {}
+    for bone, entry in channels.items():
+        for path, values in entry.items():
+            values = np.asarray(values, dtype=np.float64)
+            for i in range(values.shape[1]):
+                edges[(_bone_path(bone, path), i)] = [(float(frame_start), float(values[0, i])),
+                                                      (float(last), float(values[-1, i]))]
+    return edges
+
+
+def _play_again(track, anim, changes):
+    """The muted track of the user's own Action (Replace's "Before gestures") unmuted and named
+    as Layer names it, playing as an active Action did; undone with the rest on failure."""
+    strip = track.strips[0]
+    before = (track.name, track.mute, strip.blend_type, strip.extrapolation)
+
+    def undo():
+        track.name, track.mute, strip.blend_type, strip.extrapolation = before
+
+    changes.restores.append(undo)
+    track.mute = False
+    track.name = strip.action.name
+    strip.blend_type, strip.extrapolation = anim.action_blend_type, anim.action_extrapolation
 
 
 def _below_ours(anim):
@@ -461,13 +544,16 @@ def _write(obj, strip_name, frame_start, fps, takes, labels, options, changes):
         action, slot, keys, curve_count = _write_take(obj, f"{strip_name} {label}", frames, take.channels, options)
         changes.actions.append(action)
         action[TAG_STRIP], action[TAG_TAKE], action[TAG_ORDER] = strip_name, label, number
+        action[TAG_FINGERPRINT] = fingerprint(action)
         made.append((action, slot))
         stats = stats or (keys, curve_count)
     anim = obj.animation_data or obj.animation_data_create()
     previous = _Previous(anim, strip_name)
     if options.placement == "LAYER":
         driven = set().union(*(_driven(t.channels) for t in takes))
-        old_pose = _layer(obj, anim, strip_name, made, previous, driven, (frame_start, count, fps), options, changes)
+        edges = _edge_keys(takes[0].channels, frame_start, count) if options.edge_pose == "TAKE" else None
+        old_pose = _layer(obj, anim, strip_name, made, previous, driven, (frame_start, count, fps), options, changes,
+                          edges)
     else:
         old_pose = None
         _replace(obj, anim, strip_name, made, previous, changes)
@@ -477,10 +563,13 @@ def _write(obj, strip_name, frame_start, fps, takes, labels, options, changes):
         old_pose_action = old_pose.strips[0].action
         anim.nla_tracks.remove(old_pose)
         _remove_unused([old_pose_action])
+        pose = _pose_track(anim)
+        if pose is not None:   # the old one's name is free now: no ".001"
+            pose.strips[0].action.name = f"{obj.name} pose before gestures"
     for (action, _slot), label in zip(made, labels):
         action.name = f"{strip_name} {label}"  # the old result's names are free now
     keys, curve_count = stats
-    return Written([a for a, _s in made], made[0][0], keys, curve_count, count / fps)
+    return Written([a for a, _s in made], made[0][0], keys, curve_count, count / fps, tuple(previous.kept_edited))
 
 
 class _Previous:
@@ -491,25 +580,37 @@ class _Previous:
         self.active = anim.action if _is_take(anim.action, strip_name) else None
         self.actions = [a for t in self.tracks for a in _track_actions(t)] + ([self.active] if self.active else [])
         self.user_action = anim.action if anim.action is not None and not _is_ours(anim.action) else None
+        # where Replace keeps the user's own Action (muted)
+        self.before = next((t for t in anim.nla_tracks if t.name.startswith(BEFORE_PREFIX)
+                            and any(not _is_ours(a) for a in _track_actions(t))), None)
+        self.kept_edited = []
 
     def retire(self, anim, keep, slot):
-        if not keep:
-            for track in self.tracks:
-                anim.nla_tracks.remove(track)
-            _remove_unused(self.actions)
-            return
-        if self.active is not None and anim.action is not self.active:
-            _push(anim, self.active, f"{self.active.name} (kept)", slot, mute=True)
-        for action in self.actions:
-            action[TAG_KEPT] = 1
-            action.name = f"{action.name} (kept)"
+        """Remove the earlier result, or keep it muted (keep_previous; a take the user edited is
+        always kept). A kept take identical to one kept before replaces that one."""
+        edited = [] if keep else [a for a in self.actions if is_edited(a)]
+        kept = list(self.actions) if keep else edited
+        kept_tracks = [t for t in self.tracks if any(a in kept for a in _track_actions(t))]
         for track in self.tracks:
-            track.name = f"{track.name} (kept)"
+            if track not in kept_tracks:
+                anim.nla_tracks.remove(track)
+        _remove_unused([a for a in self.actions if a not in kept])
+        for action in kept:
+            _drop_duplicates(anim, action)
+        why = "kept" if keep else "edited"
+        if self.active is not None and self.active in kept and anim.action is not self.active:
+            _push(anim, self.active, f"{self.active.name} ({why})", slot, mute=True)
+        for action in kept:
+            action[TAG_KEPT] = 1
+            action.name = f"{action.name} ({why})"
+        self.kept_edited = [a.name for a in edited]
+        for track in kept_tracks:
+            track.name = f"{track.name} ({why})"
             for strip in track.strips:
                 strip.mute = True
 
 
-def _layer(obj, anim, strip_name, made, previous, driven, timing, options, changes):
+def _layer(obj, anim, strip_name, made, previous, driven, timing, options, changes, edges=None):
     """LAYER placement; returns the pose track that the new one replaces (or None)."""
     frame_start, count, fps = timing
     user_action = previous.user_action
@@ -518,14 +619,17 @@ def _layer(obj, anim, strip_name, made, previous, driven, timing, options, chang
                              _own_range(user_action, frame_start, count))
         changes.tracks.append(track)
         strip.blend_type, strip.extrapolation = anim.action_blend_type, anim.action_extrapolation
+    elif previous.active is not None and previous.before is not None:
+        # a Replace result gives way to layers: the user's own Action, kept muted by Replace, plays again
+        _play_again(previous.before, anim, changes)
     if user_action is not None or previous.active is not None:
         anim.action = None
     old_pose = None
-    pose = _pose_action(obj, anim, driven, changes)
+    pose = _pose_action(obj, anim, driven, changes, edges, (frame_start, frame_start + count - 1),
+                        gestures_playing=previous.active is not None)
     if pose is not None:
-        action, slot, old_pose = pose
-        track, strip = _push(anim, action, POSE_TRACK, slot, (frame_start, frame_start + 1),
-                             after=old_pose or _below_ours(anim))
+        action, slot, old_pose, span = pose
+        track, strip = _push(anim, action, POSE_TRACK, slot, span, after=old_pose or _below_ours(anim))
         strip.extrapolation = "HOLD"
         changes.tracks.append(track)
     blend_in, blend_out = blend_frames(options, fps, count - 1)
@@ -549,7 +653,7 @@ def _replace(obj, anim, strip_name, made, previous, changes):
     if user_action is not None:
         user_action.use_fake_user = True
         if not any(user_action in _track_actions(t) for t in anim.nla_tracks):
-            track, _strip = _push(anim, user_action, f"Before gestures: {user_action.name}",
+            track, _strip = _push(anim, user_action, f"{BEFORE_PREFIX}{user_action.name}",
                                   compat.active_slot(anim), mute=True)
             changes.tracks.append(track)
     for action, slot in made[1:]:
@@ -557,3 +661,272 @@ def _replace(obj, anim, strip_name, made, previous, changes):
         strip.name = action[TAG_TAKE]
         changes.tracks.append(track)
     compat.assign_action(obj, made[0][0], made[0][1])
+
+
+# --- edits, kept takes and the rig's own keys -----------------------------------------------------
+
+_KEY_ARRAYS = (("co", 2, np.float32), ("handle_left", 2, np.float32), ("handle_right", 2, np.float32),
+               ("interpolation", 1, np.int32), ("handle_left_type", 1, np.int32),
+               ("handle_right_type", 1, np.int32), ("easing", 1, np.int32))
+
+
+def _key_arrays(curve) -> dict:
+    count = len(curve.keyframe_points)
+    arrays = {}
+    for name, width, dtype in _KEY_ARRAYS:
+        values = np.zeros(count * width, dtype=dtype)
+        curve.keyframe_points.foreach_get(name, values)
+        arrays[name] = values.reshape(count, width) if width > 1 else values
+    return arrays
+
+
+def _set_key_arrays(curve, arrays) -> None:
+    """The curve's keys replaced by `arrays` (as _key_arrays gives them), handles as given."""
+    points = curve.keyframe_points
+    points.clear()
+    points.add(len(arrays["co"]))
+    for name, _width, dtype in _KEY_ARRAYS:   # co last: handles and types of the new keys first
+        if name != "co":
+            points.foreach_set(name, np.ascontiguousarray(arrays[name], dtype=dtype).ravel())
+    points.foreach_set("co", np.ascontiguousarray(arrays["co"], dtype=np.float32).ravel())
+
+
+def fingerprint(action) -> str:
+    """A digest of every key of `action` (frames, values, handles, interpolation)."""
+    import hashlib
+
+    digest = hashlib.blake2b(digest_size=16)
+    for curve in sorted(compat.action_fcurves(action), key=lambda c: (c.data_path, c.array_index)):
+        digest.update(f"{curve.data_path}[{curve.array_index}]".encode())
+        for name, values in _key_arrays(curve).items():
+            digest.update(name.encode())
+            digest.update(np.ascontiguousarray(values).tobytes())
+    return digest.hexdigest()
+
+
+def is_edited(action) -> bool:
+    """Whether the user changed the keys of a take since it was written."""
+    stored = action.get(TAG_FINGERPRINT) if action is not None else None
+    return stored is not None and stored != fingerprint(action)
+
+
+def _drop_duplicates(anim, action) -> None:
+    """Earlier kept takes of the same strip, label and keys as `action` (a batch run again on its
+    own output): their tracks and Actions go, so that keeping `action` piles nothing up."""
+    stamp = action.get(TAG_FINGERPRINT)
+    if stamp is None or is_edited(action):
+        return
+    twins = [a for a in bpy.data.actions if a is not action and a.get(TAG_KEPT) and a.get(TAG_FINGERPRINT) == stamp
+             and a.get(TAG_STRIP) == action.get(TAG_STRIP) and a.get(TAG_TAKE) == action.get(TAG_TAKE)
+             and not is_edited(a)]
+    for track in list(anim.nla_tracks):
+        if any(a in twins for a in _track_actions(track)):
+            anim.nla_tracks.remove(track)
+    _remove_unused(twins)
+
+
+def own_action(obj):
+    """The rig's own Action: the active one when it is no result, else the lowest NLA strip's that
+    is none (Layer moves it onto a track below the gestures, Replace onto "Before gestures")."""
+    anim = obj.animation_data
+    if anim is None:
+        return None
+    if anim.action is not None and not _is_ours(anim.action):
+        return anim.action
+    for track in anim.nla_tracks:
+        for strip in track.strips:
+            if strip.action is not None and not _is_ours(strip.action):
+                return strip.action
+    return None
+
+
+# --- a regenerated range ------------------------------------------------------------------------
+
+def join_windows(obj, action, frame_start, frame_count, start, end, margin, search) -> dict:
+    """{bone: {path: (first, stop)}}: the take frames each channel group of `action` may change to
+    regenerate take frames [start, end): from its last key within `search` frames before the range
+    (preferring one at least `margin` before it) to its first key within `search` after it, so that
+    every key outside stays as it is and the curve outside plays bit for bit; without such a key,
+    `margin` frames beyond the range (the curve is split there, exactly up to float rounding)."""
+    groups = {}
+    for curve in compat.action_fcurves(action, obj):
+        bone = curve.data_path.split('"')[1] if curve.data_path.startswith('pose.bones["') else None
+        path = curve.data_path.rsplit(".", 1)[-1] if bone is not None else None
+        if path in ("rotation_quaternion", "rotation_euler", "rotation_axis_angle", "location"):
+            groups.setdefault(bone, {}).setdefault(path, []).append(curve)
+    left, right = start - 1, end      # the last frame before the range, the first after it
+    windows = {}
+    for bone, entry in groups.items():
+        for path, curves in entry.items():
+            arrays = [_key_arrays(c) for c in curves]
+            keyed = _join_key(arrays, frame_start + start - search, frame_start + start - margin, last=True)
+            keyed = keyed if keyed is not None else _join_key(arrays, frame_start + start - margin, frame_start + start,
+                                                             last=True)
+            first = keyed - frame_start if keyed is not None else start - margin
+            keyed = _join_key(arrays, frame_start + end - 1 + margin, frame_start + end - 1 + search, last=False)
+            keyed = keyed if keyed is not None else _join_key(arrays, frame_start + end - 1,
+                                                             frame_start + end - 1 + margin, last=False)
+            last = keyed - frame_start if keyed is not None else end - 1 + margin
+            windows.setdefault(bone, {})[path] = (max(0, min(first, left + 1)), min(frame_count, max(last, right - 1) + 1))
+    return windows
+
+
+def replace_range(obj, action, frame_start, windows, channels, options=None) -> int:
+    """The keys of take `action` inside each channel group's window ({bone: {path: (first,
+    stop)}}: frames of the take from `frame_start`, join_windows) replaced by keys fitted to
+    `channels` ({bone: {path: (frames, k)}}, every frame of the take); every key outside is kept
+    as it is, so the take plays there as before (a window edge without a key splits the curve
+    there). Returns the number of keys written."""
+    options = options or WriteOptions()
+    curves = {(c.data_path, c.array_index): c for c in compat.action_fcurves(action, obj)}
+    written = 0
+    for bone, entry in channels.items():
+        for path, values in entry.items():
+            window = windows.get(bone, {}).get(path)
+            kind = _curve_kind(obj, bone, path)
+            if window is None or (kind not in cv.ROTATION_KINDS and kind != "LOCATION"):
+                continue
+            group = [curves.get((_bone_path(bone, path), i)) for i in range(np.shape(values)[1])]
+            if any(c is None or len(c.keyframe_points) == 0 for c in group):
+                continue   # a channel the take does not key: left alone
+            tolerance = options.tolerance_deg
+            if bone in options.chain_bones:
+                tolerance = min(tolerance, cv.CHAIN_TOLERANCE_DEG)
+            elif bone in options.finger_bones:
+                tolerance *= cv.FINGER_TOLERANCE_SCALE
+            written += _replace_group(group, kind, np.asarray(values, dtype=np.float64), frame_start, *window,
+                                      options.keys, cv.default_tolerance(kind, tolerance))
+    return written
+
+
+def _replace_group(group, kind, values, frame_start, first, stop, keys, tolerance):
+    arrays = [_key_arrays(c) for c in group]
+    a, b = frame_start + first, frame_start + stop - 1
+    if b - a < 2:
+        return 0
+    arrays = [_split(_split(k, a), b) for k in arrays]   # no-ops where the group has keys there
+    frames = np.arange(a, b + 1)
+    old = np.array([[c.evaluate(float(f)) for c in group] for f in frames])
+    new = _aligned(values[a - frame_start:b - frame_start + 1], old, 0, kind)
+    new[0], new[-1] = old[0], old[-1]
+    if np.abs(new - old).max() == 0:
+        return 0
+    if keys == "EVERY_FRAME":
+        inner = np.arange(1, len(frames) - 1)
+        slopes = None
+    else:
+        reference = cv.channel_rotations(new, kind) if kind in cv.ROTATION_KINDS else None
+        reduced = cv.reduce_key_groups([new], kind, [tolerance], [reference])[0]
+        interior = (reduced.indices > 0) & (reduced.indices < len(frames) - 1)
+        inner, slopes = reduced.indices[interior], reduced.slopes[interior]
+    for index, (curve, keyed) in enumerate(zip(group, arrays)):
+        _set_key_arrays(curve, _joined_keys(keyed, a, b, frames[inner], new[inner, index],
+                                            None if slopes is None else slopes[:, index]))
+    return len(inner) * len(group)
+
+
+def _join_key(arrays, low, high, last):
+    """A whole frame in [low, high] where every curve of the group has a key (the last or first
+    such), or None."""
+    common = None
+    for keyed in arrays:
+        frames = {float(x) for x in keyed["co"][:, 0] if abs(x - round(x)) < 1e-4 and low <= round(x) <= high}
+        common = frames if common is None else common & frames
+    if not common:
+        return None
+    return int(round(max(common) if last else min(common)))
+
+
+def _split(keyed, frame):
+    """The keys with one more at `frame` on the curve they make (a Bezier segment split exactly
+    by de Casteljau; linear and constant segments at their value there). No-op where a key is."""
+    co = keyed["co"].astype(np.float64)
+    if np.any(np.abs(co[:, 0] - frame) < 1e-4) or frame <= co[0, 0] or frame >= co[-1, 0]:
+        return keyed
+    k = int(np.searchsorted(co[:, 0], frame)) - 1   # the segment k -> k + 1 holds the frame
+    out = {name: np.insert(values, k + 1, values[k], axis=0) for name, values in keyed.items()}
+    p0, p3 = co[k], co[k + 1]
+    interpolation = int(keyed["interpolation"][k])
+    if interpolation == INTERPOLATION_BEZIER:
+        p1, p2 = keyed["handle_right"][k].astype(np.float64), keyed["handle_left"][k + 1].astype(np.float64)
+        low, high = 0.0, 1.0   # x(u) increases over the segment: bisection for x(u) = frame
+        for _ in range(60):
+            u = 0.5 * (low + high)
+            x = ((1 - u) ** 3) * p0[0] + 3 * ((1 - u) ** 2) * u * p1[0] + 3 * (1 - u) * u * u * p2[0] + u ** 3 * p3[0]
+            low, high = (u, high) if x < frame else (low, u)
+        u = 0.5 * (low + high)
+        p01, p12, p23 = p0 + u * (p1 - p0), p1 + u * (p2 - p1), p2 + u * (p3 - p2)
+        p012, p123 = p01 + u * (p12 - p01), p12 + u * (p23 - p12)
+        point = p012 + u * (p123 - p012)
+        point[0] = frame
+        out["handle_right"][k] = p01
+        out["co"][k + 1], out["handle_left"][k + 1], out["handle_right"][k + 1] = point, p012, p123
+        out["handle_left"][k + 2] = p23
+        out["handle_left_type"][k + 1] = out["handle_right_type"][k + 1] = HANDLE_ALIGNED
+        out["handle_right_type"][k] = out["handle_left_type"][k + 2] = HANDLE_FREE
+        if out["handle_left_type"][k] != HANDLE_FREE:
+            out["handle_left_type"][k] = HANDLE_FREE
+        if out["handle_right_type"][k + 2] != HANDLE_FREE:
+            out["handle_right_type"][k + 2] = HANDLE_FREE
+    else:
+        value = p0[1] if interpolation == INTERPOLATION_CONSTANT else p0[1] + (p3[1] - p0[1]) * (frame - p0[0]) / (p3[0] - p0[0])
+        out["co"][k + 1] = (frame, value)
+        out["handle_left"][k + 1] = out["handle_right"][k + 1] = (frame, value)
+    return out
+
+
+def _joined_keys(keyed, a, b, frames, values, slopes):
+    """The old keys up to frame `a` and from frame `b`, the new ones between: key a's right
+    handle and key b's left keep their direction, at a third of the new neighbouring interval."""
+    x = keyed["co"][:, 0]
+    before = np.flatnonzero(x <= a + 1e-4)
+    after = np.flatnonzero(x >= b - 1e-4)
+    count = len(frames)
+    new = {"co": np.stack([frames, values], axis=1) if count else np.zeros((0, 2)),
+           "interpolation": np.full(count, INTERPOLATION_LINEAR if slopes is None else INTERPOLATION_BEZIER),
+           "handle_left_type": np.full(count, HANDLE_ALIGNED), "handle_right_type": np.full(count, HANDLE_ALIGNED),
+           "easing": np.zeros(count, dtype=np.int32)}
+    at = np.concatenate([[a], frames, [b]]).astype(np.float64)
+    gaps = np.diff(at) / 3.0
+    slope = np.zeros(count) if slopes is None else slopes
+    new["handle_left"] = np.stack([frames - gaps[:-1], values - slope * gaps[:-1]], axis=1) if count else np.zeros((0, 2))
+    new["handle_right"] = np.stack([frames + gaps[1:], values + slope * gaps[1:]], axis=1) if count else np.zeros((0, 2))
+    out = {name: np.concatenate([keyed[name][before], new[name].astype(keyed[name].dtype), keyed[name][after]])
+           for name in keyed}
+    ka, kb = len(before) - 1, len(before) + count
+    for k, side, gap in ((ka, "handle_right", gaps[0]), (kb, "handle_left", gaps[-1])):
+        co = out["co"][k].astype(np.float64)
+        handle = out[side][k].astype(np.float64) - co
+        if abs(handle[0]) > 1e-9:
+            out[side][k] = co + handle * (gap / abs(handle[0]))
+        else:
+            out[side][k] = co + np.array([gap if side == "handle_right" else -gap, 0.0])
+        out[f"{side}_type"][k] = HANDLE_FREE if out[f"{side}_type"][k] == HANDLE_FREE else HANDLE_ALIGNED
+        other = "handle_left_type" if side == "handle_right" else "handle_right_type"
+        if out[other][k] not in (HANDLE_FREE, HANDLE_ALIGNED):   # automatic handles would move again
+            out[other][k] = HANDLE_ALIGNED
+    out["interpolation"][ka] = INTERPOLATION_LINEAR if slopes is None else INTERPOLATION_BEZIER
+    return out
+
+
+def _aligned(values, old, at, kind):
+    """New channel values written as the old curve writes the same rotation at index `at` (the
+    window's edge): quaternions on the old one's hemisphere, Euler angles in its family and turn."""
+    values = np.array(values, dtype=np.float64, copy=True)
+    if kind == "QUATERNION" and np.dot(values[at], old[at]) < 0:
+        values = -values
+    elif kind in cv.EULER_MODES:
+        values = cv.gimbal_safe_euler(cv.channel_rotations(values, kind), kind)
+        order = kind.lower()
+        flipped = values.copy()
+        for position, axis in enumerate(order):
+            c = "xyz".index(axis)
+            flipped[:, c] = values[:, c] + np.pi if position != 1 else np.pi - values[:, c]
+        best = None
+        for candidate in (values, flipped):
+            shifted = candidate + 2 * np.pi * np.round((old[at] - candidate[at]) / (2 * np.pi))
+            distance = np.abs(shifted[at] - old[at]).sum()
+            if best is None or distance < best[0]:
+                best = (distance, shifted)
+        values = best[1]
+    return values

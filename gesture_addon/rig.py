@@ -147,3 +147,40 @@ def read_action(action, rig_obj, fps: float) -> StyleSource:
         raise GestureError(f"Action {action.name!r} does not animate the bones of {rig_obj.name!r}; choose "
                            "an Action made for an armature in this file.")
     return StyleSource(rest, modes, rotations, locations, float(fps))
+
+
+def _rotation_path(mode):
+    return {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(mode, "rotation_euler")
+
+
+def keyed_frames(obj, action, bones, frame_start: int, frame_count: int) -> dict:
+    """{bone: (rotation curves, [frames])}: the frames within frame_start .. + frame_count - 1 where
+    `action` (the rig's own) keys a rotation channel of one of `bones` (a key off a whole frame
+    counts at the nearest one)."""
+    if action is None:
+        return {}
+    table = {}
+    for curve in compat.action_fcurves(action, obj):
+        bone, path = _bone_of(curve.data_path)
+        if bone in bones:
+            table[(bone, path, curve.array_index)] = curve
+    found = {}
+    for bone in bones:
+        path = _rotation_path(obj.pose.bones[bone].rotation_mode)
+        curves = [table.get((bone, path, i)) for i in range(len(_DEFAULT_CHANNELS[path]))]
+        frames = sorted({int(round(k.co[0])) for c in curves if c is not None for k in c.keyframe_points
+                         if frame_start <= round(k.co[0]) < frame_start + frame_count})
+        if frames:
+            found[bone] = (curves, frames)
+    return found
+
+
+def keyed_poses(obj, action, bones, frame_start: int, frame_count: int) -> dict:
+    """The keyed poses of `action` on `bones` within the frames (keyed_frames): {bone: {frame -
+    frame_start: channel values in the bone's rotation mode}}, each the bone's whole rotation there."""
+    poses = {}
+    for bone, (curves, frames) in keyed_frames(obj, action, bones, frame_start, frame_count).items():
+        defaults = _DEFAULT_CHANNELS[_rotation_path(obj.pose.bones[bone].rotation_mode)]
+        poses[bone] = {f - frame_start: [c.evaluate(float(f)) if c is not None else d
+                                         for c, d in zip(curves, defaults)] for f in frames}
+    return poses

@@ -1,9 +1,9 @@
 """Thin operators: they collect parameters and delegate to gesture_addon."""
 import bpy
 
-from . import generate, mapping, result, runtime
+from . import directing, generate, mapping, result, runtime
 
-classes = generate.classes + mapping.classes + result.classes + runtime.classes
+classes = generate.classes + directing.classes + mapping.classes + result.classes + runtime.classes
 register, _unregister = bpy.utils.register_classes_factory(classes)
 
 

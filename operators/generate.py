@@ -1,62 +1,25 @@
-"""ANIM_OT_gesture_generate: speech of a sound strip -> a new Action on an armature."""
+"""ANIM_OT_gesture_generate: speech of a sound strip -> a new Action on an armature. JobOperator:
+what every operator that runs a job shares (synchronous headless, modal with Esc in the UI)."""
 import contextlib
 
 import bpy
-from bpy.props import EnumProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
 from ..core.errors import Cancelled, GestureError
 from ..gesture_addon import generate, preferences, runner
 from ..gesture_addon.properties import GENERATORS, result_property
 
 # result options: unset = the panel's setting
-WRITE_OPTIONS = ("placement", "keys", "tolerance", "blend_in", "blend_out", "keep_previous")
+WRITE_OPTIONS = ("placement", "keys", "tolerance", "blend_in", "blend_out", "keep_previous", "edge_pose")
 UNSET = " (unset: panel setting)"
 
 
-class ANIM_OT_gesture_generate(bpy.types.Operator):
-    """Generate co-speech gestures from a sound strip onto an armature (Esc cancels)"""
-    bl_idname = "anim.gesture_generate"
-    bl_label = "Generate Gestures"
-    bl_options = {"REGISTER", "UNDO"}
-
-    strip: StringProperty(name="Strip", description="Sound strip name (empty: panel setting)")
-    armature: StringProperty(name="Armature", description="Armature object name (empty: panel setting)")
-    generator: EnumProperty(name="Generator", items=GENERATORS, default="DIFFUSION",
-                            description="Generator (unset: panel setting)")
-    seed: IntProperty(name="Seed", default=0, min=0, description="Random seed (unset: panel setting)")
-    style_action: StringProperty(name="Style Action", description="Style reference Action (empty: panel setting)")
-    # extensions beyond the public contract
-    takes: IntProperty(name="Takes", default=0, min=0, max=8, description="Number of takes (0: panel setting)")
-    checkpoint: StringProperty(name="Checkpoint", default="", subtype="FILE_PATH",
-                               description="Checkpoint file (empty: panel setting)")
-    placement: result_property("placement", UNSET)
-    keys: result_property("keys", UNSET)
-    tolerance: result_property("tolerance", UNSET)
-    blend_in: result_property("blend_in", UNSET)
-    blend_out: result_property("blend_out", UNSET)
-    keep_previous: result_property("keep_previous", UNSET)
-
+class JobOperator:
+    """Prepare a job on the main thread (_prepare), run it (now, or in a worker polled by modal()),
+    write its results (_finish); every failure is a report and leaves the scene as it was."""
     _job = None
     _prepared = None
     _timer = None
-
-    def _request(self, context):
-        props = self.properties
-        return generate.Request(
-            strip=self.strip, armature=self.armature,
-            generator=self.generator if props.is_property_set("generator") else "",
-            seed=self.seed if props.is_property_set("seed") else None,
-            style_action=self.style_action, takes=self.takes or None,
-            checkpoint=self.checkpoint if self.checkpoint else None,
-            write={name: getattr(self, name) for name in WRITE_OPTIONS if props.is_property_set(name)})
-
-    def _finish(self, results):
-        written = generate.finish(self._prepared, results)
-        job = self._prepared.job
-        self.report({"INFO"}, f"{len(written.actions)} take(s) on {self._prepared.obj.name!r}: frames "
-                              f"{job.frame_start}-{job.frame_start + job.frame_count - 1} ({written.active.name}), "
-                              f"{written.keys_per_second:.1f} keys/s per curve")
-        return {"FINISHED"}
 
     def execute(self, context):
         """Synchronous (scripts, `blender -b`): never waits on timers."""
@@ -73,7 +36,7 @@ class ANIM_OT_gesture_generate(bpy.types.Operator):
     def _start(self, context, modal):
         """Read the scene, then generate now or in a worker thread polled by modal()."""
         try:
-            self._prepared = generate.prepare(context, self._request(context))
+            self._prepared = self._prepare(context)
             python = preferences.python_path(context)
             if not modal:
                 return self._conclude(None, runner.run(self._prepared.job, python))
@@ -144,6 +107,60 @@ class ANIM_OT_gesture_generate(bpy.types.Operator):
         if self._job is not None:
             self._job.cancel()
         self._end(context)
+
+
+class ANIM_OT_gesture_generate(JobOperator, bpy.types.Operator):
+    """Generate co-speech gestures from a sound strip onto an armature (Esc cancels)"""
+    bl_idname = "anim.gesture_generate"
+    bl_label = "Generate Gestures"
+    bl_options = {"REGISTER", "UNDO"}
+
+    strip: StringProperty(name="Strip", description="Sound strip name (empty: panel setting)")
+    armature: StringProperty(name="Armature", description="Armature object name (empty: panel setting)")
+    generator: EnumProperty(name="Generator", items=GENERATORS, default="DIFFUSION",
+                            description="Generator (unset: panel setting)")
+    seed: IntProperty(name="Seed", default=0, min=0, description="Random seed (unset: panel setting)")
+    style_action: StringProperty(name="Style Action", description="Style reference Action (empty: panel setting)")
+    # extensions beyond the public contract
+    takes: IntProperty(name="Takes", default=0, min=0, max=8, description="Number of takes (0: panel setting)")
+    checkpoint: StringProperty(name="Checkpoint", default="", subtype="FILE_PATH",
+                               description="Checkpoint file (empty: panel setting)")
+    placement: result_property("placement", UNSET)
+    keys: result_property("keys", UNSET)
+    tolerance: result_property("tolerance", UNSET)
+    blend_in: result_property("blend_in", UNSET)
+    blend_out: result_property("blend_out", UNSET)
+    keep_previous: result_property("keep_previous", UNSET)
+    edge_pose: result_property("edge_pose", UNSET)
+    follow_keys: BoolProperty(name="Follow My Keys", default=True,
+                              description="Pass through the poses keyed in the rig's own Action on mapped bones "
+                                          "within the strip (unset: panel setting)")
+
+    def _prepare(self, context):
+        return generate.prepare(context, self._request(context))
+
+    def _request(self, context):
+        props = self.properties
+        return generate.Request(
+            strip=self.strip, armature=self.armature,
+            generator=self.generator if props.is_property_set("generator") else "",
+            seed=self.seed if props.is_property_set("seed") else None,
+            style_action=self.style_action, takes=self.takes or None,
+            checkpoint=self.checkpoint if self.checkpoint else None,
+            write={name: getattr(self, name) for name in WRITE_OPTIONS if props.is_property_set(name)},
+            follow_keys=self.follow_keys if props.is_property_set("follow_keys") else None)
+
+    def _finish(self, results):
+        written = generate.finish(self._prepared, results)
+        job = self._prepared.job
+        self.report({"INFO"}, f"{len(written.actions)} take(s) on {self._prepared.obj.name!r}: frames "
+                              f"{job.frame_start}-{job.frame_start + job.frame_count - 1} ({written.active.name}), "
+                              f"{written.keys_per_second:.1f} keys/s per curve"
+                              + (f", through {self._prepared.keyed} keyed pose(s)" if self._prepared.keyed else ""))
+        for name in written.kept_edited:
+            self.report({"WARNING"}, f"you had edited the take now named {name!r}: it is kept (muted), "
+                                     "not replaced; play it from Result and Takes")
+        return {"FINISHED"}
 
 
 classes = (ANIM_OT_gesture_generate,)

@@ -51,14 +51,26 @@ class VIEW3D_PT_gesture_main(bpy.types.Panel):
         row = col.row(align=True)
         row.prop(settings, "seed")
         row.prop(settings, "takes")
+        defaults = generate.checkpoint_defaults(settings.generator, settings.checkpoint)
         if settings.generator == "DIFFUSION":
-            col.prop(settings, "steps")
+            _auto_row(col, settings, "steps", defaults.get("steps"), "{:d}")
             col.prop(settings, "speech_adherence")
         else:
-            col.prop(settings, "temperature")
+            _auto_row(col, settings, "temperature", defaults.get("temperature"), "{:.2f}")
         row = col.row(align=True)
         row.prop(settings, "pause_calm")
         row.prop(settings, "emphasis")
+        row = col.row(align=True)   # keyable: the keyframe button beside it
+        row.prop(settings, "energy", slider=True)
+        row.prop_decorator(settings, "energy")
+        col.prop(settings, "follow_keys")
+        keyed = generate.keyed_in_strip(context) if settings.follow_keys else None
+        if keyed is not None:
+            poses, bones, frames = keyed
+            if poses > frames * max(bones, 1) / 2:   # a key on most frames: a whole clip
+                col.label(text=f"Keys on most frames of {bones} bone(s): the take would copy them", icon="ERROR")
+            col.label(text=f"Through {poses} keyed pose(s) on {bones} bone(s)" if poses
+                      else "No keys of the rig's own on mapped bones in the strip", icon="KEYFRAME")
         col.prop(settings, "body_parts")
         row = col.row(align=True)
         row.prop(settings, "head", toggle=True)
@@ -67,6 +79,8 @@ class VIEW3D_PT_gesture_main(bpy.types.Panel):
         legs = col.column()
         legs.active = settings.body_parts == "ALL"
         legs.prop(settings, "legs")
+        if settings.body_parts != "ALL":
+            legs.label(text="Legs follow the hips: Upper Body leaves both as they are", icon="INFO")
         rig_obj = settings.armature or context.active_object
         if rig_obj is not None and rig_obj.type == "ARMATURE" and settings.legs != "UNTOUCHED":
             if not generate.mapped_legs(rig.mapping_for(rig_obj, generate.model_skeleton())):
@@ -82,6 +96,17 @@ class VIEW3D_PT_gesture_main(bpy.types.Panel):
             op = col.operator("anim.gesture_generate", text="Generate", icon="ARMATURE_DATA")
             op.generator = settings.generator
             op.seed = settings.seed
+
+
+def _auto_row(layout, settings, name, default, form):
+    """A sampling setting with its Auto toggle: the checkpoint's value shown while Auto is on."""
+    row = layout.row(align=True)
+    if getattr(settings, f"{name}_auto"):
+        label = name.title()
+        row.label(text=f"{label}: {form.format(default)} (checkpoint)" if default is not None else f"{label}: checkpoint's")
+    else:
+        row.prop(settings, name)
+    row.prop(settings, f"{name}_auto", toggle=True)
 
 
 def _rig(context):
@@ -160,6 +185,9 @@ class VIEW3D_PT_gesture_result(GestureSubPanel, bpy.types.Panel):
             row = col.row(align=True)
             row.prop(settings, "blend_in")
             row.prop(settings, "blend_out")
+            col.prop(settings, "edge_pose")
+            col.label(text="Outside: the take's first and last pose" if settings.edge_pose == "TAKE"
+                      else "Outside: the rig's pose (bind pose if never posed)", icon="INFO")
         col.prop(settings, "keys")
         if settings.keys == "REDUCED":
             col.prop(settings, "tolerance")
@@ -176,6 +204,16 @@ class VIEW3D_PT_gesture_result(GestureSubPanel, bpy.types.Panel):
             op = grid.operator("anim.gesture_activate_take", text=take.label, depress=take.active,
                                icon="PLAY" if take.active else "NONE")
             op.armature, op.strip, op.take = obj.name, strip, take.label
+        if settings.running or not any(t.active for t in takes):
+            return
+        col.separator()
+        if scene.use_preview_range:
+            first, last = scene.frame_preview_start, scene.frame_preview_end
+            op = col.operator("anim.gesture_regenerate_range", text=f"Regenerate Frames {first}-{last}",
+                              icon="FILE_REFRESH")
+            op.armature, op.strip, op.frame_start, op.frame_end = obj.name, strip, first, last
+        else:
+            col.label(text="Regenerate Range: set a preview range (Ctrl P)", icon="INFO")
 
 
 classes = (GESTURE_UL_bone_mapping, VIEW3D_PT_gesture_main, VIEW3D_PT_gesture_result, VIEW3D_PT_gesture_style,

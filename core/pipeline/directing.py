@@ -306,15 +306,16 @@ def join_window(frames: int, start: int, end: int, fps: float) -> tuple:
     return max(0, start - margin), min(frames, end + margin)
 
 
-def join_rotations(old, new, start: int, end: int, fps: float) -> np.ndarray:
-    """(T, J, 4): the old take outside the join window of [start, end) (join_window), the new
+def join_rotations(old, new, start: int, end: int, fps: float, window=None) -> np.ndarray:
+    """(T, J, 4): the old take outside the join window of [start, end) (join_window, or the
+    frames `window` (first, stop) that hold the range, e.g. from old keys to old keys), the new
     sample inside it, carried on an offset that starts as the rotation from the new sample to the
     old take at each end of the window, with its velocity and acceleration, and fades into the
     window on a quintic (longer for a larger offset, as follow_keys). Continuous in value and
     velocity at both ends; frames outside the window are the old ones, bit for bit."""
     old = np.asarray(old, dtype=np.float64)
     new = rot.quat_normalize(np.asarray(new, dtype=np.float64))
-    first, stop = join_window(len(old), start, end, fps)
+    first, stop = _window(len(old), start, end, fps, window)
     out = old.copy()
     window = slice(first, stop)
     # the differences one frame beyond the window too: central derivatives at its ends
@@ -328,11 +329,11 @@ def join_rotations(old, new, start: int, end: int, fps: float) -> np.ndarray:
     return out
 
 
-def join_values(old, new, start: int, end: int, fps: float) -> np.ndarray:
+def join_values(old, new, start: int, end: int, fps: float, window=None) -> np.ndarray:
     """join_rotations for values that add (positions, scalars): (T, ...) arrays."""
     old = np.asarray(old, dtype=np.float64)
     new = np.asarray(new, dtype=np.float64)
-    first, stop = join_window(len(old), start, end, fps)
+    first, stop = _window(len(old), start, end, fps, window)
     out = old.copy()
     shape = old.shape[1:]
     wide = slice(max(first - 1, 0), min(stop + 1, len(old)))
@@ -342,6 +343,15 @@ def join_values(old, new, start: int, end: int, fps: float) -> np.ndarray:
     offset = _join_offset(diff, scale, fps, first > 0, stop < len(old))
     out[first:stop] = new[first:stop] + offset.reshape(stop - first, *shape)
     return out
+
+
+def _window(frames, start, end, fps, window):
+    first, stop = join_window(frames, start, end, fps)
+    if window is not None:
+        first, stop = (int(w) for w in window)
+        if not 0 <= first <= int(start) < int(end) <= stop <= frames:
+            raise ArgumentError(f"the join window {first}-{stop} must hold the range {start}-{end} inside the take")
+    return first, stop
 
 
 def _join_offset(diff, speed, fps, left: bool, right: bool) -> np.ndarray:

@@ -78,6 +78,7 @@ def test_zeggs_rig_world_orientations_match_generator_fk(scene, addon, monkeypat
     strip = h.add_sound_strip(scene, wav, frame_start=1)
     scene.gesture.body_parts = "ALL"
     scene.gesture.pause_calm, scene.gesture.emphasis = 0.25, 0.75
+    scene.gesture.follow_keys = False   # the imported clip is the rig's own motion, not poses to pass through
     pipeline = importlib.import_module(f"{addon.__name__}.core.pipeline.generate")
     rhythms = []
     rhythm_map = pipeline.rhythm_map

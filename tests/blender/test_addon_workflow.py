@@ -38,7 +38,7 @@ def test_operator_options_choose_placement_keys_and_blend(speech_rig, addon):
     keyframes = _mod(addon, "gesture_addon.keyframes")
     rig, scene = speech_rig, bpy.context.scene
     rest = _forearm(rig, 20)
-    assert bpy.ops.anim.gesture_generate(armature=rig.name, takes=2) == {"FINISHED"}
+    assert bpy.ops.anim.gesture_generate(armature=rig.name, takes=2, edge_pose="RIG") == {"FINISHED"}
     assert rig.animation_data.action is None  # default: layered on NLA tracks
     assert [t.active for t in keyframes.result_takes(rig, "speech")] == [True, False]
     assert np.allclose(_forearm(rig, 20), rest, atol=1e-5)  # blend-in: the strip's first frame is the rig's own

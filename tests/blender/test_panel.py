@@ -32,11 +32,20 @@ def test_main_panel_offers_generate_or_shows_progress(scene, addon):
             calls = _draw(ui.VIEW3D_PT_gesture_main)
             assert _asked(calls, "'anim.gesture_generate'") == (not running)
             assert _asked(calls, "Esc to cancel") == running
-            assert _asked(calls, "'steps'") == (generator == "DIFFUSION")
+            # Auto: the checkpoint's own value, no magic number (Steps 0, Temperature -1)
+            assert _asked(calls, "'steps_auto'") == (generator == "DIFFUSION")
+            assert _asked(calls, "Steps: 12 (checkpoint)") == (generator == "DIFFUSION")
             assert _asked(calls, "'speech_adherence'") == (generator == "DIFFUSION")
-            assert _asked(calls, "'temperature'") == (generator == "FLOW")
+            assert _asked(calls, "'temperature_auto'") == (generator == "FLOW")
+            assert _asked(calls, "Temperature: 0.80 (checkpoint)") == (generator == "FLOW")
             assert _asked(calls, "'pause_calm'") and _asked(calls, "'emphasis'")   # both generators
+            assert _asked(calls, "prop_decorator(bpy.data.scenes['Scene'].gesture, 'energy')")   # keyable
+            assert _asked(calls, "'follow_keys'")
     scene.gesture.running = False
+    scene.gesture.steps_auto = scene.gesture.temperature_auto = False
+    for generator, name in (("DIFFUSION", "'steps'"), ("FLOW", "'temperature'")):
+        scene.gesture.generator = generator
+        assert _asked(_draw(ui.VIEW3D_PT_gesture_main), name)   # the value itself once Auto is off
 
 
 def test_main_panel_shows_an_unusable_runtime_from_the_cache(scene, addon, monkeypatch):
@@ -81,3 +90,16 @@ def test_main_panel_offers_legs_head_hands_and_says_when_no_legs_are_mapped(scen
         rig.data.edit_bones.remove(rig.data.edit_bones[name])
     bpy.ops.object.mode_set(mode="OBJECT")
     assert _asked(_draw(ui.VIEW3D_PT_gesture_main), "No leg bones mapped: legs untouched")
+
+
+def test_every_setting_has_a_tooltip_and_greyed_legs_say_why(scene, addon):
+    ui = importlib.import_module(f"{addon.__name__}.ui.panel")
+    settings = bpy.types.Scene.bl_rna.properties["gesture"].fixed_type
+    shown = [name for name in settings.properties.keys()
+             if name not in ("rna_type", "running", "progress", "status")]
+    assert [name for name in shown if not settings.properties[name].description] == []
+    h.rigify_metarig()
+    scene.gesture.body_parts = "UPPER"
+    assert _asked(_draw(ui.VIEW3D_PT_gesture_main), "Upper Body leaves both as they are")
+    scene.gesture.body_parts = "ALL"
+    assert not _asked(_draw(ui.VIEW3D_PT_gesture_main), "Upper Body leaves both as they are")

@@ -71,19 +71,26 @@ def test_generator_settings_are_what_the_generators_accept(addon, generators):
         assert len(generate(generator, _audio(0.1), takes=int(high), **fast)) == high
         with pytest.raises(errors.GestureError, match="takes"):
             generate(generator, _audio(), takes=int(low) - 1)
-    low, high = _range(settings, "steps")  # 0 = the checkpoint's default; 1 .. max sampled
-    assert low == 0
+    low, high = _range(settings, "steps")  # the checkpoint's default is the Auto toggle's
+    assert low == 1 and settings.properties["steps_auto"].default
     generate(diffusion, _audio(0.1), steps=1)
     schedule = _mod(addon, "core.models.samplers").sampler_timesteps
     assert len(schedule(int(high), int(high))) == high  # the longest schedule (DDPM's) is all steps
     with pytest.raises(errors.GestureError, match="steps"):
         schedule(int(high), 0)
-    low, high = _range(settings, "temperature")  # negative = the checkpoint's default
-    assert low < 0
-    for value in (0.0, high):
+    low, high = _range(settings, "temperature")  # the checkpoint's default is the Auto toggle's
+    assert low == 0.0 and settings.properties["temperature_auto"].default
+    for value in (low, high):
         generate(flow, _audio(), temperature=value)
     with pytest.raises(errors.GestureError, match="temperature"):
-        generate(flow, _audio(), temperature=-0.01)  # why negative values never reach the flow
+        generate(flow, _audio(), temperature=-0.01)  # where the slider stops
+    low, high = _range(settings, "energy")   # the energy over time, on both generators
+    for generator in (diffusion, flow):
+        fast = {"steps": 1} if "steps" in generator.sampling_options else {}
+        for value in (low, high):
+            generate(generator, _audio(0.5), energy=value, **fast)
+        with pytest.raises(errors.GestureError, match="energy"):
+            generate(generator, _audio(0.5), energy=high + 0.01, **fast)
     low, high = _range(settings, "seed")
     for generator in (diffusion, flow):
         generate(generator, _audio(), seed=int(low))
