@@ -374,3 +374,32 @@ def test_the_batch_run_again_on_its_output_piles_nothing_up(scene, addon, monkey
     again = (sorted(a.name for a in bpy.data.actions), sorted(t.name for t in rig.animation_data.nla_tracks))
     assert again == first and not any(".00" in name for name in again[0])
     assert sum("(kept)" in name for name in again[1]) == 1
+
+
+def test_the_panel_offers_the_directing_controls(scene, addon, monkeypatch, tmp_path):
+    h.needs_audaspace()
+    from types import SimpleNamespace
+    from unittest.mock import MagicMock
+
+    ui = _mod(addon, "ui.panel")
+    rig = _keyed_rig(scene)
+    strip = h.add_sound_strip(scene, h.write_wav(tmp_path / "speech.wav", seconds=SECONDS), frame_start=START)
+
+    def drawn(panel):
+        layout = MagicMock()
+        panel.draw(SimpleNamespace(layout=layout), bpy.context)
+        return " ".join(str(c) for c in layout.mock_calls)
+
+    assert scene.gesture.follow_keys   # on by default: it follows the keys there are
+    assert "Through 4 keyed pose(s) on 2 bone(s)" in drawn(ui.VIEW3D_PT_gesture_main)
+    rig.animation_data.action = None
+    assert "No keys of the rig's own" in drawn(ui.VIEW3D_PT_gesture_main)
+    h.use_double(monkeypatch, addon)
+    assert bpy.ops.anim.gesture_generate(armature=rig.name, follow_keys=False) == {"FINISHED"}
+    scene.use_preview_range = False
+    assert "set a preview range" in drawn(ui.VIEW3D_PT_gesture_result)
+    scene.use_preview_range, scene.frame_preview_start, scene.frame_preview_end = True, 30, 60
+    calls = drawn(ui.VIEW3D_PT_gesture_result)
+    assert "anim.gesture_regenerate_range" in calls and "Regenerate Frames 30-60" in calls
+    assert "'edge_pose'" in calls and "the take's first and last pose" in calls
+    assert strip.name == "speech"
