@@ -130,3 +130,18 @@ def test_mappable_joints_are_the_body_skeleton_without_its_ends(model):
     assert set(UPPER9_NAMES) <= set(BODY_JOINTS)
     left_out = set(skeleton.names) - set(BODY_JOINTS)
     assert all(n.endswith(("End", "4", "ToeBase")) for n in left_out), left_out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_fingers_stay_within_their_bend_and_never_bend_back(model, seed):
+    """However far the generated wrists swing (here up to about 170 degrees from rest), every finger
+    joint bends at most core.motion.limits' target, and the middle and end joints do not bend back
+    (the real take's own shape of each channel, eased below the limit)."""
+    from core.motion.limits import TARGETS
+    from core.motion.measures import measure
+
+    whole = model.whole_body(_upper(400, seed=seed, amplitude=1.5), None, seed=seed)
+    m = measure(whole)
+    assert np.nanmax(m.finger_bend) <= TARGETS.finger_bend
+    flexion = m.finger_flexion[:, :, 1:, 1:]   # index to little finger, middle and end joints
+    assert np.nanmin(flexion) > -15.0

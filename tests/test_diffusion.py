@@ -110,6 +110,21 @@ def test_one_training_step_lowers_the_loss_on_a_fixed_batch():
     assert after < before
 
 
+def test_the_velocity_loss_penalises_only_frame_to_frame_changes_of_the_error():
+    """velocity_weight adds (1 - a_bar) times the squared change of the noise error between frames
+    (the clean poses' velocity error, bounded at high noise); 0 leaves the paper's loss alone."""
+    batch = {"pose": torch.randn(4, 24, 6), "speech": torch.randn(4, 48, 5)}
+    plain, weighted = (randomised(DiffMotionV2(tiny_config(velocity_weight=w))).train() for w in (0.0, 2.0))
+    weighted.load_state_dict(plain.state_dict())
+    torch.manual_seed(3)
+    loss, parts = plain.training_loss(batch)
+    torch.manual_seed(3)
+    total, weighted_parts = weighted.training_loss(batch)
+    assert set(parts) == {"mse"} and torch.equal(loss, weighted_parts["mse"])
+    assert weighted_parts["velocity"] > 0
+    torch.testing.assert_close(total, loss + 2.0 * weighted_parts["velocity"])
+
+
 def test_timesteps_run_from_the_noisiest_step_to_zero():
     assert sampler_timesteps(500, 5) == [499, 374, 250, 125, 0]
     assert sampler_timesteps(500, 1) == [499]

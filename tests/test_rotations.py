@@ -284,3 +284,23 @@ def test_the_numpy_part_needs_no_scipy():
               "print(rot.quat_to_euler_mode(q, 'XYZ'), rot.angle_between_unit_quats(rot.quat_mul(q, q), q))\n")
     result = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
+
+
+def test_soft_limit_swing_eases_only_above_the_knee_and_keeps_the_twist():
+    d = np.array([0.0, 1.0, 0.0])
+    angles = np.radians(np.linspace(0.0, 179.0, 400))
+    # a swing about x by each angle, after a twist of 0.7 rad about the direction itself
+    twist = rot.expmap_to_quat(np.array([0.0, 0.7, 0.0]))
+    q = rot.quat_mul(rot.expmap_to_quat(np.stack([angles, 0 * angles, 0 * angles], axis=1)), twist[None])
+    eased = rot.soft_limit_swing(q, d, 110.0, 85.0)
+    bend = np.degrees(np.arccos(np.clip(rot.quat_apply(eased, np.broadcast_to(d, (400, 3))) @ d, -1, 1)))
+    below = np.degrees(angles) <= 85.0
+    np.testing.assert_allclose(bend[below], np.degrees(angles[below]), atol=1e-6)
+    np.testing.assert_allclose(rot.angle_between_quats(eased[below], q[below]), 0.0, atol=1e-7)
+    assert bend.max() < 110.0 and np.all(np.diff(bend) > 0)          # monotone, never reaches the limit
+    steps = np.diff(bend)
+    assert steps.max() <= np.degrees(angles[1] - angles[0]) + 1e-6     # no jump: slope at most 1
+    # the twist about the direction is untouched: the eased rotation differs by a swing only
+    swing = rot.quat_mul(eased, rot.quat_inv(q))
+    axis = rot.quat_to_expmap(swing)
+    np.testing.assert_allclose(axis @ d, 0.0, atol=1e-7)

@@ -149,12 +149,10 @@ def run(args, generators=None) -> int:
 
     start = time.perf_counter()
     samples = len(audio)
-    # hand the pipeline the only reference to the speech (0.7 GB for 3 hours), so that it can free
-    # it once the features exist: a temporary argument and plain keywords (a call with *args or
-    # **kwargs would hold it in the packed arguments until it returns)
-    speech = {"audio": audio}
+    # hand the pipeline the only reference to the speech, so that it can free it once the features exist
+    speech = [audio]
     del audio
-    takes = pipeline.generate_takes(generator, speech.pop("audio"), seed=args.seed, takes=args.takes,
+    takes = pipeline.generate_takes(generator, speech, seed=args.seed, takes=args.takes,
                                     body=not args.upper_body, progress=progress, threads=args.threads,
                                     style=style, style_strength=1.0 if args.style_strength is None else args.style_strength,
                                     pause_calm=args.pause_calm, emphasis=args.emphasis, temperature=args.temperature,

@@ -59,6 +59,7 @@ class DiffusionConfig:
     dropout: float = 0.0
     speech_dropout: float = 0.0   # training windows whose speech is replaced by a learned null
                                   # condition: enables classifier-free guidance ("speech adherence")
+    velocity_weight: float = 0.0  # training only: weight of the velocity loss on the predicted clean poses
 
     @classmethod
     def from_dict(cls, values: dict) -> "DiffusionConfig":
@@ -245,8 +246,17 @@ class DiffMotionV2(nn.Module):
             dropped = torch.rand(x0.shape[0], 1, 1, device=x0.device) < self.cfg.speech_dropout
             condition = torch.where(dropped, self.null_condition.expand_as(condition), condition)
         predicted = self(self.schedule.q_sample(x0, n, noise), None, n, speech_condition=condition)
-        loss = F.mse_loss(predicted, noise)
-        return loss, {"mse": loss.detach()}
+        mse = F.mse_loss(predicted, noise)
+        if not self.cfg.velocity_weight:
+            return mse, {"mse": mse.detach()}
+        # the velocity loss of motion diffusion models on the clean poses implied by the prediction:
+        # x0_hat - x0 = -sqrt((1 - a_bar) / a_bar) (eps_hat - eps), weighted by a_bar so that it stays
+        # bounded at high noise: (1 - a_bar) times the squared frame-to-frame change of the error
+        a_bar = self.schedule.alpha_bars.to(x0.device)[n].to(x0.dtype).view(-1, 1, 1)
+        error = predicted - noise
+        velocity = ((1.0 - a_bar) * (error[:, 1:] - error[:, :-1]) ** 2).mean()
+        loss = mse + self.cfg.velocity_weight * velocity
+        return loss, {"mse": mse.detach(), "velocity": velocity.detach()}
 
 
 # ----------------------------------------------------------------------------- windows

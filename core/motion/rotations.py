@@ -332,6 +332,25 @@ def quat_to_expmap_numpy(q):
     return q[..., :3] * scale
 
 
+def soft_limit_swing(q, direction, limit_deg: float, knee_deg: float):
+    """(..., 4) rotations whose swing of `direction` (3,) — the angle between it and the rotated
+    direction — is eased smoothly above `knee_deg` toward `limit_deg`, never reaching it (tanh:
+    continuous in value and slope, so no pop); the twist about the direction is kept."""
+    q = np.asarray(q, dtype=np.float64)
+    d = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
+    turned = quat_apply(q, np.broadcast_to(d, q.shape[:-1] + (3,)))
+    cos = np.clip(turned @ d, -1.0, 1.0)
+    angle = np.arccos(cos)
+    knee, room = np.radians(knee_deg), np.radians(limit_deg - knee_deg)
+    eased = np.where(angle > knee, knee + room * np.tanh((angle - knee) / room), angle)
+    axis = np.cross(np.broadcast_to(d, turned.shape), turned)
+    norm = np.linalg.norm(axis, axis=-1, keepdims=True)
+    axis = np.where(norm > 1e-12, axis / np.maximum(norm, 1e-12), 0.0)
+    # q = swing(angle) * twist, so the eased rotation is swing(eased - angle) * q
+    back = expmap_to_quat(axis * (eased - angle)[..., None])
+    return quat_mul(back, q)
+
+
 def quat_mean(q):
     """The mean rotation (4,) xyzw of quaternions (N, 4) (scipy's Rotation.mean)."""
     return _scipy_rotation().from_quat(q).mean().as_quat()

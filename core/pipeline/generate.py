@@ -39,12 +39,20 @@ def sampling_options(generator, spell=lambda name: name, **options) -> dict:
     return given
 
 
+def handed_over(speech):
+    """The speech array; `[array]` is emptied, so that a caller can hand over its only reference
+    (0.7 GB at the 3-hour limit) and the pipeline free it before sampling, whatever the call (one
+    with many keywords or **options keeps its positional arguments alive until it returns)."""
+    return speech.pop() if isinstance(speech, list) else speech
+
+
 def generate(generator, audio16k, *, seed=0, takes=1, temperature=None, steps=None, sampler=None,
              speech_adherence=None, pause_calm=None, emphasis=None, style=None, style_strength=1.0,
              style_guidance=True, smoothing_frames=None, threads=None, progress=None, should_cancel=None,
              style_report=None, energy=None) -> list:
     """The generator's joints for every take: a Motion on its skeleton at its rate, exactly
-    n_frames(len(audio16k), generator.fps) long; the same seed gives the same bits.
+    n_frames(len(audio16k), generator.fps) long; the same seed gives the same bits. audio16k: float32
+    mono at 16 kHz, or a one-element list of it (handed_over).
 
     style: a reference Motion on any skeleton core.rig.retarget knows; the plain take is
     corrected toward its statistics (core.pipeline.style_guidance), or, with style_guidance
@@ -62,7 +70,7 @@ def generate(generator, audio16k, *, seed=0, takes=1, temperature=None, steps=No
     sampling = sampling_options(generator, temperature=temperature, steps=steps, sampler=sampler,
                                 speech_adherence=speech_adherence)
     audio16k, options = check.generation_options(
-        audio16k, generator.max_steps, seed=seed, takes=takes, style_strength=style_strength, threads=threads,
+        handed_over(audio16k), generator.max_steps, seed=seed, takes=takes, style_strength=style_strength, threads=threads,
         pause_calm=pause_calm, emphasis=emphasis, **sampling)
     sampling.update({name: options[name] for name in sampling}, seed=options["seed"], takes=options["takes"],
                     progress=progress, should_cancel=should_cancel)
@@ -148,14 +156,13 @@ def generate_takes(generator, audio16k, *, seed=0, takes=1, body=True, joints=No
     from ..speech.audio import n_frames
 
     # the only reference after this line when the caller passed a temporary
-    speech = [check.audio_array(audio16k, "the speech array")]
+    speech = [check.audio_array(handed_over(audio16k), "the speech array")]
     del audio16k
     level = None
     if body:   # the head's loudness, measured now so that the speech can go before sampling
         fps = body_model().fps
         level = loudness(speech[0], n_frames(len(speech[0]), fps), fps)
-    # plain keywords: a call with **options would hold the speech in its packed arguments
-    motions = generate(generator, speech.pop(), seed=seed, takes=takes, temperature=temperature, steps=steps,
+    motions = generate(generator, speech, seed=seed, takes=takes, temperature=temperature, steps=steps,
                        sampler=sampler, speech_adherence=speech_adherence, pause_calm=pause_calm,
                        emphasis=emphasis, style=style, style_strength=style_strength, threads=threads,
                        progress=progress, should_cancel=should_cancel, style_report=style_report, energy=energy)

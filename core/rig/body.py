@@ -11,7 +11,10 @@ turns their output into a Motion on the full 75-joint ZEGGS skeleton:
 - Clavicles: linear in the upper-arm direction in the chest frame (shrug when the arm rises).
 - Fingers: the real take's relaxed hand (not a rig's flat rest) plus a linear following of the
   wrist's flexion and smooth motion of their own that runs on the wrist's clock (faster while the
-  wrist turns fast, still while it rests), so that they move with the hand as in the real take.
+  wrist turns fast, still while it rests), so that they move with the hand as in the real take;
+  each finger channel is then mapped onto the real take's own distribution of it (a Gaussian
+  copula): skewed as a hand is (fingers curl, they hardly bend back) and never past what the
+  real hand did, however far a generated wrist strays.
 - Legs: at rest; `core.rig.legs.plant_feet` puts the feet on the floor.
 All parameters are fitted on the full-body ZEGGS take by `python -m core.training.body_fit` and ship as
 `checkpoints/body/body_model.json` (see its FITTING.md; ZEGGS licence, non-commercial).
@@ -26,20 +29,25 @@ from pathlib import Path
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
+from scipy.special import ndtr
 
 from ..motion import rotations as rot
+from ..motion.limits import TARGETS
 from ..errors import GestureError
 from ..motion.motion import Motion
 from ..paths import CHECKPOINT_DIR
 from ..motion.skeleton import Skeleton, fk
 
 DEFAULT_MODEL = CHECKPOINT_DIR / "body" / "body_model.json"
-MODEL_FORMAT = "gesture-body-model-2"   # 2: fingers with their own motion on the wrist's clock
+MODEL_FORMAT = "gesture-body-model-3"   # 3: finger channels mapped onto the real take's marginals
 HEAD_JOINTS = ("Neck", "Neck1", "Head")
 SIDES = ("Right", "Left")
 JOINTS_PER_FINGER = 4
 FINGERS = tuple(f"{finger}{k}" for finger in ("Thumb", "Index", "Middle", "Ring", "Pinky")
                 for k in range(1, JOINTS_PER_FINGER + 1))
+# finger joints bend at most this far (degrees; core.motion.limits' target less a margin), eased from the knee
+FINGER_BEND_LIMIT = TARGETS.finger_bend - 5.0
+FINGER_BEND_KNEE = FINGER_BEND_LIMIT - 25.0
 ONSET_LAGS = tuple(range(-4, 5))   # frames (20 fps): a nod lands around the syllable's onset
 CHEST_SMOOTHING = 20.0             # frames: chest motion relative to its 1 s running posture
 LOUDNESS_BLOCK = 100               # frames per block of the loudness sums (5 s at 20 fps)
@@ -126,6 +134,16 @@ def deviation(local_q: np.ndarray, mean_q: np.ndarray) -> np.ndarray:
 
 def with_bias(x: np.ndarray) -> np.ndarray:
     return np.concatenate([x, np.ones((len(x), 1))], axis=1)
+
+
+def onto_marginals(values: np.ndarray, marginal: dict, columns) -> np.ndarray:
+    """Each column of `values` (T, C), standardised by its fitted mean and spread, mapped through
+    the normal CDF onto the real channel's quantiles (`marginal`: "mean", "std", "levels",
+    "quantiles" per channel, fitted by core.training.body_fit): the same ranks, the real shape."""
+    mean, std = (np.asarray(marginal[k])[columns] for k in ("mean", "std"))
+    levels, quantiles = np.asarray(marginal["levels"]), np.asarray(marginal["quantiles"])[columns]
+    ranks = ndtr((values - mean) / std)
+    return np.stack([np.interp(ranks[:, c], levels, quantiles[c]) for c in range(values.shape[1])], axis=1)
 
 
 def smooth_noise(rng, frames: int, sigmas) -> np.ndarray:
@@ -232,9 +250,21 @@ class BodyModel:
             columns = slice(width * k, width * (k + 1))
             own = noise @ basis[columns].T
             own = wrist @ weights[:, columns] + ((own[tick + 1] - own[tick]) * into + own[tick])
-            return own.reshape(len(clock), JOINTS_PER_FINGER, 3)
+            return onto_marginals(own, hand["marginal"], columns).reshape(len(clock), JOINTS_PER_FINGER, 3)
 
         return (finger(k) for k in range(len(FINGERS) // JOINTS_PER_FINGER))
+
+    def _within_bend(self, finger, used, q):
+        """A finger's local rotations (T, len(used), 4) with each joint's bend of the next bone eased
+        below FINGER_BEND_LIMIT: the channels' real marginals bound each axis, not their sum."""
+        names = self.skeleton.names
+        for c in used:
+            child = names.index(finger[c + 1]) if c + 1 < len(finger) else None
+            offset = self.skeleton.offsets[child] if child is not None else self.skeleton.end_sites.get(names.index(finger[c]))
+            if offset is not None and np.linalg.norm(offset) > 1e-9:
+                k = used.index(c)
+                q[:, k] = rot.soft_limit_swing(q[:, k], offset, FINGER_BEND_LIMIT, FINGER_BEND_KNEE)
+        return q
 
     def whole_body(self, upper: Motion, audio16k: np.ndarray | None = None, *, seed: int = 0,
                    level: np.ndarray | None = None, joints=None) -> Motion:
@@ -290,6 +320,6 @@ class BodyModel:
                 finger = [f"{side}Hand{joint}" for joint in FINGERS[JOINTS_PER_FINGER * k:JOINTS_PER_FINGER * (k + 1)]]
                 used = [c for c, name in enumerate(finger) if wanted is None or name in wanted]
                 if used:
-                    put([finger[c] for c in used],
-                        rot.quat_mul(means[k][used][None], rot.expmap_to_quat(deviations[:, used])))
+                    q = rot.quat_mul(means[k][used][None], rot.expmap_to_quat(deviations[:, used]))
+                    put([finger[c] for c in used], self._within_bend(finger, used, q))
         return Motion(self.skeleton, rotations, upper.root_positions.copy(), upper.fps)

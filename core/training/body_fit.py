@@ -28,6 +28,7 @@ from ..pipeline.generate import generate
 TAKE = "067_Speech_2_x_1_0"
 FPS = 20.0
 RIDGE = 1.0
+MARGINAL_LEVELS = 41   # quantiles per finger channel: the extremes and 39 levels between 0.5 % and 99.5 %
 
 
 def _ridge(x, y, strength=RIDGE):
@@ -61,6 +62,13 @@ def _residual_on_clock(residual, clock) -> dict:
     components = (resampled - resampled.mean(axis=0)) @ axes
     return {"noise_basis": (axes * np.sqrt(np.maximum(variances, 0.0))[None]).tolist(),
             "noise_sigmas": bd.smoothness(components).tolist()}
+
+
+def _marginal(target) -> dict:
+    """Each channel's mean, spread and quantiles (core.rig.body.onto_marginals), the extremes included."""
+    levels = np.concatenate([[0.0], np.linspace(0.005, 0.995, MARGINAL_LEVELS - 2), [1.0]])
+    return {"mean": target.mean(axis=0).tolist(), "std": np.maximum(target.std(axis=0), 1e-6).tolist(),
+            "levels": levels.tolist(), "quantiles": np.quantile(target, levels, axis=0).T.tolist()}
 
 
 def _local_q(motion, name):
@@ -99,6 +107,7 @@ def fit(full, audio16k) -> dict:
         fingers[side] = {"wrist_mean": wrist_mean.tolist(), "means": [m.tolist() for m in finger_means],
                          "weights": weights.tolist(), "mean_wrist_speed": float(speed.mean()),
                          "max_wrist_speed": float(speed.max()),
+                         "marginal": _marginal(target),
                          **_residual_on_clock(target - x @ weights, bd.wrist_clock(speed, speed.mean(), speed.max()))}
 
     return {

@@ -27,6 +27,8 @@ def add_training_arguments(parser) -> None:
     parser.add_argument("--diffusion-dropout", type=check.cli_float(0.0, 0.99), default=defaults.dropout)
     parser.add_argument("--diffusion-speech-dropout", type=check.cli_float(0.0, 0.99), default=defaults.speech_dropout,
                         help="fraction of windows trained without speech (enables --speech-adherence)")
+    parser.add_argument("--diffusion-velocity-weight", type=check.cli_float(0.0, 100.0), default=defaults.velocity_weight,
+                        help="weight of a velocity loss on the predicted clean poses (less jitter)")
     parser.add_argument("--diffusion-speech-adherence", type=check.cli_float(0.0, 10.0), default=1.0,
                         help="guidance scale stored as the checkpoint default")
     parser.add_argument("--diffusion-default-steps", type=check.cli_int(1), default=20,
@@ -62,7 +64,8 @@ def build_diffusion_for_training(args, dataset):
                           blocks=args.diffusion_blocks, heads=args.diffusion_heads, window=window,
                           context_frames=args.diffusion_context, dropout=args.diffusion_dropout,
                           mlp_ratio=getattr(args, "diffusion_mlp_ratio", DiffusionConfig.mlp_ratio),
-                          speech_dropout=getattr(args, "diffusion_speech_dropout", 0.0))
+                          speech_dropout=getattr(args, "diffusion_speech_dropout", 0.0),
+                          velocity_weight=getattr(args, "diffusion_velocity_weight", 0.0))
     model = DiffMotionV2(cfg)
     with torch.no_grad():
         model.condition_encoder.speech_mean.copy_(speech.mean(0))
