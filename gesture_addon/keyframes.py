@@ -800,17 +800,16 @@ def replace_range(obj, action, frame_start, windows, channels, options=None) -> 
 
 
 def _replace_group(group, kind, values, frame_start, first, stop, keys, tolerance):
-    arrays = [_key_arrays(c) for c in group]
     a, b = frame_start + first, frame_start + stop - 1
     if b - a < 2:
         return 0
-    arrays = [_split(_split(k, a), b) for k in arrays]   # no-ops where the group has keys there
     frames = np.arange(a, b + 1)
     old = np.array([[c.evaluate(float(f)) for c in group] for f in frames])
     new = _aligned(values[a - frame_start:b - frame_start + 1], old, 0, kind)
     new[0], new[-1] = old[0], old[-1]
-    if np.abs(new - old).max() == 0:
-        return 0
+    if cv.curve_error(new, old, kind).max() <= 0.5 * tolerance:
+        return 0   # the new sample does not move this channel (a bone held still): its keys stay
+    arrays = [_split(_split(_key_arrays(c), a), b) for c in group]   # no-ops where the group has keys there
     if keys == "EVERY_FRAME":
         inner = np.arange(1, len(frames) - 1)
         slopes = None

@@ -144,6 +144,16 @@ def test_a_joined_range_changes_only_its_window_and_the_joins_are_continuous():
     assert np.array_equal(values[outside], np.zeros((len(outside), 3))) and np.abs(values[140:160]).max() > 0.2
 
 
+def test_the_sign_of_a_quaternion_never_makes_a_join_or_a_key_spin():
+    old = _take(seed=0)
+    out = directing.join_rotations(old, -old, 120, 180, FPS)   # the same rotations, the other sign
+    assert rot.angle_between_quats(out, old).max() < 1e-6
+    target = rot.expmap_to_quat(np.array([0.9, 0.0, 0.4]))
+    plus = directing.follow_keys(old, {1: {100: target}}, FPS)
+    minus = directing.follow_keys(old, {1: {100: -target}}, FPS)
+    assert rot.angle_between_quats(plus, minus).max() < 1e-9
+
+
 def test_a_range_must_lie_inside_the_take():
     for start, end in ((-1, 10), (10, 10), (290, 301)):
         with pytest.raises(ArgumentError, match="inside the take"):

@@ -173,7 +173,8 @@ def follow_keys(quaternions, keys: dict, fps: float, anchors=()) -> np.ndarray:
         take = rot.quat_normalize(q[:, joint])
         targets = rot.quat_normalize(np.stack([v for _f, v in own]))
         at = np.array([f for f, _v in own])
-        deltas = rot.quat_to_expmap_continuous(rot.quat_continuity(rot.quat_mul(targets, rot.quat_inv(take[at]))))
+        # each the shortest rotation to its key (at most half a turn: no spin on the way)
+        deltas = rot.quat_to_expmap(rot.quat_mul(targets, rot.quat_inv(take[at])))
         points = [(f, d, _reach(np.linalg.norm(d), speed[joint], fps, KEY_REACH_S, MAX_KEY_REACH_S))
                   for f, d in zip(at, deltas)]
         points += [(a, np.zeros(3), 0.0) for a in anchors]
@@ -320,9 +321,8 @@ def join_rotations(old, new, start: int, end: int, fps: float, window=None) -> n
     window = slice(first, stop)
     # the differences one frame beyond the window too: central derivatives at its ends
     wide = slice(max(first - 1, 0), min(stop + 1, len(old)))
-    a, n = rot.quat_normalize(old[wide]), new[wide]
-    diff = rot.quat_to_expmap_continuous(rot.quat_continuity(rot.quat_mul(a, rot.quat_inv(n))), axis=0)
-    offset = _join_offset(diff, _typical_speed(old), fps, first > 0, stop < len(old))
+    diff = rot.quat_mul(rot.quat_normalize(old[wide]), rot.quat_inv(new[wide]))
+    offset = _join_offset(_end_logs(diff, first > 0, stop < len(old)), stop - first, _typical_speed(old), fps)
     joined = rot.quat_mul(rot.expmap_to_quat(offset), new[window])
     joined *= np.where(np.sum(joined * old[window], axis=-1, keepdims=True) < 0, -1.0, 1.0)
     out[window] = joined
@@ -340,7 +340,8 @@ def join_values(old, new, start: int, end: int, fps: float, window=None) -> np.n
     diff = (old[wide] - new[wide]).reshape(wide.stop - wide.start, -1, 1)
     scale = np.maximum(np.percentile(np.abs(np.diff(old.reshape(len(old), -1), axis=0)), 99, axis=0), 1e-6) \
         if len(old) > 1 else np.full(diff.shape[1], 1e-6)
-    offset = _join_offset(diff, scale, fps, first > 0, stop < len(old))
+    ends = (diff[:3] if first > 0 else None, diff[::-1][:3] if stop < len(old) else None)
+    offset = _join_offset(ends, stop - first, scale, fps)
     out[first:stop] = new[first:stop] + offset.reshape(stop - first, *shape)
     return out
 
@@ -354,22 +355,35 @@ def _window(frames, start, end, fps, window):
     return first, stop
 
 
-def _join_offset(diff, speed, fps, left: bool, right: bool) -> np.ndarray:
-    """(N, J, k) offsets over the window from the differences (old - new) `diff`, which holds one
-    frame more on each side that has a take beyond the window (`left`, `right`): from each such
-    end a quintic Hermite runs from the difference's value, slope and curvature there (central
+def _end_logs(diff, left: bool, right: bool):
+    """The rotations old x new^-1 at each end of the window that has a take beyond it, as
+    exp-maps of the frame beyond, the end frame and the next one inside (left: in time order,
+    right: backwards), the end frame's the shortest (at most half a turn: the fade never spins)."""
+    def logs(q):
+        q = q * np.where(q[1:2, ..., 3:] < 0, -1.0, 1.0)              # the end frame: w >= 0
+        q = q * np.where(np.sum(q * q[1:2], axis=-1, keepdims=True) < 0, -1.0, 1.0)
+        return rot.quat_to_expmap_continuous(q, axis=0)
+    return (logs(diff[:3]) if left and len(diff) >= 3 else None,
+            logs(diff[::-1][:3]) if right and len(diff) >= 3 else None)
+
+
+def _join_offset(ends, count, speed, fps) -> np.ndarray:
+    """(count, J, k) offsets over the window: from each end with a take beyond it (`ends`, each the
+    differences old - new at the frame beyond, the end frame and the next one inside, or None) a
+    quintic Hermite runs from the difference's value, slope and curvature there (central
     differences) to zero inside, so the joined take continues the old one to second order."""
-    inner = slice(1 if left else 0, len(diff) - (1 if right else 0))
-    count = inner.stop - inner.start
-    offset = np.zeros((count,) + diff.shape[1:])
+    left, right = ends
+    shape = next(e for e in ends if e is not None).shape[1:] if any(e is not None for e in ends) else None
+    if shape is None or count < 2:
+        return np.zeros((count,) + (shape or (1, 1)))
+    offset = np.zeros((count,) + shape)
     longest = max((count - 1) / fps, MIN_JOIN_S)
     t = np.arange(count, dtype=np.float64)
-    for side, present in ((0, left), (1, right)):
-        if not present or count < 2:
+    for side, d in ((0, left), (1, right)):
+        if d is None:
             continue
-        d = diff if side == 0 else diff[::-1]        # d[0] lies beyond the window, d[1] is its end
         value, slope, curve = d[1], (d[2] - d[0]) / 2, d[2] - 2 * d[1] + d[0]
-        for joint in range(diff.shape[1]):
+        for joint in range(shape[0]):
             length = min(_reach(np.linalg.norm(value[joint]), speed[joint], fps, MIN_JOIN_S, longest), count - 1)
             u = t / max(length, 1.0)
             near = u < 1.0
