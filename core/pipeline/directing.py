@@ -323,8 +323,9 @@ def join_rotations(old, new, start: int, end: int, fps: float, window=None) -> n
     wide = slice(max(first - 1, 0), min(stop + 1, len(old)))
     diff = rot.quat_mul(rot.quat_normalize(old[wide]), rot.quat_inv(new[wide]))
     offset = _join_offset(_end_logs(diff, first > 0, stop < len(old)), stop - first, _typical_speed(old), fps)
-    joined = rot.quat_mul(rot.expmap_to_quat(offset), new[window])
-    joined *= np.where(np.sum(joined * old[window], axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    # continuous in sign, and on the old take's hemisphere at the window's first frame
+    joined = rot.quat_continuity(rot.quat_mul(rot.expmap_to_quat(offset), new[window]), axis=0)
+    joined *= np.where(np.sum(joined[:1] * old[first:first + 1], axis=-1, keepdims=True) < 0, -1.0, 1.0)
     out[window] = joined
     return out
 
