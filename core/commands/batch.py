@@ -34,7 +34,7 @@ RECORD = ".gesture-batch.json"
 RECORD_VERSION = 1
 FAILED_STATUS = 3
 NAME_COLUMNS = ("audio", "name")
-# every option of the generate command is one of these (tests/test_batch.py checks it): a plain
+# every option of the generate command is one of these (tests/commands/test_batch.py checks it): a plain
 # value; a file sent to the worker with the line (content hashed); a file opened by path on the
 # worker (a checkpoint: large, shared by many lines; content hashed); not a column (the batch's own)
 VALUE_COLUMNS = ("generator", "seed", "steps", "sampler", "speech_adherence", "pause_calm", "emphasis", "takes",

@@ -6,7 +6,7 @@ loads those safetensors from the installed package: no code is executed on loadi
 downloaded, and importing the package (whose `model.py` calls `torch.set_num_threads(1)` as a
 side effect) is avoided. Unlike the package's chunk loop, the convolutional front end runs on all
 512-sample chunks in one batch and only the LSTM runs over time: faster, with the same outputs
-(tests/test_voices.py compares with the package's TorchScript model).
+(tests/speech/test_voices.py compares with the package's TorchScript model).
 """
 from __future__ import annotations
 

@@ -18,7 +18,7 @@ from core.commands.cli import main
 from core.errors import ArgumentError, GestureError
 from core.pipeline.generate import generate
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

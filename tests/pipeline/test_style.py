@@ -223,7 +223,7 @@ def test_a_raised_hand_keeps_the_forearm_out_of_the_head(generators, kind):
     from core.pipeline.style import BodyParts, head_clearance
 
     generator = generators[kind]
-    speech = load_audio(str(Path(__file__).resolve().parents[1] / "assets" / "speech_sample.wav"))
+    speech = load_audio(str(Path(__file__).resolve().parents[2] / "assets" / "speech_sample.wav"))
     reference = read_bvh(shared_path("bandai2", "dataset-2_raise-up-right-hand_active_001.bvh"))
     plain = generate(generator, speech, seed=0)[0]
     styled = generate(generator, speech, seed=0, style=reference, style_strength=1.0)[0]

@@ -15,7 +15,7 @@ from core.checkpoint import load_checkpoint
 from core.training import TrainConfig, fit
 from core.training.loop import _batch_rows
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 class NoisyRegression(nn.Module):
@@ -129,7 +129,7 @@ DDP_SCRIPT = textwrap.dedent("""
 def test_two_process_ddp_on_cpu_with_gloo(tmp_path):
     script = tmp_path / "ddp_fit.py"
     result_path = tmp_path / "result.json"
-    script.write_text(DDP_SCRIPT.format(repo=str(REPO), tests=str(REPO / "tests"),
+    script.write_text(DDP_SCRIPT.format(repo=str(REPO), tests=str(Path(__file__).resolve().parent),
                                         out=str(tmp_path / "run"), result=str(result_path)))
     env = dict(os.environ, OMP_NUM_THREADS="1")
     for attempt in range(2):

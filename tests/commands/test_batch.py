@@ -18,7 +18,7 @@ import soundfile as sf
 from core.commands.cli import main
 from core.motion.bvh import read_bvh
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 DASK = Path(sys.executable).parent / "dask"
 SPEECH = REPO / "assets" / "speech_sample.wav"
 

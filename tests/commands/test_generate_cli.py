@@ -12,7 +12,7 @@ from core.motion.bvh import read_bvh
 from core.commands.cli import main
 from core.models.generator import DEFAULT_CHECKPOINTS
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 ZEGGS_UPPER9 = ["Hips", "Spine2", "Spine3", "RightArm", "RightForeArm", "RightHand",
                 "LeftArm", "LeftForeArm", "LeftHand"]
 
