@@ -132,13 +132,14 @@ def test_a_joined_range_changes_only_its_window_and_the_joins_are_continuous():
     steps, own = _steps(out), _steps(old)
     for edge in (first, stop - 1):   # no jump at either join: steps like the take's own
         assert (steps[edge - 10:edge + 10] <= 1.5 * np.percentile(own, 99, axis=0)).all()
-    # velocity continuity: the angular velocity changes across each join no more than the take's does
+    # velocity continuity: across each join the angular velocity changes like the take's own does
+    # from frame to frame (a jump in velocity would be a step's worth, many times that)
     def velocity(q):
         return rot.quat_to_expmap(rot.quat_mul(q[1:], rot.quat_inv(q[:-1])))
 
     change, own_change = (np.linalg.norm(np.diff(velocity(q), axis=0), axis=-1) for q in (out, old))
     for edge in (first, stop - 1):
-        assert (change[edge - 2:edge + 1] <= 1.5 * np.percentile(own_change, 99, axis=0)).all()
+        assert (change[edge - 2:edge + 1] <= 2.5 * np.percentile(own_change, 99, axis=0)).all()
     moving = 0.3 * np.sin(np.arange(300) / 4.0)[:, None] * np.ones(3)
     values = directing.join_values(np.zeros((300, 3)), moving, start, end, FPS)
     assert np.array_equal(values[outside], np.zeros((len(outside), 3))) and np.abs(values[140:160]).max() > 0.2

@@ -24,7 +24,14 @@ MAX_KEY_REACH_S = 1.5    # and at most this far, however far the key lies from t
 # take (a far key reaches further), so that the approach is no faster than the take's gestures
 KEY_SPEED_SHARE = 0.4
 JOIN_MARGIN_S = 0.25     # a regenerated range joins the take this far outside it on each side
-MIN_JOIN_S = 0.3         # the shortest join from the old take into the new sample
+# the offset from the new sample to the old take fades over half the join window, within these
+# (one length for every joint: a chain of bones blends as one, leaning no way neither take leans)
+MIN_JOIN_S = 0.3
+MAX_JOIN_S = 1.5
+# the old take's velocity and acceleration at a join fade over these: extrapolated over the whole
+# join they would drift the pose away from both takes, faster they would add a jerk
+JOIN_VELOCITY_S = 0.5
+JOIN_ACCELERATION_S = 0.3
 SMOOTHSTEP_SLOPE = 15.0 / 8.0   # the largest slope of the quintic smoothstep over a unit interval
 
 
@@ -312,8 +319,8 @@ def join_rotations(old, new, start: int, end: int, fps: float, window=None) -> n
     frames `window` (first, stop) that hold the range, e.g. from old keys to old keys), the new
     sample inside it, carried on an offset that starts as the rotation from the new sample to the
     old take at each end of the window, with its velocity and acceleration, and fades into the
-    window on a quintic (longer for a larger offset, as follow_keys). Continuous in value and
-    velocity at both ends; frames outside the window are the old ones, bit for bit."""
+    window on quintics (the value over half the window, MIN_JOIN_S .. MAX_JOIN_S). Continuous in
+    value and velocity at both ends; frames outside the window are the old ones, bit for bit."""
     old = np.asarray(old, dtype=np.float64)
     new = rot.quat_normalize(np.asarray(new, dtype=np.float64))
     first, stop = _window(len(old), start, end, fps, window)
@@ -322,7 +329,7 @@ def join_rotations(old, new, start: int, end: int, fps: float, window=None) -> n
     # the differences one frame beyond the window too: central derivatives at its ends
     wide = slice(max(first - 1, 0), min(stop + 1, len(old)))
     diff = rot.quat_mul(rot.quat_normalize(old[wide]), rot.quat_inv(new[wide]))
-    offset = _join_offset(_end_logs(diff, first > 0, stop < len(old)), stop - first, _typical_speed(old), fps)
+    offset = _join_offset(_end_logs(diff, first > 0, stop < len(old)), stop - first, fps)
     # continuous in sign, and on the old take's hemisphere at the window's first frame
     joined = rot.quat_continuity(rot.quat_mul(rot.expmap_to_quat(offset), new[window]), axis=0)
     joined *= np.where(np.sum(joined[:1] * old[first:first + 1], axis=-1, keepdims=True) < 0, -1.0, 1.0)
@@ -339,10 +346,8 @@ def join_values(old, new, start: int, end: int, fps: float, window=None) -> np.n
     shape = old.shape[1:]
     wide = slice(max(first - 1, 0), min(stop + 1, len(old)))
     diff = (old[wide] - new[wide]).reshape(wide.stop - wide.start, -1, 1)
-    scale = np.maximum(np.percentile(np.abs(np.diff(old.reshape(len(old), -1), axis=0)), 99, axis=0), 1e-6) \
-        if len(old) > 1 else np.full(diff.shape[1], 1e-6)
     ends = (diff[:3] if first > 0 else None, diff[::-1][:3] if stop < len(old) else None)
-    offset = _join_offset(ends, stop - first, scale, fps)
+    offset = _join_offset(ends, stop - first, fps)
     out[first:stop] = new[first:stop] + offset.reshape(stop - first, *shape)
     return out
 
@@ -368,36 +373,37 @@ def _end_logs(diff, left: bool, right: bool):
             logs(diff[::-1][:3]) if right and len(diff) >= 3 else None)
 
 
-def _join_offset(ends, count, speed, fps) -> np.ndarray:
+def _join_offset(ends, count, fps) -> np.ndarray:
     """(count, J, k) offsets over the window: from each end with a take beyond it (`ends`, each the
-    differences old - new at the frame beyond, the end frame and the next one inside, or None) a
-    quintic Hermite runs from the difference's value, slope and curvature there (central
-    differences) to zero inside, so the joined take continues the old one to second order."""
+    differences old - new at the frame beyond, the end frame and the next one inside, or None)
+    quintic Hermites run from the difference's value, slope and curvature there (central
+    differences) to zero inside, each over its own length, so the joined take continues the old
+    one to second order."""
     left, right = ends
     shape = next(e for e in ends if e is not None).shape[1:] if any(e is not None for e in ends) else None
     if shape is None or count < 2:
         return np.zeros((count,) + (shape or (1, 1)))
     offset = np.zeros((count,) + shape)
-    longest = max((count - 1) / fps, MIN_JOIN_S)
+    length = float(np.clip(0.5 * (count - 1), MIN_JOIN_S * fps, MAX_JOIN_S * fps))
+    length = max(min(length, count - 1), 1.0)
     t = np.arange(count, dtype=np.float64)
     for side, d in ((0, left), (1, right)):
         if d is None:
             continue
         value, slope, curve = d[1], (d[2] - d[0]) / 2, d[2] - 2 * d[1] + d[0]
+        moving, turning = (max(min(s * fps, count - 1), 1.0) for s in (JOIN_VELOCITY_S, JOIN_ACCELERATION_S))
         for joint in range(shape[0]):
-            length = min(_reach(np.linalg.norm(value[joint]), speed[joint], fps, MIN_JOIN_S, longest), count - 1)
-            u = t / max(length, 1.0)
-            near = u < 1.0
-            h = _hermite_to_zero(u[near], value[joint], slope[joint] * length, curve[joint] * length ** 2)
-            frames = np.flatnonzero(near) if side == 0 else count - 1 - np.flatnonzero(near)
-            offset[frames, joint] += h
+            h = (_hermite_to_zero(t / length, value[joint], 0.0, 0.0)
+                 + _hermite_to_zero(t / moving, 0.0, slope[joint] * moving, 0.0)
+                 + _hermite_to_zero(t / turning, 0.0, 0.0, curve[joint] * turning ** 2))
+            offset[:, joint] += h if side == 0 else h[::-1]
     return offset
 
 
 def _hermite_to_zero(u, value, slope, curve):
     """The quintic on [0, 1] from (value, slope, curvature) at 0 to (0, 0, 0) at 1 (in units of
-    the interval); u (N,), the rest (k,) -> (N, k)."""
-    u = u[:, None]
+    the interval), 0 beyond; u (N,), the rest (k,) -> (N, k)."""
+    u = np.clip(u, 0.0, 1.0)[:, None]
     h0 = 1 - 10 * u ** 3 + 15 * u ** 4 - 6 * u ** 5
     h1 = u - 6 * u ** 3 + 8 * u ** 4 - 3 * u ** 5
     h2 = 0.5 * u ** 2 - 1.5 * u ** 3 + 1.5 * u ** 4 - 0.5 * u ** 5
