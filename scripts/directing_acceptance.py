@@ -343,7 +343,7 @@ def sheet(rows, frames, path, title):
         draw.text((4, top + r * h + h // 2), label, fill="black")
         for c, cell in enumerate(cells):
             canvas.paste(Image.fromarray(images[cell]), (left + c * w, top + r * h))
-    canvas.save(path, optimize=True)
+    canvas.convert("P", palette=Image.Palette.ADAPTIVE, colors=64).save(path, optimize=True)   # small PNGs
 
 
 def histogram(nat, path):
