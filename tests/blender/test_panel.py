@@ -23,7 +23,11 @@ def _asked(calls, text):
 
 
 def test_main_panel_offers_generate_or_shows_progress(scene, addon):
+    import json
+
     ui = importlib.import_module(f"{addon.__name__}.ui.panel")
+    defaults = {kind: json.loads((h.REPO / "checkpoints" / kind / "model.config.json").read_text())
+                for kind in ("diffusion", "flow")}   # the bundled checkpoints' own sampling defaults
     h.rigify_metarig()
     for generator in ("DIFFUSION", "FLOW"):
         scene.gesture.generator = generator
@@ -34,10 +38,11 @@ def test_main_panel_offers_generate_or_shows_progress(scene, addon):
             assert _asked(calls, "Esc to cancel") == running
             # Auto: the checkpoint's own value, no magic number (Steps 0, Temperature -1)
             assert _asked(calls, "'steps_auto'") == (generator == "DIFFUSION")
-            assert _asked(calls, "Steps: 12 (checkpoint)") == (generator == "DIFFUSION")
+            assert _asked(calls, f"Steps: {defaults['diffusion']['default_steps']:d} (checkpoint)") == (generator == "DIFFUSION")
             assert _asked(calls, "'speech_adherence'") == (generator == "DIFFUSION")
             assert _asked(calls, "'temperature_auto'") == (generator == "FLOW")
-            assert _asked(calls, "Temperature: 0.80 (checkpoint)") == (generator == "FLOW")
+            assert _asked(calls, f"Temperature: {defaults['flow']['default_temperature']:.2f} (checkpoint)") == (
+                generator == "FLOW")
             assert _asked(calls, "'pause_calm'") and _asked(calls, "'emphasis'")   # both generators
             assert _asked(calls, "prop_decorator(bpy.data.scenes['Scene'].gesture, 'energy')")   # keyable
             assert _asked(calls, "'follow_keys'")
