@@ -1,7 +1,6 @@
 """core.pipeline.directing: energy over time, keyed poses, a regenerated range joined to the take,
 and the command line's --energy, --keys and --regenerate."""
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,11 +10,11 @@ from core.commands.cli import main
 from core.errors import ArgumentError
 from core.motion import rotations as rot
 from core.motion.bvh import read_bvh
+from core.paths import REPO
 from core.pipeline import directing
 from core.pipeline.rhythm import RhythmMap
 
 FPS = 30.0
-REPO = Path(__file__).resolve().parent.parent
 
 
 def _take(frames=300, joints=4, seed=0):
