@@ -295,8 +295,9 @@ def scene_energy(scene, frame_start: int, frame_count: int):
 
 
 def keyed_in_strip(context):
-    """(keyed poses, keyed bones, the strip's frames) of the rig's own Action on mapped bones
-    within the strip (the panel's note beside Follow My Keys), or None without a rig or strip."""
+    """(keyed poses, keyed bones, baked bones) of the rig's own Action on mapped bones within the
+    strip (the panel's note beside Follow My Keys; rig.baked: not followed), or None without a
+    rig or strip."""
     scene = context.scene
     try:
         obj = _resolve_armature(context, "")
@@ -305,8 +306,10 @@ def keyed_in_strip(context):
         return None
     first = int(strip.frame_final_start)
     bones = set(rig.mapping_for(obj, model_skeleton()).values())
-    found = rig.keyed_frames(obj, keyframes.own_action(obj), bones, first, int(strip.frame_final_end) - first)
-    return sum(len(frames) for _curves, frames in found.values()), len(found), int(strip.frame_final_end) - first
+    count = int(strip.frame_final_end) - first
+    found = rig.keyed_frames(obj, keyframes.own_action(obj), bones, first, count)
+    followed = [frames for _curves, frames in found.values() if not rig.baked(frames, count)]
+    return sum(len(frames) for frames in followed), len(followed), len(found) - len(followed)
 
 
 _defaults = {}   # {config file identity: {"steps": .., "temperature": ..}}

@@ -175,11 +175,20 @@ def keyed_frames(obj, action, bones, frame_start: int, frame_count: int) -> dict
     return found
 
 
+def baked(frames, frame_count: int) -> bool:
+    """Keys on most of the strip's frames are a performance (a mocap or baked clip), not poses to
+    pass through: following them would only copy them."""
+    return len(frames) > frame_count / 2
+
+
 def keyed_poses(obj, action, bones, frame_start: int, frame_count: int) -> dict:
-    """The keyed poses of `action` on `bones` within the frames (keyed_frames): {bone: {frame -
-    frame_start: channel values in the bone's rotation mode}}, each the bone's whole rotation there."""
+    """The keyed poses of `action` on `bones` within the frames (keyed_frames), baked bones left
+    out: {bone: {frame - frame_start: channel values in the bone's rotation mode}}, each the
+    bone's whole rotation there."""
     poses = {}
     for bone, (curves, frames) in keyed_frames(obj, action, bones, frame_start, frame_count).items():
+        if baked(frames, frame_count):
+            continue
         defaults = _DEFAULT_CHANNELS[_rotation_path(obj.pose.bones[bone].rotation_mode)]
         poses[bone] = {f - frame_start: [c.evaluate(float(f)) if c is not None else d
                                          for c, d in zip(curves, defaults)] for f in frames}

@@ -66,9 +66,9 @@ class VIEW3D_PT_gesture_main(bpy.types.Panel):
         col.prop(settings, "follow_keys")
         keyed = generate.keyed_in_strip(context) if settings.follow_keys else None
         if keyed is not None:
-            poses, bones, frames = keyed
-            if poses > frames * max(bones, 1) / 2:   # a key on most frames: a whole clip
-                col.label(text=f"Keys on most frames of {bones} bone(s): the take would copy them", icon="ERROR")
+            poses, bones, baked = keyed
+            if baked:
+                col.label(text=f"{baked} bone(s) keyed on most frames (a baked clip): not followed", icon="INFO")
             col.label(text=f"Through {poses} keyed pose(s) on {bones} bone(s)" if poses
                       else "No keys of the rig's own on mapped bones in the strip", icon="KEYFRAME")
         col.prop(settings, "body_parts")

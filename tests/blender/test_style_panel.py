@@ -141,7 +141,12 @@ def test_after_generate_the_last_take_and_the_target_are_shown(scene, addon, mon
     pipeline = importlib.import_module(f"{addon.__name__}.core.pipeline.generate")
     calls = []
     generate = pipeline.generate
-    monkeypatch.setattr(pipeline, "generate", lambda *a, **k: calls.append((a, k, generate(*a, **k))) or calls[-1][2])
+    def recorded(generator, speech, **options):   # the speech kept: the pipeline empties a handed-over list
+        speech = pipeline.handed_over(speech)
+        calls.append(((generator, speech), options, generate(generator, speech, **options)))
+        return calls[-1][2]
+
+    monkeypatch.setattr(pipeline, "generate", recorded)
     _, action = _import_reference(scene)
     target = h.rigify_metarig()
     h.add_sound_strip(scene, h.write_wav(tmp_path / "speech.wav", seconds=3.0))
