@@ -278,7 +278,8 @@ def test_wrong_checkpoint_kind_is_a_clear_error(tmp_path):
 
 def test_shipped_model_has_no_seam_at_window_joins():
     """20 s from the shipped checkpoint: acceleration where windows meet is like anywhere else,
-    while windows sampled independently and cut together (the control) show their seams."""
+    while windows sampled independently and cut together (the control) show their seams. Measured
+    on the sampler's own output: the pipeline's smoothing afterwards would hide a seam."""
     import numpy as np
 
     from core.models.diffusion import DiffusionGenerator
@@ -295,7 +296,7 @@ def test_shipped_model_has_no_seam_at_window_joins():
     joins = [(b + a + window) // 2 for a, b in zip(starts, starts[1:])]   # middle of each overlap
 
     def seam_ratios(poses):
-        motion = generator.decode(smooth(poses[None], generator.smoothing_frames)[0])
+        motion = generator.decode(poses)
         accel = np.linalg.norm(np.diff(fk(motion)[0], n=2, axis=0), axis=-1).mean(axis=1)
         near = np.concatenate([accel[max(0, j - 4):j + 4] for j in joins])
         return near.max() / np.percentile(accel, 99), near.mean() / accel.mean()
