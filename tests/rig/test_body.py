@@ -145,3 +145,22 @@ def test_fingers_stay_within_their_bend_and_never_bend_back(model, seed):
     assert np.nanmax(m.finger_bend) <= TARGETS.finger_bend
     flexion = m.finger_flexion[:, :, 1:, 1:]   # index to little finger, middle and end joints
     assert np.nanmin(flexion) > -15.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["diffusion", "flow"])
+def test_both_generators_whole_bodies_keep_the_fingers_within_their_bend(kind):
+    """The shipped generators through the pipeline, several seeds of the bundled speech: no finger
+    joint bends past core.motion.limits' target, none bends back."""
+    from core.models.generator import load_generator
+    from core.motion.limits import TARGETS
+    from core.motion.measures import measure
+    from core.paths import REPO
+    from core.pipeline.generate import generate_takes
+    from core.speech.audio import load_audio
+
+    speech = load_audio(REPO / "assets" / "speech_sample.wav")
+    for take in generate_takes(load_generator(kind), speech, seed=1, takes=3):
+        m = measure(take.body)
+        assert np.nanmax(m.finger_bend) <= TARGETS.finger_bend
+        assert np.nanmin(m.finger_flexion[:, :, 1:, 1:]) > -15.0
