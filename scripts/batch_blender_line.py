@@ -13,7 +13,6 @@ runs on that strip. Exit status: the batch entry's (0 done, 1 with `error: ...` 
 import argparse
 import importlib
 import os
-import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -23,26 +22,8 @@ import bpy
 REPO = Path(__file__).resolve().parent.parent
 REPOSITORY = "gesture_batch"
 PACKAGE = f"bl_ext.{REPOSITORY}.gesture_addon"
-COPIED = ("__init__.py", "blender_manifest.toml", "core", "gesture_addon", "operators", "ui")
-
-
-def enable_addon(folder: Path):
-    """The checkout as the extension bl_ext.gesture_batch.gesture_addon; returns its module."""
-    target = folder / "gesture_addon"
-    target.mkdir()
-    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    for name in COPIED:
-        source = REPO / name
-        if source.is_dir():
-            shutil.copytree(source, target / name, ignore=ignore)
-        else:
-            shutil.copy2(source, target / name)
-    os.symlink(REPO / "checkpoints", target / "checkpoints")
-    repos = bpy.context.preferences.extensions.repos
-    repo = repos.new(name="Gesture batch", module=REPOSITORY, custom_directory=str(folder))
-    repo.use_custom_directory = True
-    bpy.ops.preferences.addon_enable(module=PACKAGE)
-    return importlib.import_module(PACKAGE)
+sys.path.insert(0, str(REPO / "scripts"))
+import demo  # noqa: E402  (the demo's extension install, under this repository's name)
 
 
 def main(argv) -> int:
@@ -52,7 +33,7 @@ def main(argv) -> int:
     args, batch_arguments = parser.parse_known_args(argv)
     with tempfile.TemporaryDirectory(prefix="gesture-batch-ext-") as folder:
         try:
-            enable_addon(Path(folder))
+            demo.enable_extension(Path(folder), REPOSITORY)
             bpy.ops.wm.open_mainfile(filepath=str(Path(args.scene).resolve()))
             compat = importlib.import_module(f"{PACKAGE}.gesture_addon.compat")
             scene = bpy.context.scene

@@ -28,12 +28,15 @@ def scratch_dir(prefix: str) -> Path:
     return Path(folder.name)
 
 
-def enable_extension():
-    """Install the working tree as an extension in a private repository (an isolated Blender user
-    folder) and enable it, as the packaged zip would be."""
+def enable_extension(root: Path | None = None, repository: str = "gesture_demo"):
+    """Install the working tree as an extension in a private repository (`root`, else a scratch
+    folder; an isolated Blender user folder) and enable it as bl_ext.<repository>.gesture_addon,
+    as the packaged zip would be. Returns the add-on's module."""
+    import importlib
+
     import bpy
 
-    root = scratch_dir("gesture-demo-ext-")
+    root = root or scratch_dir("gesture-demo-ext-")
     target = root / "gesture_addon"
     target.mkdir()
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
@@ -45,13 +48,11 @@ def enable_extension():
             shutil.copy2(source, target / name)
     if (REPO / "checkpoints").is_dir():
         os.symlink(REPO / "checkpoints", target / "checkpoints")
-    repo = bpy.context.preferences.extensions.repos.new(name="Gesture demo", module="gesture_demo",
+    repo = bpy.context.preferences.extensions.repos.new(name=repository, module=repository,
                                                         custom_directory=str(root))
     repo.use_custom_directory = True
-    module = "bl_ext.gesture_demo.gesture_addon"
+    module = f"bl_ext.{repository}.gesture_addon"
     bpy.ops.preferences.addon_enable(module=module)
-    import importlib
-
     return importlib.import_module(module)
 
 
