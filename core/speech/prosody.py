@@ -20,7 +20,6 @@ import time
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from scipy.signal import find_peaks
 
 from .audio import SAMPLE_RATE, SignalView
 from ..errors import AudioError
@@ -119,6 +118,57 @@ def _pitch_blocks(length: int, step: float):
         yield first, stop, round(max(0, first_step - context) * hop), length - round(spare * hop)
 
 
+def _higher_ground(x, peak: int, height: float, direction: int) -> int:
+    """The nearest index from `peak` in `direction` (-1, 1) where x exceeds height (-1 or len(x) if
+    none), searched in doubling spans so that long speech costs about the distances found."""
+    span = 64
+    while True:
+        if direction < 0:
+            low = max(0, peak - span)
+            above = np.flatnonzero(x[low:peak] > height)
+            if len(above):
+                return low + above[-1]
+            if low == 0:
+                return -1
+        else:
+            high = min(len(x), peak + 1 + span)
+            above = np.flatnonzero(x[peak + 1:high] > height)
+            if len(above):
+                return peak + 1 + above[0]
+            if high == len(x):
+                return len(x)
+        span *= 2
+
+
+def find_peaks(x, prominence: float, distance: int) -> np.ndarray:
+    """The peaks scipy.signal.find_peaks(x, prominence=, distance=) returns, the same indices: importing
+    scipy.signal (it imports scipy.stats) takes longer than the rest of the speech features."""
+    x = np.asarray(x, dtype=np.float64)
+    step = np.diff(x)
+    moving = np.flatnonzero(step)
+    # a rise, a plateau (maybe empty), then a fall: the plateau's middle, rounded down
+    top = np.flatnonzero((step[moving[:-1]] > 0) & (step[moving[1:]] < 0))
+    peaks = (moving[top] + 1 + moving[top + 1]) // 2
+    # the highest peaks first, each removing the lower ones closer than `distance`
+    keep = np.ones(len(peaks), dtype=bool)
+    for j in np.argsort(x[peaks])[::-1]:
+        if keep[j]:
+            k = j - 1
+            while k >= 0 and peaks[j] - peaks[k] < distance:
+                keep[k], k = False, k - 1
+            k = j + 1
+            while k < len(peaks) and peaks[k] - peaks[j] < distance:
+                keep[k], k = False, k + 1
+    peaks = peaks[keep]
+    # prominence: the height above the higher of the lowest points on each side before higher ground
+    prominent = np.zeros(len(peaks), dtype=bool)
+    for n, peak in enumerate(peaks):
+        height = x[peak]
+        first, last = _higher_ground(x, peak, height, -1) + 1, _higher_ground(x, peak, height, 1)
+        prominent[n] = height - max(x[first:peak + 1].min(), x[peak:last].min()) >= prominence
+    return peaks[prominent]
+
+
 def prosody_columns(audio16k, times: np.ndarray, energy_db: np.ndarray, flux: np.ndarray,
                     speech: np.ndarray, row_rate: float, timings: dict | None = None) -> np.ndarray:
     """(rows, 5) float32, see the module docstring. energy_db and flux are per row; `timings`
@@ -145,7 +195,7 @@ def prosody_columns(audio16k, times: np.ndarray, energy_db: np.ndarray, flux: np
     out[:, 3] = np.minimum(flux / typical, 10.0)
 
     smoothed = gaussian_filter1d(energy_db, sigma=max(0.05 * row_rate, 0.5))
-    peaks, _ = find_peaks(smoothed, prominence=SYLLABLE_PROMINENCE_DB, distance=max(1, int(0.1 * row_rate)))
+    peaks = find_peaks(smoothed, SYLLABLE_PROMINENCE_DB, max(1, int(0.1 * row_rate)))
     peaks = peaks[speech[peaks]]
     impulses = np.zeros(rows)
     impulses[peaks] = row_rate  # a peak per row -> per second after smoothing
