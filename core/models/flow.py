@@ -391,9 +391,15 @@ class GestureFlow(nn.Module):
         # windows of every frame at once would hold audio_window copies of it)
         projected = self.audio_proj(audio)                                   # (B, T, p)
         audio_code = self.global_encoder.encode_audio(audio)                # (B, N, G)
-        inverses = [torch.linalg.inv(step.invconv.weight()) for step in self.steps]
+        # FlowStep.reverse with what does not change between frames taken out of the loop (inverse
+        # weights, the GRU's flat weights, the actnorm's scale): the per-frame calls are most of the time
+        steps = []
+        for step in reversed(self.steps):
+            coupling, actnorm = step.coupling, step.actnorm
+            steps.append((coupling.keep, coupling.gru._flat_weights, coupling.out.weight, coupling.out.bias,
+                          torch.linalg.inv(step.invconv.weight()).T, torch.exp(-actnorm.logs), actnorm.bias))
         history = start_poses.clone()
-        states = [None] * len(self.steps)
+        states = [history.new_zeros(1, history.shape[0], c.hidden) for _ in steps]
         out = torch.empty(codes.shape)
         report_every = max(1, frames // 50)
         for i in range(frames):
@@ -404,8 +410,14 @@ class GestureFlow(nn.Module):
             audio_small = projected[:, i:i + c.audio_window].flatten(1)[:, None]
             cond = torch.cat([history.flatten(1)[:, None], audio_small, f], -1)
             x = codes[:, i:i + 1]
-            for k in reversed(range(len(self.steps))):
-                x, states[k] = self.steps[k].reverse(x, cond, states[k], weight_inverse=inverses[k])
+            for k, (keep, gru_weights, out_weight, out_bias, inverse_t, unscale, bias) in enumerate(steps):
+                kept = x[..., :keep]
+                # AffineCoupling.reverse, InvConv1x1LU.reverse, ActNorm.reverse
+                hidden, states[k] = torch.gru(torch.cat([kept, cond], -1), states[k], gru_weights,
+                                              True, 1, 0.0, False, False, True)
+                shift, raw = F.linear(hidden, out_weight, out_bias).chunk(2, -1)
+                x = torch.cat([kept, x[..., keep:] / (2 * torch.sigmoid(raw)) - shift], -1)
+                x = (x @ inverse_t) * unscale - bias
             out[:, i] = x[:, 0]
             history = torch.cat([history[:, 1:], x], 1)
             if progress is not None and i % report_every == 0:

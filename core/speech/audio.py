@@ -27,10 +27,12 @@ def _describe(source):
 
 def _resampler(rate):
     """Block-wise polyphase resampling equal to one resample_poly call on the whole signal."""
-    from scipy.signal import resample_poly
-
     divisor = gcd(SAMPLE_RATE, rate)
     up, down = SAMPLE_RATE // divisor, rate // divisor
+    if up == down:   # 16 kHz passes through without importing scipy.signal, which is slow to import
+        return up, down, 0, None
+    from scipy.signal import resample_poly
+
     # input context each side: longer than resample_poly's default filter half-length
     # (10 * max(up, down) taps at the upsampled rate = 10 * max(up, down) / up input samples)
     context = down * int(np.ceil((10 * max(up, down) / up + 16) / down))

@@ -296,3 +296,27 @@ def test_random_codes_are_truncated_at_latent_clip_times_temperature(monkeypatch
     generator.latent_clip = 0.0  # disabled: the Student-t tails come through
     generate(generator, audio, seed=3, temperature=1.0)
     assert float(seen[-1].abs().max()) > 2.5
+
+
+def test_sampling_loop_equals_the_flow_steps_reverse_bit_for_bit():
+    """GestureFlow.sample runs FlowStep.reverse with its per-frame constants taken out of the loop:
+    the same bits as the layers' own reverse, frame by frame with carried GRU states."""
+    model = GestureFlow(tiny_config())
+    model.loss(torch.randn(2, 12, 6), torch.randn(2, 14, 4))
+    randomise(model, 0.2)
+    model.eval()
+    c = model.config
+    audio = torch.randn(1, 15 + c.history + c.lookahead, 4)
+    start = torch.randn(1, c.history, 6)
+    codes = model.latent.sample((1, 15, 6), 1.0, torch.Generator().manual_seed(4))
+    sampled = model.sample(audio, start, codes)
+    with torch.no_grad():
+        projected, audio_code = model.audio_proj(audio), model.global_encoder.encode_audio(audio)
+        history, states, frames = start.clone(), None, []
+        for i in range(codes.shape[1]):
+            f = model.global_encoder.combine(model.global_encoder.encode_pose(history), audio_code[:, i:i + 1])
+            cond = torch.cat([history.flatten(1)[:, None], projected[:, i:i + c.audio_window].flatten(1)[:, None], f], -1)
+            x, states = model.flow_reverse(codes[:, i:i + 1], cond, states)
+            frames.append(x)
+            history = torch.cat([history[:, 1:], x], 1)
+    assert torch.equal(sampled, torch.cat(frames, 1))
