@@ -84,7 +84,8 @@ def add_arguments(parser) -> None:
                        help="instead of the two generators, compare these checkpoints (an ablation); "
                             "@1.5 sets a diffusion checkpoint's speech adherence (guidance scale), "
                             "@pause_calm=0,emphasis=0 the speech rhythm (core.pipeline.rhythm), "
-                            "@smoothing_frames=1 the temporal smoothing (sigma in frames)")
+                            "@smoothing_frames=1 the temporal smoothing (sigma in frames), "
+                            "@steps=8 the diffusion sampler's steps")
     group.add_argument("--voices-style", nargs="*", default=[], metavar="REFERENCE.bvh",
                        help="style references: every system also runs on the unseen voices styled with each "
                             "of them (row 'unseen voices, styled'), to check that a style keeps the speech coupling")
@@ -342,11 +343,12 @@ class SystemResult:
     seconds_per_second: float = float("nan")
 
 
-VARIANT_OPTIONS = ("speech_adherence", "pause_calm", "emphasis", "smoothing_frames")
+VARIANT_OPTIONS = ("speech_adherence", "pause_calm", "emphasis", "smoothing_frames", "steps")
 
 
 def variant_options(spec: str) -> dict:
-    """'1.5' (a speech adherence) or 'pause_calm=0,emphasis=0' -> generate() options."""
+    """'1.5' (a speech adherence), 'pause_calm=0,emphasis=0' or 'steps=8' (a diffusion checkpoint's
+    sampler steps) -> generate() options."""
     options = {}
     for item in spec.split(","):
         key, _, value = item.rpartition("=")
@@ -354,7 +356,7 @@ def variant_options(spec: str) -> dict:
         if key not in VARIANT_OPTIONS:
             raise GestureError(f"--voices-variants: unknown option {key!r} (use {', '.join(VARIANT_OPTIONS)})")
         try:
-            options[key] = float(value)
+            options[key] = int(value) if key == "steps" else float(value)
         except ValueError:
             raise GestureError(f"--voices-variants: {key} takes a number, got {value!r}") from None
     return options

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .audio import SAMPLE_RATE, SignalView, load_audio, n_frames
+from .cache import SpeechCache
 from ..errors import AudioError
 from .prosody import PROSODY_COLUMNS, normalise_per_utterance, prosody_columns, speech_rows
 
@@ -322,7 +323,7 @@ def compute_features(audio16k: np.ndarray, fps: float, config: FeatureConfig | N
     """(n_frames(len(audio16k) + sum(pad), fps) * config.subframes, config.dim) float32: the
     features of the speech with pad[0] samples of silence before it and pad[1] after (as if
     concatenated, without the copy). `timings` (a dict) receives the seconds spent per stage
-    (log-mel features only)."""
+    (log-mel features only; then they are computed, never taken from FEATURES)."""
     config = config or FeatureConfig()
     audio16k = np.asarray(audio16k, dtype=np.float32)
     if audio16k.ndim != 1:
@@ -332,7 +333,15 @@ def compute_features(audio16k: np.ndarray, fps: float, config: FeatureConfig | N
     signal = SignalView(audio16k, *pad)
     if config.kind == "wavlm":
         return _wavlm_features(signal.read(0, len(signal)) if any(pad) else audio16k, fps, config)
-    return _logmel_features(signal, fps, config, timings)
+    if timings is not None:   # a measurement of the work itself
+        return _logmel_features(signal, fps, config, timings)
+    settings = {"version": FEATURE_VERSION, "fps": float(fps), "config": config.to_dict(), "pad": [int(p) for p in pad]}
+    return FEATURES.get(audio16k, settings, lambda: _logmel_features(signal, fps, config))
+
+
+# the features of the last speech computed (core.speech.cache): a new seed, style or energy on the
+# same speech reuses them
+FEATURES = SpeechCache()
 
 
 # --- cache ---------------------------------------------------------------------------------------

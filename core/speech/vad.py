@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .audio import SAMPLE_RATE, SignalView
+from .cache import SpeechCache
 from ..errors import AudioError
 
 CHUNK = 512          # samples per VAD decision at 16 kHz (32 ms)
@@ -90,10 +91,20 @@ def _model():
 def speech_probability(audio16k) -> tuple[np.ndarray, np.ndarray]:
     """(probabilities (N,), chunk centre times in s (N,)): one Silero decision per 32 ms chunk.
     audio16k: a 1-D array or a core.speech.audio.SignalView (read block by block, never copied whole)."""
+    if not isinstance(audio16k, SignalView):   # the rhythm's pass over the plain speech: kept (PROBABILITIES)
+        audio = np.asarray(audio16k, dtype=np.float32).ravel()
+        return PROBABILITIES.get(audio, {"chunk": CHUNK, "context": CONTEXT},
+                                 lambda: _probability(SignalView(audio)))
+    return _probability(audio16k)
+
+
+# the rhythm's voice activity of the last speech (core.speech.cache)
+PROBABILITIES = SpeechCache()
+
+
+def _probability(signal: SignalView) -> tuple[np.ndarray, np.ndarray]:
     import torch
 
-    signal = audio16k if isinstance(audio16k, SignalView) else \
-        SignalView(np.asarray(audio16k, dtype=np.float32).ravel())
     n = int(np.ceil(len(signal) / CHUNK))
     if n == 0:
         return np.zeros(0, np.float32), np.zeros(0)
