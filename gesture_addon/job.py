@@ -7,6 +7,7 @@ No bpy here: only numpy and the add-on's core.
 from __future__ import annotations
 
 import functools
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,15 +56,82 @@ def _load_generator(kind, checkpoint):
     key = _cache_key(kind, checkpoint)
     if key is None:
         return load_generator(kind, None)  # an unknown kind: its clear error
-    if key not in _loaded:
-        generator = load_generator(kind, checkpoint or None)
-        _loaded.clear()  # one model in memory at a time
-        _loaded[key] = generator
-    return _loaded[key]
+    with _loading:   # a Generate during the preloading waits for its model instead of loading another
+        if key not in _loaded:
+            generator = load_generator(kind, checkpoint or None)
+            _loaded.clear()  # one model in memory at a time
+            _loaded[key] = generator
+        return _loaded[key]
+
+
+_loading = threading.Lock()
 
 
 # Tests replace this with a test double; the add-on always loads a real checkpoint.
 load_generator_hook = _load_generator
+
+# a second of quiet speech-like noise: the warm-up Generate of the preloading
+WARM_UP_SECONDS = 1.0
+
+
+def warm_up(generator):
+    """One short generation on noise: everything a Generate imports or loads on first use (the
+    VAD's weights, Praat, scipy, the body model, the retargeting) is then in memory."""
+    from ..core.pipeline.generate import generate_takes
+    from ..core.rig.transfer import body_on_rig  # noqa: F401 - imported for the first Generate
+    from ..core.speech.audio import SAMPLE_RATE
+
+    noise = np.random.default_rng(0).normal(0.0, 0.05, int(WARM_UP_SECONDS * SAMPLE_RATE)).astype(np.float32)
+    generate_takes(generator, noise, seed=0)
+
+
+class Preloader:
+    """Imports torch and loads a generator in a daemon thread before the first Generate asks for
+    it (the add-on starts it when it is enabled and when the panel is first drawn, never under
+    `blender -b`). A failure is kept in `error` for the panel; Generate then loads the model
+    itself and reports what goes wrong."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._thread = None
+        self._key = None
+        self.error = None
+
+    def asked(self, kind: str, checkpoint: str) -> bool:
+        """Whether `kind` / `checkpoint` is loaded, or was preloaded already (a failure is not retried)."""
+        return (kind, checkpoint) == self._key or generator_loaded(kind, checkpoint)
+
+    def start(self, kind: str = "diffusion", checkpoint: str = "") -> bool:
+        """Begin loading `kind` / `checkpoint` unless it is loaded or loading; never waits (draw()
+        calls it). True when a thread was started."""
+        with self._lock:
+            if self.asked(kind, checkpoint):
+                return False
+            if self._thread is not None and self._thread.is_alive():
+                return False   # one at a time: the panel asks again on its next draw
+            self._key, self.error = (kind, checkpoint), None
+            self._thread = threading.Thread(target=self._main, args=(kind, checkpoint), daemon=True,
+                                            name="gesture preload")
+            self._thread.start()
+            return True
+
+    def _main(self, kind, checkpoint):
+        try:
+            warm_up(load_generator_hook(kind, checkpoint))
+        except Exception as error:  # noqa: BLE001 - shown by the panel; Generate reports its own
+            self.error = str(error) if isinstance(error, GestureError) else f"{type(error).__name__}: {error}"
+
+    @property
+    def loading(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def join(self, timeout=None):
+        thread = self._thread
+        if thread is not None:
+            thread.join(timeout)
+
+
+preloader = Preloader()
 
 
 @dataclass

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import job as jobs
 from .job import results_from_arrays, run_job
 from ..core.errors import Cancelled, GestureError
 
@@ -336,6 +337,29 @@ def run(job, python_path: str = "", progress=None, should_cancel=None):
         return run_job(job, progress, should_cancel)
     require_runtime(python_path)
     return run_in_worker_process(job, python_path, progress, should_cancel)
+
+
+def preload(kind: str = "diffusion", checkpoint: str = "") -> bool:
+    """Load the generator in a background thread where torch runs in Blender (jobs.preloader), so
+    that the first Generate finds it loaded; never under `blender -b`, whose scripts generate at
+    once (and whose exit no thread may race). Never waits: draw() calls it."""
+    import bpy
+
+    if bpy.app.background or jobs.preloader.asked(kind, checkpoint) or not torch_in_process():
+        return False
+    return jobs.preloader.start(kind, checkpoint)
+
+
+def preload_scene_generator():
+    """bpy.app.timers callback after the add-on is enabled: the current scene's generator."""
+    import bpy
+
+    settings = getattr(getattr(bpy.context, "scene", None), "gesture", None)
+    if settings is not None:
+        preload(settings.generator.lower(), settings.checkpoint)
+    else:
+        preload()
+    return None   # once
 
 
 class BackgroundJob:

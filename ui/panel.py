@@ -93,9 +93,22 @@ class VIEW3D_PT_gesture_main(bpy.types.Panel):
             status = runner.runtime.cached(preferences.python_path(context))
             if not status.usable:
                 col.label(text=status.summary, icon=status.icon)
+            elif status.mode == "in-process":
+                _preload_row(col, settings)
             op = col.operator("anim.gesture_generate", text="Generate", icon="ARMATURE_DATA")
             op.generator = settings.generator
             op.seed = settings.seed
+
+
+def _preload_row(layout, settings):
+    """The model loads in the background from the panel's first draw; its state, or why it failed."""
+    from ..gesture_addon import job
+
+    runner.preload(settings.generator.lower(), settings.checkpoint)
+    if job.preloader.loading:
+        layout.label(text="Loading the model in the background", icon="TIME")
+    elif job.preloader.error and not job.generator_loaded(settings.generator.lower(), settings.checkpoint):
+        layout.label(text=f"Loading the model failed: {job.preloader.error}", icon="ERROR")
 
 
 def _auto_row(layout, settings, name, default, form):
