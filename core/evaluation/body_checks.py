@@ -2,8 +2,9 @@
 core.motion.limits.TARGETS, and where they come from.
 
 - `staged_takes`: one sampling of the generator, finished by the pipeline's own steps
-  (core.pipeline.shaping, core.pipeline.rhythm, settle_root) with any of gesture gain, smoothing
-  and speech rhythm switched off; the variant with all three on is generate()'s take, bit for bit.
+  (core.pipeline.shaping, core.pipeline.rhythm, settle_root, core.rig.guard) with any of gesture
+  gain, smoothing, speech rhythm and the body's guards switched off; the variant with all on is
+  generate()'s take, bit for bit. The others are without the guards: they show where breaks come from.
 - `pop_shares`: which joints move a wrist in a frame faster than the target (the wrist's
   displacement split along the chain, root to elbow, joint by joint).
 - `outside_real`: frames whose pose channels leave the range real capture spans.
@@ -21,14 +22,15 @@ from ..motion.limits import TARGETS
 from ..motion.measures import SIDES, VIOLATIONS, violations
 from ..motion.skeleton import fk_arrays
 
-# (gesture gain, smoothing, speech rhythm) per pipeline variant
+# (gesture gain, smoothing, speech rhythm, guards) per pipeline variant
 FULL = "the full pipeline"
 VARIANTS = {
-    FULL: (True, True, True),
-    "no gesture gain": (False, True, True),
-    "no smoothing": (True, False, True),
-    "no speech rhythm": (True, True, False),
-    "the model alone (no gain, smoothing, rhythm)": (False, False, False),
+    FULL: (True, True, True, True),
+    "no guards": (True, True, True, False),
+    "no gesture gain (nor guards)": (False, True, True, False),
+    "no smoothing (nor guards)": (True, False, True, False),
+    "no speech rhythm (nor guards)": (True, True, False, False),
+    "the model alone (no gain, smoothing, rhythm, guards)": (False, False, False, False),
 }
 CHAIN = ("root", "Hips", "Spine2", "Spine3", "Arm", "ForeArm")   # what moves a wrist, top down
 
@@ -44,6 +46,7 @@ def staged_takes(generator, audio16k, seed: int, variants=VARIANTS, threads=None
 
     from ..models.representation import settle_root
     from ..pipeline import shaping
+    from ..rig.guard import guarded
     from ..pipeline.rhythm import rhythm_map
     from ..threads import torch_threads
 
@@ -54,12 +57,13 @@ def staged_takes(generator, audio16k, seed: int, variants=VARIANTS, threads=None
                             features=generator.rhythm_features(features))
         sampled = generator.sample(features, seed=int(seed), takes=1, progress=None, should_cancel=None)
         out = {}
-        for label, (gain, smoothing, speech_rhythm) in variants.items():
+        for label, (gain, smoothing, speech_rhythm, guards) in variants.items():
             poses = shaping.gesture_gain(generator, sampled) if gain else sampled
             sigma = generator.output_smoothing(None) if smoothing else 0.0
             poses = shaping.with_rhythm(shaping.smooth(poses, sigma), rhythm if speech_rhythm else None,
                                         generator.fps)
-            out[label] = settle_root(generator.decode(poses[0]))
+            motion = settle_root(generator.decode(poses[0]))
+            out[label] = guarded(motion) if guards else motion
     return out
 
 

@@ -150,7 +150,7 @@ def run_system(kind, path, clips, seeds, quick, span, threads) -> SystemRun:
     generator = load_generator(kind, path)
     run = SystemRun(kind)
     variants = {B.FULL: B.VARIANTS[B.FULL]} if quick else {
-        label: steps for label, steps in B.VARIANTS.items() if label != "no gesture gain" or B.has_gain(generator)}
+        label: steps for label, steps in B.VARIANTS.items() if not label.startswith("no gesture gain") or B.has_gain(generator)}
     model = body_model()
     bodies = {} if quick else {label: B.body_model_variant(model, *steps) for label, steps in BODY_VARIANTS.items()}
     started = time.time()

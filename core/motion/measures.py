@@ -95,9 +95,9 @@ def point_segment_distance(p, a, b):
     return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
 
 
-def segment_distance(p1, q1, p2, q2):
-    """Closest distance between segments p1-q1 and p2-q2, all (..., 3) (Ericson, Real-Time
-    Collision Detection, 5.1.9, vectorised)."""
+def closest_points(p1, q1, p2, q2):
+    """The closest points of segments p1-q1 and p2-q2, all (..., 3) (Ericson, Real-Time Collision
+    Detection, 5.1.9, vectorised): (on the first, on the second)."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a, e = (d1 * d1).sum(-1), (d2 * d2).sum(-1)
     b, c, f = (d1 * d2).sum(-1), (d1 * r).sum(-1), (d2 * r).sum(-1)
@@ -109,7 +109,13 @@ def segment_distance(p1, q1, p2, q2):
     s = np.where(t < 0.0, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0), s)
     s = np.where(t > 1.0, np.clip((b - c) / np.maximum(a, tiny), 0.0, 1.0), s)
     t = np.clip(t, 0.0, 1.0)
-    return np.linalg.norm((p1 + s[..., None] * d1) - (p2 + t[..., None] * d2), axis=-1)
+    return p1 + s[..., None] * d1, p2 + t[..., None] * d2
+
+
+def segment_distance(p1, q1, p2, q2):
+    """Closest distance between segments p1-q1 and p2-q2, all (..., 3)."""
+    a, b = closest_points(p1, q1, p2, q2)
+    return np.linalg.norm(a - b, axis=-1)
 
 
 def swing_angles(direction, rest, side_axis, palm_axis):

@@ -303,6 +303,18 @@ def expmap_continuity(r, axis=0):
     return _unwrap_quats(expmap_to_quat(r), axis=axis)
 
 
+def expmap_near(q, reference):
+    """The exp-map (..., 3) of rotations q (..., 4) nearest to exp-maps `reference` (..., 3) among
+    the rotation's equivalents (angle + 2 pi k about its axis): a small change of a frame keeps the
+    motion's own branch, and so its continuity, without re-expressing the other frames."""
+    r = quat_to_expmap(q)
+    angle = np.linalg.norm(r, axis=-1, keepdims=True)
+    unit = r / np.maximum(angle, 1e-12)
+    choices = np.stack([unit * (angle + 2 * np.pi * k) for k in (-1, 0, 1)])
+    best = np.argmin(np.linalg.norm(choices - np.asarray(reference)[None], axis=-1), axis=0)
+    return np.take_along_axis(choices, best[None, ..., None], axis=0)[0]
+
+
 def heading_angle(q):
     """Yaw about +y of the rotated +z axis (radians, 0 = facing +z), for (..., 4) xyzw."""
     forward = quat_apply(q, np.array([0.0, 0.0, 1.0]))

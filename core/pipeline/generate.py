@@ -2,7 +2,8 @@
 batch entry) and the evaluation.
 
     speech features -> sample (the generator's network) -> gesture gain -> style correction
-    -> smoothing -> speech rhythm -> decode -> settled root            generate(): the 9 joints
+    -> smoothing -> speech rhythm -> decode -> settled root -> the body's guards (core.rig.guard:
+    elbows within their flexion, arms out of the torso and head)      generate(): the 9 joints
     -> neck, head, clavicles and fingers from the body model  generate_takes(): the whole body
 
 One seed rule for everything random: take k of a run with seed S is the run with seed S + k - 1
@@ -16,6 +17,7 @@ from pathlib import Path
 from .. import validation as check
 from ..errors import ArgumentError
 from ..models.representation import settle_root
+from ..rig.guard import guarded
 from . import directing, shaping
 from .rhythm import rhythm_map
 
@@ -95,7 +97,7 @@ def generate(generator, audio16k, *, seed=0, takes=1, temperature=None, steps=No
 
         def finish(poses):
             poses = shaping.with_rhythm(shaping.smooth(poses, sigma), shaped, generator.fps)
-            return [settle_root(generator.decode(p)) for p in poses]
+            return [guarded(settle_root(generator.decode(p))) for p in poses]
 
         if strength > 0 and style_guidance:
             from .style_guidance import report_plain, styled

@@ -112,6 +112,7 @@ def generators():
 @pytest.mark.parametrize("kind", ["diffusion", "flow"])
 def test_staged_full_variant_is_generate_bit_for_bit(generators, kind):
     from core.pipeline.generate import generate
+    from core.rig.guard import guarded
 
     rng = np.random.default_rng(1)
     audio = (0.1 * rng.standard_normal(16000 * 3)).astype(np.float32)
@@ -120,10 +121,10 @@ def test_staged_full_variant_is_generate_bit_for_bit(generators, kind):
     plain = generate(generator, audio, seed=5)[0]
     assert np.array_equal(takes[B.FULL].rotations, plain.rotations)
     assert np.array_equal(takes[B.FULL].root_positions, plain.root_positions)
-    alone = takes["the model alone (no gain, smoothing, rhythm)"]
+    alone = takes["the model alone (no gain, smoothing, rhythm, guards)"]
     unshaped = generate(generator, audio, seed=5, smoothing_frames=0, pause_calm=0, emphasis=0)[0]
     if not B.has_gain(generator):
-        assert np.array_equal(alone.rotations, unshaped.rotations)
+        assert np.array_equal(guarded(alone).rotations, unshaped.rotations)
     span = B.channel_range(generator, [plain])
     assert not B.outside_real(generator, plain, span).any()
 

@@ -304,3 +304,15 @@ def test_soft_limit_swing_eases_only_above_the_knee_and_keeps_the_twist():
     swing = rot.quat_mul(eased, rot.quat_inv(q))
     axis = rot.quat_to_expmap(swing)
     np.testing.assert_allclose(axis @ d, 0.0, atol=1e-7)
+
+
+def test_expmap_near_keeps_the_reference_branch():
+    from core.motion.rotations import expmap_near, expmap_to_quat, quat_to_expmap
+
+    axis = np.array([0.0, 0.6, 0.8])
+    reference = axis * 3.3                       # past pi: the motion's own branch
+    q = expmap_to_quat(axis * 3.25)              # a small change of that frame
+    near = expmap_near(q, reference)
+    assert np.allclose(near, axis * 3.25)
+    assert np.linalg.norm(quat_to_expmap(q) - reference) > 1.0   # the principal branch would jump
+    assert np.allclose(expmap_near(q[None], np.zeros((1, 3))), quat_to_expmap(q[None]))

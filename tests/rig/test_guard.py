@@ -1,0 +1,105 @@
+"""core.rig.guard: elbows eased within their flexion, arms kept out of the torso and head."""
+import numpy as np
+import pytest
+
+from core.motion import rotations as rot
+from core.motion.limits import TARGETS
+from core.motion.measures import measure
+from core.motion.motion import Motion
+from core.motion.zeggs import zeggs_upper9_skeleton
+from core.rig.guard import ELBOW_KNEE, HEAD_RADIUS, TORSO_RADIUS, ease_elbows, guarded, keep_arms_clear, penetrations
+
+FPS = 20.0
+
+
+def standing(rotations) -> Motion:
+    frames = len(rotations)
+    return Motion(zeggs_upper9_skeleton(), rotations, np.tile([0.0, 0.95, 0.0], (frames, 1)), FPS)
+
+
+def slerp_path(a, b, frames):
+    """Exp-maps (frames, 3) from a to b and back (a cosine ease), the shortest way."""
+    qa, qb = rot.expmap_to_quat(np.asarray(a, float)), rot.expmap_to_quat(np.asarray(b, float))
+    if qa @ qb < 0:
+        qb = -qb
+    u = 0.5 - 0.5 * np.cos(np.linspace(0, 2 * np.pi, frames))
+    delta = rot.quat_to_expmap(rot.quat_mul(rot.quat_inv(qa), qb))
+    return rot.quat_to_expmap(rot.quat_mul(np.broadcast_to(qa, (frames, 4)), rot.expmap_to_quat(u[:, None] * delta)))
+
+
+def test_elbows_are_eased_below_their_limit_and_untouched_below_the_knee():
+    frames = 200
+    rotations = np.zeros((frames, 9, 3))
+    bend = np.radians(np.linspace(0.0, 178.0, frames))
+    rotations[:, 4, 0] = bend            # right elbow folds about its hinge
+    rotations[:, 7, 0] = bend[::-1]      # the left one unfolds
+    rotations[:, 4, 1] = 0.4             # with a twist that must survive
+    motion = standing(rotations)
+    before, after = measure(motion).elbow_flexion, measure(ease_elbows(motion)).elbow_flexion
+    assert before.max() > 170
+    assert after.max() < TARGETS.elbow_flexion
+    low = before < ELBOW_KNEE - 1e-6
+    assert np.allclose(after[low], before[low], atol=1e-6)
+    assert np.all(np.diff(after[:, 0]) >= -1e-9)   # still monotone (the left hand's bone is 1.6 degrees off its forearm's)
+    # smooth: the eased angle's steps never exceed the raw ones (tanh has slope <= 1)
+    assert np.abs(np.diff(after, axis=0)).max() <= np.abs(np.diff(before, axis=0)).max() + 1e-9
+    # the twist about the forearm's own axis (swing-twist decomposition) is kept
+    def twist(r):
+        q = rot.expmap_to_quat(r)
+        return 2 * np.arctan2(q[:, 1], q[:, 3])   # the forearm's axis is its local y
+    assert np.allclose(twist(ease_elbows(motion).rotations[:, 4]), twist(rotations[:, 4]), atol=1e-9)
+
+CLEAR = [-1.546, 0.969, -2.286]        # the right upper arm out in front, forearm 13 cm from the chest's axis
+THROUGH = [-2.824, -1.020, 2.003]      # ... turned so that the forearm passes through the chest
+
+
+def test_an_arm_through_the_chest_is_turned_out_smoothly():
+    frames = 200
+    rotations = np.zeros((frames, 9, 3))
+    rotations[:, 3] = CLEAR                           # held, then a sweep through the chest and back
+    rotations[50:150, 3] = slerp_path(CLEAR, THROUGH, 100)
+    rotations[:, 4] = [1.4, 0.0, 0.0]
+    motion = standing(rotations)
+    before = measure(motion)
+    assert before.forearm_chest[:, 0].min() < 0.02
+    cleared = keep_arms_clear(motion)
+    after = measure(cleared)
+    assert np.minimum(after.forearm_chest, after.wrist_chest).min() >= TARGETS.chest_clearance
+    assert penetrations(cleared, "Right")[0].max() < 0.005
+    # no pop: the wrist is no faster than the raw sweep allows, and it accelerates smoothly
+    assert after.wrist_speed.max() < max(1.5 * before.wrist_speed.max(), 1.0)
+    wrist = lambda m: np.asarray([measure(m).wrist_speed[:, 0]])  # noqa: E731
+    assert np.abs(np.diff(wrist(cleared))).max() < 0.5
+    # the left arm and the frames far from the contact are untouched
+    assert np.array_equal(cleared.rotations[:, 6:], motion.rotations[:, 6:])
+    assert np.array_equal(cleared.rotations[:20], motion.rotations[:20])
+    assert np.array_equal(cleared.rotations[-20:], motion.rotations[-20:])
+
+
+def test_a_hand_into_the_face_is_turned_out():
+    frames = 100
+    rotations = np.zeros((frames, 9, 3))
+    # the right arm raised in front, its elbow folded so that the hand sweeps into the face
+    raised = [-2.2, 0.0, 0.0]
+    rotations[:, 3] = slerp_path([-1.2, 0.0, -0.3], raised, frames)
+    rotations[:, 4] = [2.2, 0.0, 0.0]
+    motion = standing(rotations)
+    depth_before = penetrations(motion, "Right")[0]
+    if depth_before.max() < 0.02:
+        pytest.skip("the constructed pose does not reach the head on this skeleton")
+    cleared = keep_arms_clear(motion)
+    after = measure(cleared)
+    assert after.wrist_head.min() >= TARGETS.head_clearance
+    assert penetrations(cleared, "Right")[0].max() < 0.005
+
+
+def test_guarded_leaves_real_capture_unchanged(shared_data):
+    from core.motion.zeggs import load_upper9
+
+    for path in sorted((shared_data / "zeggs_upper9").glob("*.npy"))[:2]:
+        motion = load_upper9(path).resample(FPS)
+        assert np.abs(guarded(motion).rotations - motion.rotations).max() < 1e-9
+
+
+def test_radii_leave_room_beyond_the_targets():
+    assert TORSO_RADIUS > TARGETS.chest_clearance and HEAD_RADIUS > TARGETS.head_clearance
