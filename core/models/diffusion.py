@@ -42,6 +42,9 @@ from .base import CheckpointGenerator
 from .samplers import NoiseSchedule, make_scheduler
 
 
+PREDICTIONS = ("noise", "sample")
+
+
 @dataclass
 class DiffusionConfig:
     pose_dim: int                 # C: channels of the pose vector (PoseEncoding)
@@ -60,6 +63,11 @@ class DiffusionConfig:
     speech_dropout: float = 0.0   # training windows whose speech is replaced by a learned null
                                   # condition: enables classifier-free guidance ("speech adherence")
     velocity_weight: float = 0.0  # training only: weight of the velocity loss on the predicted clean poses
+    prediction: str = "noise"     # what the network predicts: "noise" (eps, DDPM) or "sample" (x0, as MDM)
+
+    def __post_init__(self):
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"unknown prediction {self.prediction!r}: use one of {', '.join(PREDICTIONS)}")
 
     @classmethod
     def from_dict(cls, values: dict) -> "DiffusionConfig":
@@ -208,7 +216,7 @@ class FinalLayer(nn.Module):
 
 
 class DiffMotionV2(nn.Module):
-    """eps_theta(x^n_{1:T}, a_{1:T}, n)."""
+    """eps_theta(x^n_{1:T}, a_{1:T}, n), or x0_theta where cfg.prediction is "sample"."""
 
     def __init__(self, cfg: DiffusionConfig):
         super().__init__()
@@ -236,6 +244,14 @@ class DiffMotionV2(nn.Module):
             h = block(h, c)
         return self.final_layer(h, c)
 
+    def noise_prediction(self, x, n, speech_condition):
+        """eps at step n whatever the network predicts (the samplers work on eps)."""
+        out = self(x, None, n, speech_condition=speech_condition)
+        if self.cfg.prediction == "noise":
+            return out
+        a_bar = self.schedule.alpha_bars.to(x.device)[n].to(x.dtype).view(-1, 1, 1)
+        return (x - a_bar.sqrt() * out) / (1 - a_bar).sqrt()
+
     def training_loss(self, batch):
         """Algorithm 1: n ~ U{1..N}, eps ~ N(0, I), MSE between eps and eps_theta."""
         x0, speech = batch["pose"], batch["speech"]
@@ -246,6 +262,13 @@ class DiffMotionV2(nn.Module):
             dropped = torch.rand(x0.shape[0], 1, 1, device=x0.device) < self.cfg.speech_dropout
             condition = torch.where(dropped, self.null_condition.expand_as(condition), condition)
         predicted = self(self.schedule.q_sample(x0, n, noise), None, n, speech_condition=condition)
+        if self.cfg.prediction == "sample":
+            # MDM's losses: the clean poses and their frame-to-frame change, every step alike
+            mse = F.mse_loss(predicted, x0)
+            if not self.cfg.velocity_weight:
+                return mse, {"mse": mse.detach()}
+            velocity = F.mse_loss(predicted[:, 1:] - predicted[:, :-1], x0[:, 1:] - x0[:, :-1])
+            return mse + self.cfg.velocity_weight * velocity, {"mse": mse.detach(), "velocity": velocity.detach()}
         mse = F.mse_loss(predicted, noise)
         if not self.cfg.velocity_weight:
             return mse, {"mse": mse.detach()}
@@ -339,7 +362,7 @@ class WindowedDenoiser:
                     condition = torch.cat([condition, self.model.null_condition.detach().expand_as(condition)])
                 n = torch.full((windows.shape[0],), index, dtype=torch.long)
                 with torch.no_grad():
-                    eps = self.model(windows, None, n, speech_condition=condition)
+                    eps = self.model.noise_prediction(windows, n, speech_condition=condition)
                 if self.guidance != 1.0:  # classifier-free guidance: u + s (c - u)
                     conditional, unconditional = eps.chunk(2)
                     eps = unconditional + self.guidance * (conditional - unconditional)

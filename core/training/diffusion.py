@@ -7,7 +7,7 @@ import torch
 
 from ..checkpoint import LICENCE
 from .dataset import windows as make_windows
-from ..models.diffusion import DiffMotionV2, DiffusionConfig
+from ..models.diffusion import PREDICTIONS, DiffMotionV2, DiffusionConfig
 from .. import validation as check
 from ..errors import GestureError
 
@@ -29,6 +29,8 @@ def add_training_arguments(parser) -> None:
                         help="fraction of windows trained without speech (enables --speech-adherence)")
     parser.add_argument("--diffusion-velocity-weight", type=check.cli_float(0.0, 100.0), default=defaults.velocity_weight,
                         help="weight of a velocity loss on the predicted clean poses (less jitter)")
+    parser.add_argument("--diffusion-prediction", choices=PREDICTIONS, default=defaults.prediction,
+                        help="what the network predicts: the noise (DDPM) or the clean poses (MDM)")
     parser.add_argument("--diffusion-speech-adherence", type=check.cli_float(0.0, 10.0), default=1.0,
                         help="guidance scale stored as the checkpoint default")
     parser.add_argument("--diffusion-default-steps", type=check.cli_int(1), default=20,
@@ -65,7 +67,8 @@ def build_diffusion_for_training(args, dataset):
                           context_frames=args.diffusion_context, dropout=args.diffusion_dropout,
                           mlp_ratio=getattr(args, "diffusion_mlp_ratio", DiffusionConfig.mlp_ratio),
                           speech_dropout=getattr(args, "diffusion_speech_dropout", 0.0),
-                          velocity_weight=getattr(args, "diffusion_velocity_weight", 0.0))
+                          velocity_weight=getattr(args, "diffusion_velocity_weight", 0.0),
+                          prediction=getattr(args, "diffusion_prediction", "noise"))
     model = DiffMotionV2(cfg)
     with torch.no_grad():
         model.condition_encoder.speech_mean.copy_(speech.mean(0))

@@ -209,26 +209,52 @@ def test_cancel_and_progress():
         sample(model, speech, steps=4, should_cancel=lambda: True)
 
 
-def test_fast_samplers_recover_a_point_mass_from_its_exact_noise():
-    """Given the exact eps of a point mass at m, DDIM and DPM-Solver++ in 8 steps
-    and the 500-step ancestral sampler land on m."""
+@pytest.mark.parametrize("prediction", ["noise", "sample"])
+def test_fast_samplers_recover_a_point_mass_from_its_exact_prediction(prediction):
+    """Given the exact eps (or the exact clean sample) of a point mass at m, DDIM and DPM-Solver++
+    in 8 steps and the 500-step ancestral sampler land on m."""
     schedule = NoiseSchedule(500, 1e-4, 0.05)
     m = 1.5   # the exact eps is (x - sqrt(ab) m) / sqrt(1 - ab)
 
     class PointMass(torch.nn.Module):
+        noise_prediction = DiffMotionV2.noise_prediction
+
         def __init__(self):
             super().__init__()
-            self.cfg = tiny_config(pose_dim=1, window=10)
+            self.cfg = tiny_config(pose_dim=1, window=10, prediction=prediction)
             self.schedule = schedule
             self.condition_encoder = type("C", (), {"speech": staticmethod(lambda sp: sp[:, ::2])})()
 
         def forward(self, x, speech, n, speech_condition=None):
+            if prediction == "sample":
+                return torch.full_like(x, m)
             ab = schedule.alpha_bars[n].float().view(-1, 1, 1)
             return (x - ab.sqrt() * m) / (1 - ab).sqrt()
 
     for sampler in ("ddim", "dpmpp", "ddpm"):
         out = sample(PointMass(), torch.zeros(20, 5), sampler=sampler, steps=8)
         assert torch.allclose(out, torch.full_like(out, m), atol=1e-3), sampler
+
+
+def test_a_clean_sample_model_trains_on_the_poses_and_their_velocity():
+    """prediction "sample": the loss is the clean poses' MSE plus the weighted MSE of their
+    frame-to-frame change, and it falls when the network fits them."""
+    torch.manual_seed(0)
+    model = randomised(DiffMotionV2(tiny_config(prediction="sample", velocity_weight=2.0)))
+    batch = {"pose": torch.randn(4, 24, 6), "speech": torch.randn(4, 48, 5)}
+    loss, parts = model.training_loss(batch)
+    assert set(parts) == {"mse", "velocity"}
+    assert torch.isclose(loss, parts["mse"] + 2.0 * parts["velocity"])
+    optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = float(loss)
+    for _ in range(60):
+        optimiser.zero_grad()
+        loss, _ = model.training_loss(batch)
+        loss.backward()
+        optimiser.step()
+    assert float(loss) < 0.8 * first
+    with pytest.raises(ValueError, match="prediction"):
+        tiny_config(prediction="velocity")
 
 
 def test_training_hook_checkpoint_and_generator_on_the_shared_data(tmp_path):
