@@ -49,6 +49,12 @@ def add_arguments(parser):
     parser.add_argument("--data", default=str(DEFAULT_DATA))
     parser.add_argument("--checkpoint", default=None, help="diffusion checkpoint for --quality")
     parser.add_argument("--seeds", type=check.cli_int(1), default=3, help="takes per clip for --quality")
+    parser.add_argument("--process", action="store_true",
+                        help="instead: whole `python -m core generate` processes on unseen speech (--voices), best "
+                             "of --repeats with the load average, and one run's stages (core.commands.stages) "
+                             "-> docs/reports/BENCHMARK_PROCESS.md and its picture")
+    parser.add_argument("--voices", default=str(DEFAULT_DATA / "voices"),
+                        help="folder of unseen speech for --process, joined in name order and cut to --seconds")
 
 
 class PeakMemory:
@@ -261,6 +267,8 @@ def run(args) -> int:
         torch.set_num_threads(args.threads)
     if args.quality:
         return run_quality(args)
+    if args.process:
+        return run_process(args)
     args.out = args.out or str(REPO / "docs" / "reports" / "BENCHMARK.md")
     audio_path = Path(args.audio) if args.audio else default_audio()
     clips = {s: speech_clip(audio_path, s) for s in args.seconds}
@@ -319,6 +327,120 @@ def run(args) -> int:
     write_text(args.out, "\n".join(lines))
     print(f"wrote {args.out}")
     return 0
+
+
+# the stages of the picture, in pipeline order: core.commands.stages' labels, each without the
+# stages inside it ("speech features" is then the log-mel spectrum and the per-utterance parts,
+# "pipeline" the smoothing, decoding and settling of the take)
+PROCESS_STAGES = ("Python start", "import numpy", "import torch", "import core and scipy", "model load",
+                  "voice activity (Silero)", "pitch (Praat)", "speech features", "sampling", "speech rhythm",
+                  "style correction", "pipeline", "body model", "leg IK", "resampling", "write BVH", "other")
+
+
+def process_stages(seconds: dict) -> dict:
+    return {name: seconds.get(name, 0.0) for name in PROCESS_STAGES}
+
+
+def unseen_speech(folder, seconds: float, path):
+    """The recordings of `folder`, joined in name order (repeated when shorter) and cut to `seconds`,
+    written to `path` as 16-bit 16 kHz WAV."""
+    import soundfile as sf
+
+    from ..speech.audio import load_audio
+
+    files = sorted(Path(folder).glob("*.wav"))
+    if not files:
+        raise GestureError(f"no WAV files in {folder}; pass --voices FOLDER")
+    audio = np.concatenate([load_audio(f) for f in files])
+    audio = np.tile(audio, int(np.ceil(seconds * SAMPLE_RATE / len(audio))))[:int(round(seconds * SAMPLE_RATE))]
+    sf.write(str(path), audio, SAMPLE_RATE, subtype="PCM_16")
+    return [f.name for f in files]
+
+
+def run_process(args) -> int:
+    import json
+    import subprocess
+    import sys
+
+    out = Path(args.out or REPO / "docs" / "reports" / "BENCHMARK_PROCESS.md")
+    picture = out.parent / "speed" / "cli_stages.png"
+    rows, stages = [], {}
+    with tempfile.TemporaryDirectory(prefix="gesture-process-") as folder:
+        for seconds in args.seconds:
+            wav = Path(folder) / f"speech{seconds:g}.wav"
+            names = unseen_speech(args.voices, seconds, wav)
+            for kind in args.generators:
+                command = ["generate", "--audio", str(wav), "--out", str(Path(folder) / "take.bvh"),
+                           "--generator", kind, "--quiet", "--threads", str(args.threads or 1)]
+                runs = []
+                for _ in range(args.repeats):
+                    load = os.getloadavg()[0]
+                    started = time.perf_counter()
+                    subprocess.run([sys.executable, "-m", "core", *command], cwd=REPO, check=True,
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                    runs.append((time.perf_counter() - started, load))
+                best, load = min(runs)
+                result = subprocess.run([sys.executable, "-m", "core.commands.stages", *command], cwd=REPO,
+                                        check=True, capture_output=True, text=True)
+                line = next(x for x in result.stdout.splitlines() if x.startswith("STAGES "))
+                stages[(kind, seconds)] = process_stages(json.loads(line[len("STAGES "):]))
+                rows.append((kind, seconds, best, load, runs))
+                print(f"{kind} {seconds:g} s: best {best:.2f} s (RTF {best / seconds:.3f}, load {load:.2f})", flush=True)
+    process_picture(stages, picture)
+    lines = ["# Benchmark: the whole command-line process", "",
+             f"Command: `python -m core benchmark --process --seconds {' '.join(f'{s:g}' for s in args.seconds)} "
+             f"--repeats {args.repeats}`, which rewrites this file with its latest run.  ",
+             f"Run: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC  ",
+             f"Machine: {machine_description()}  ",
+             f"Speech: the {len(names)} unseen voices of `{args.voices}` joined in name order and cut to length "
+             "(16 kHz, 16-bit WAV).  ",
+             f"Each row: `python -m core generate --audio SPEECH.wav --out TAKE.bvh --generator G --quiet --threads "
+             f"{args.threads or 1}` as a new process, wall clock from outside, best of {args.repeats}; the load average "
+             "(1 minute) read before each run, that of the best beside it.", "",
+             "| generator | speech (s) | whole process, best (s) | real-time factor | load average | all runs (s) |",
+             "|---|---|---|---|---|---|"]
+    for kind, seconds, best, load, runs in rows:
+        lines.append(f"| {kind} | {seconds:g} | {best:.2f} | {best / seconds:.3f} | {load:.2f} | "
+                     + ", ".join(f"{t:.2f} ({l:.1f})" for t, l in runs) + " |")
+    lines += ["", "## Where the time goes", "",
+              "One more run of each, its stages timed inside the process (`core.commands.stages`: the "
+              "pipeline's functions wrapped with a clock, each stage without the stages inside it: "
+              "*speech features* is the log-mel spectrum and the per-utterance parts, *pipeline* the "
+              "smoothing, decoding and settling of the take, *other* reading the speech, checking the "
+              "options and what no stage names). Seconds:", "",
+              f"![stages](speed/{picture.name})", "",
+              "| stage | " + " | ".join(f"{k} {s:g} s" for k, s in stages) + " |",
+              "|---|" + "---|" * len(stages)]
+    for name in PROCESS_STAGES:
+        lines.append(f"| {name} | " + " | ".join(f"{stages[key][name]:.3f}" for key in stages) + " |")
+    lines.append("| **whole process (this run)** | " + " | ".join(f"{sum(stages[key].values()):.3f}" for key in stages) + " |")
+    write_text(out, "\n".join(lines) + "\n")
+    print(f"wrote {out} and {picture}")
+    return 0
+
+
+def process_picture(stages: dict, path):
+    """Stacked bars: one per (generator, seconds), the stages in pipeline order."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    labels = [f"{k}\n{s:g} s" for k, s in stages]
+    figure, axes = plt.subplots(figsize=(9, 0.6 + 0.7 * len(labels)))
+    colours = plt.get_cmap("tab20")(np.linspace(0, 1, len(PROCESS_STAGES)))
+    left = np.zeros(len(labels))
+    for name, colour in zip(PROCESS_STAGES, colours):
+        widths = np.array([max(stages[key][name], 0.0) for key in stages])
+        axes.barh(labels, widths, left=left, color=colour, label=name)
+        left += widths
+    axes.set_xlabel("seconds, whole process")
+    axes.invert_yaxis()
+    axes.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.25 if len(labels) > 2 else -0.4))
+    figure.tight_layout()
+    figure.savefig(path, dpi=90)
+    plt.close(figure)
 
 
 def _argv_for_doc(args):
