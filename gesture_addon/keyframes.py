@@ -829,7 +829,9 @@ def _join_key(arrays, low, high, last):
     such), or None."""
     common = None
     for keyed in arrays:
-        frames = {float(x) for x in keyed["co"][:, 0] if abs(x - round(x)) < 1e-4 and low <= round(x) <= high}
+        x = keyed["co"][:, 0]
+        whole = np.round(x)
+        frames = set(x[(np.abs(x - whole) < 1e-4) & (low <= whole) & (whole <= high)].tolist())
         common = frames if common is None else common & frames
     if not common:
         return None
