@@ -60,9 +60,8 @@ def staged_takes(generator, audio16k, seed: int, variants=VARIANTS, threads=None
         for label, (gain, smoothing, speech_rhythm, guards) in variants.items():
             poses = shaping.gesture_gain(generator, sampled) if gain else sampled
             sigma = generator.output_smoothing(None) if smoothing else 0.0
-            poses = shaping.with_rhythm(shaping.smooth(poses, sigma), rhythm if speech_rhythm else None,
-                                        generator.fps)
-            motion = settle_root(generator.decode(poses[0]))
+            motion = settle_root(shaping.rhythm_motion(generator, shaping.smooth(poses, sigma)[0],
+                                                       rhythm if speech_rhythm else None))
             out[label] = guarded(motion) if guards else motion
     return out
 

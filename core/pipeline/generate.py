@@ -2,8 +2,9 @@
 batch entry) and the evaluation.
 
     speech features -> sample (the generator's network) -> gesture gain -> style correction
-    -> smoothing -> speech rhythm -> decode -> settled root -> the body's guards (core.rig.guard:
-    elbows within their flexion, arms out of the torso and head)      generate(): the 9 joints
+    -> smoothing -> speech rhythm (strokes amplified up to human speeds) -> decode -> settled root
+    -> the body's guards (core.rig.guard: elbows, arms out of the torso and head)
+                                                                      generate(): the 9 joints
     -> neck, head, clavicles and fingers from the body model  generate_takes(): the whole body
 
 One seed rule for everything random: take k of a run with seed S is the run with seed S + k - 1
@@ -96,8 +97,8 @@ def generate(generator, audio16k, *, seed=0, takes=1, temperature=None, steps=No
         poses = shaping.gesture_gain(generator, poses)
 
         def finish(poses):
-            poses = shaping.with_rhythm(shaping.smooth(poses, sigma), shaped, generator.fps)
-            return [guarded(settle_root(generator.decode(p))) for p in poses]
+            return [guarded(settle_root(shaping.rhythm_motion(generator, p, shaped)))
+                    for p in shaping.smooth(poses, sigma)]
 
         if strength > 0 and style_guidance:
             from .style_guidance import report_plain, styled

@@ -5,6 +5,11 @@ import numpy as np
 from . import rhythm as speech_rhythm
 
 ARM_ROOTS = ("RightArm", "LeftArm")   # model skeleton joints whose chains the gesture gain scales
+WRISTS = ("RightHand", "LeftHand")
+# The speech rhythm and the energy amplify strokes up to what people reach: real wrists peak at
+# 1.9-2.5 m/s (docs/reports/NATURALNESS.md); above this the amplification gives way.
+WRIST_SPEED_KNEE = 2.4   # m/s
+EASE_S = 0.15            # s: the gain gives way over the frames around a fast stroke
 
 
 def smooth(poses, sigma: float):
@@ -46,3 +51,47 @@ def gesture_gain(generator, poses):
     per_channel = np.array([gain if n.rsplit("_", 1)[0] in arm_names else 1.0 for n in generator.channel_names()])
     return with_rhythm(poses, speech_rhythm.RhythmMap(np.broadcast_to(per_channel, poses.shape[-2:]), None),
                        generator.fps)
+
+
+def wrist_speed(motion) -> np.ndarray:
+    """(T,) the faster wrist's speed (m/s) per frame of a Motion with the generators' wrists
+    (frame t: from t - 1; frame 0 repeats frame 1)."""
+    from ..motion.skeleton import fk
+
+    names = motion.skeleton.names
+    positions, _ = fk(motion, joints=[names.index(w) for w in WRISTS])
+    wrists = positions[:, [names.index(w) for w in WRISTS]]
+    speed = np.zeros(len(wrists))
+    if len(wrists) > 1:
+        speed[1:] = np.linalg.norm(np.diff(wrists, axis=0), axis=-1).max(axis=-1) * motion.fps
+        speed[0] = speed[1]
+    return speed
+
+
+def rhythm_motion(generator, poses, rhythm):
+    """One take's smoothed pose vectors (T, C) with the rhythm's map (or None) applied, decoded:
+    the Motion on the generator's skeleton, its strokes amplified only up to human speeds."""
+    motion = generator.decode(with_rhythm(poses[None], rhythm, generator.fps)[0])
+    reached = within_reach(rhythm, motion)
+    if reached is None:
+        return motion
+    return generator.decode(with_rhythm(poses[None], reached, generator.fps)[0])
+
+
+def within_reach(rhythm, motion):
+    """The rhythm's map with its amplification (gain above 1) eased where the shaped take's wrists
+    move faster than WRIST_SPEED_KNEE, or None when they never do (the map stands as it is)."""
+    from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+
+    speed = wrist_speed(motion)
+    if rhythm is None or speed.max() <= WRIST_SPEED_KNEE:
+        return None
+    sigma = EASE_S * motion.fps
+    excess = maximum_filter1d(1.0 - np.minimum(1.0, WRIST_SPEED_KNEE / np.maximum(speed, 1e-9)),
+                              2 * int(np.ceil(sigma)) + 1, mode="nearest")
+    factor = 1.0 - gaussian_filter1d(excess, sigma, mode="nearest")
+    gain = np.asarray(rhythm.gain, dtype=np.float64)
+    factor = factor if gain.ndim == 1 else factor[:, None]
+    # only the amplification gives way: the model's own motion (gain 1) and calmer frames stay
+    eased = np.where(gain > 1.0, np.maximum(gain * factor, 1.0), gain)
+    return speech_rhythm.RhythmMap(eased, rhythm.clock)
