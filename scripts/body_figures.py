@@ -26,17 +26,19 @@ def _world(rig, bone):
     return np.array(rig.matrix_world @ rig.pose.bones[bone].head)
 
 
-def generate(scene, rig, generator="DIFFUSION"):
-    """Generate with the panel's defaults (and `generator`) on the speech sample; returns the strip."""
+def generate(scene, rig, generator="DIFFUSION", sound=None, strip=None):
+    """Generate with the panel's defaults (and `generator`) on the speech sample (or the file
+    `sound`), in a new sound strip from frame 1 (or on the existing `strip`); returns the strip."""
     import importlib
 
     import bpy
 
     compat = importlib.import_module(f"{PACKAGE}.gesture_addon.compat")
-    strip = compat.new_sound_strip(scene, "speech", str(demo.SAMPLE), 1, 1)
+    if strip is None:
+        strip = compat.new_sound_strip(scene, "speech", str(sound or demo.SAMPLE), 1, 1)
     scene.frame_start, scene.frame_end = strip.frame_final_start, strip.frame_final_end - 1
     scene.gesture.generator = generator
-    if bpy.ops.anim.gesture_generate(armature=rig.name) != {"FINISHED"}:
+    if bpy.ops.anim.gesture_generate(armature=rig.name, strip=strip.name) != {"FINISHED"}:
         raise SystemExit("Generate failed")
     return strip
 
