@@ -344,23 +344,60 @@ def quat_to_expmap_numpy(q):
     return q[..., :3] * scale
 
 
-def soft_limit_swing(q, direction, limit_deg: float, knee_deg: float):
+STEADY_FRAMES = 3.0   # sigma (frames) of a folded swing's direction (soft_limit_swing, steady_axes)
+
+
+def _steady_swing(axis, angle, norm):
+    """A series of swings (axis (T, 3), angle (T,)) that stays on one side while it is folded
+    past 90 degrees: near 180 the axis is undefined (taken from the nearest frame where it is
+    not), and a swing that passes through 180 continues past it (angle 2 pi - a about the other
+    axis: the same rotation) instead of flipping to the other side."""
+    from scipy.ndimage import distance_transform_edt
+
+    folded = angle > np.pi / 2
+    defined = (norm > np.sin(np.radians(3.0))) | ~folded
+    if defined.any() and not defined.all():
+        axis = axis[distance_transform_edt(~defined, return_distances=False, return_indices=True)[0]]
+    flips = np.zeros(len(angle), dtype=np.int64)
+    flips[1:] = (folded[1:] & folded[:-1] & ((axis[1:] * axis[:-1]).sum(-1) < 0)).astype(np.int64)
+    count = np.cumsum(flips)
+    starts = np.flatnonzero(folded & ~np.concatenate([[False], folded[:-1]]))   # each folded run's first frame
+    run_start = np.maximum.accumulate(np.where(np.isin(np.arange(len(angle)), starts), np.arange(len(angle)), 0))
+    other = folded & ((count - count[run_start]) % 2 == 1)
+    axis = np.where(other[:, None], -axis, axis)
+    return axis, np.where(other, 2 * np.pi - angle, angle)
+
+
+def soft_limit_swing(q, direction, limit_deg: float, knee_deg: float, steady_axes: bool = False):
     """(..., 4) rotations whose swing of `direction` (3,) — the angle between it and the rotated
     direction — is eased smoothly above `knee_deg` toward `limit_deg`, never reaching it (tanh:
-    continuous in value and slope, so no pop); the twist about the direction is kept."""
+    continuous in value and slope, so no pop); the twist about the direction is kept.
+    steady_axes: q is a series over time (T, 4); where the swing nears 180 degrees its axis is
+    undefined and would flip from frame to frame, so it is taken from the nearest frame where
+    it is defined, a swing through 180 continues on its side, and near the limit the swing's
+    direction is averaged over the frames around (a folding joint keeps folding the same way)."""
     q = np.asarray(q, dtype=np.float64)
     d = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
     turned = quat_apply(q, np.broadcast_to(d, q.shape[:-1] + (3,)))
-    cos = np.clip(turned @ d, -1.0, 1.0)
-    angle = np.arccos(cos)
-    knee, room = np.radians(knee_deg), np.radians(limit_deg - knee_deg)
-    eased = np.where(angle > knee, knee + room * np.tanh((angle - knee) / room), angle)
+    angle = np.arccos(np.clip(turned @ d, -1.0, 1.0))
     axis = np.cross(np.broadcast_to(d, turned.shape), turned)
     norm = np.linalg.norm(axis, axis=-1, keepdims=True)
     axis = np.where(norm > 1e-12, axis / np.maximum(norm, 1e-12), 0.0)
-    # q = swing(angle) * twist, so the eased rotation is swing(eased - angle) * q
-    back = expmap_to_quat(axis * (eased - angle)[..., None])
-    return quat_mul(back, q)
+    knee, room = np.radians(knee_deg), np.radians(limit_deg - knee_deg)
+    steady = steady_axes and len(q) > 1
+    if steady:
+        axis, angle = _steady_swing(axis, angle, norm[:, 0])
+    eased = np.where(angle > knee, knee + room * np.tanh((angle - knee) / room), angle)
+    # q = swing(angle) * twist; the eased rotation is swing(eased) * twist
+    twist = quat_mul(quat_inv(expmap_to_quat(axis * angle[..., None])), q)
+    if steady:   # near the limit the swing's direction follows its neighbours' (no spin at the pole)
+        from scipy.ndimage import gaussian_filter1d
+
+        blend = np.clip((angle - knee) / room, 0.0, 1.0)[:, None]
+        mean = gaussian_filter1d(axis, STEADY_FRAMES, axis=0, mode="nearest")
+        mixed = axis + blend * (mean - axis)
+        axis = mixed / np.maximum(np.linalg.norm(mixed, axis=-1, keepdims=True), 1e-12)
+    return quat_mul(expmap_to_quat(axis * eased[..., None]), twist)
 
 
 def quat_mean(q):

@@ -2,7 +2,7 @@
 batch entry) and the evaluation.
 
     speech features -> sample (the generator's network) -> gesture gain -> style correction
-    -> smoothing -> speech rhythm (strokes amplified up to human speeds) -> decode -> settled root
+    -> smoothing -> speech rhythm (strokes up to human wrist speeds) -> decode -> settled root
     -> the body's guards (core.rig.guard: elbows, arms out of the torso and head)
                                                                       generate(): the 9 joints
     -> neck, head, clavicles and fingers from the body model  generate_takes(): the whole body

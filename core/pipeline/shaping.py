@@ -6,10 +6,10 @@ from . import rhythm as speech_rhythm
 
 ARM_ROOTS = ("RightArm", "LeftArm")   # model skeleton joints whose chains the gesture gain scales
 WRISTS = ("RightHand", "LeftHand")
-# The speech rhythm and the energy amplify strokes up to what people reach: real wrists peak at
-# 1.9-2.5 m/s (docs/reports/NATURALNESS.md); above this the amplification gives way.
+# Strokes (the model's, amplified by the speech rhythm and the energy) go up to what people reach:
+# real wrists peak at 1.9-2.5 m/s (docs/reports/NATURALNESS.md); above this the gestures give way.
 WRIST_SPEED_KNEE = 2.4   # m/s
-EASE_S = 0.15            # s: the gain gives way over the frames around a fast stroke
+EASE_S = 0.15            # s: they give way over the frames around a fast stroke
 
 
 def smooth(poses, sigma: float):
@@ -70,7 +70,8 @@ def wrist_speed(motion) -> np.ndarray:
 
 def rhythm_motion(generator, poses, rhythm):
     """One take's smoothed pose vectors (T, C) with the rhythm's map (or None) applied, decoded:
-    the Motion on the generator's skeleton, its strokes amplified only up to human speeds."""
+    the Motion on the generator's skeleton, its gestures given way to human wrist speeds where
+    the take would pass them (within_reach)."""
     motion = generator.decode(with_rhythm(poses[None], rhythm, generator.fps)[0])
     reached = within_reach(rhythm, motion)
     if reached is None:
@@ -79,19 +80,19 @@ def rhythm_motion(generator, poses, rhythm):
 
 
 def within_reach(rhythm, motion):
-    """The rhythm's map with its amplification (gain above 1) eased where the shaped take's wrists
-    move faster than WRIST_SPEED_KNEE, or None when they never do (the map stands as it is)."""
+    """The rhythm's map (None: the take as it is) with its gain eased where the shaped take's
+    wrists move faster than WRIST_SPEED_KNEE, so that the gestures around their slow component
+    slow down smoothly there; None when the wrists never do (the map stands as it is)."""
     from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
     speed = wrist_speed(motion)
-    if rhythm is None or speed.max() <= WRIST_SPEED_KNEE:
+    if speed.max() <= WRIST_SPEED_KNEE:
         return None
     sigma = EASE_S * motion.fps
     excess = maximum_filter1d(1.0 - np.minimum(1.0, WRIST_SPEED_KNEE / np.maximum(speed, 1e-9)),
                               2 * int(np.ceil(sigma)) + 1, mode="nearest")
     factor = 1.0 - gaussian_filter1d(excess, sigma, mode="nearest")
+    if rhythm is None:
+        return speech_rhythm.RhythmMap(factor, None)
     gain = np.asarray(rhythm.gain, dtype=np.float64)
-    factor = factor if gain.ndim == 1 else factor[:, None]
-    # only the amplification gives way: the model's own motion (gain 1) and calmer frames stay
-    eased = np.where(gain > 1.0, np.maximum(gain * factor, 1.0), gain)
-    return speech_rhythm.RhythmMap(eased, rhythm.clock)
+    return speech_rhythm.RhythmMap(gain * (factor if gain.ndim == 1 else factor[:, None]), rhythm.clock)

@@ -6,15 +6,15 @@ every take before the body model adds the rest:
   toward core.motion.limits.TARGETS.elbow_flexion, which it never reaches;
 - the forearms and hands are kept out of a body of capsules built from the skeleton (the torso:
   the chest's axis from the hips to the neck's base; the head: a sphere about its middle). Where
-  an arm enters one, the shoulder turns it out; the turn is spread over the frames around the
-  contact (a running maximum, then a Gaussian), so it eases in and out with no pop.
+  an arm enters one, the shoulder turns it out; the turn grows and fades at a bounded rate over
+  the frames around the contact, rounded by a Gaussian, so it eases in and out with no pop.
 Frames far from any break (beyond the ease's reach) stay exactly as they were. Motions without
 those joints pass unchanged.
 """
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+from scipy.ndimage import gaussian_filter1d
 
 from ..motion import rotations as rot
 from ..motion.limits import TARGETS
@@ -29,10 +29,13 @@ TORSO_RADIUS = TARGETS.chest_clearance + 0.03
 HEAD_RADIUS = TARGETS.head_clearance + 0.03
 HAND_LENGTH = 0.18     # m: the wrist to the fingertips of the ZEGGS hand, along its long axis
 HAND_LONG_AXIS = np.array([0.0, 1.0, 0.0])
-EASE_S = 0.25          # s: the turn out of a contact starts and ends this far from it (Gaussian sigma)
+TURN_RATE = 1.0        # rad/s: the turn out of a contact grows and fades no faster (a wrist at arm's length: 0.6 m/s)
+EASE_S = 0.1           # s: then rounded (Gaussian sigma), so that it starts and stops without a jolt
 MAX_TURN = np.radians(45.0)
 FORWARD = np.array([0.0, 0.0, 1.0])   # the chest's front (the skeleton faces +z)
 FORWARD_LEAN = 0.5     # of the radius: how much a push leans out of the body's front
+OVERSHOOT = 0.005      # m: each turn aims this far past the capsule, so the easing's rounding stays clear
+ROUNDS = 3             # easings, each of what the previous left
 PASSES = 6             # each pass resolves what the previous left (the arm's lever changes as it turns)
 
 
@@ -57,7 +60,7 @@ def ease_elbows(motion: Motion, knee: float = ELBOW_KNEE, limit: float = TARGETS
         straight = _turn(lower, upper)
         local = rot.quat_mul(rest, rot.expmap_to_quat(rotations[:, forearm]))
         relative = rot.quat_mul(local, rot.quat_inv(straight))
-        eased = rot.soft_limit_swing(relative, upper, limit, knee)
+        eased = rot.soft_limit_swing(relative, upper, limit, knee, steady_axes=True)
         own = rot.quat_mul(rot.quat_inv(rest), rot.quat_mul(eased, straight))
         changed = rot.angle_between_quats(eased, relative) > 1e-12
         rotations[changed, forearm] = rot.expmap_near(own[changed], rotations[changed, forearm])
@@ -85,17 +88,13 @@ def _body(positions, rotations, names):
             rot.quat_apply(q, FORWARD))
 
 
-def _exit(offset, push, radius, axis=None):
-    """How far (T,) a point at `offset` from a sphere's centre (or a capsule's axis, unit `axis`)
-    must move along unit `push` to lie `radius` from it; 0 where it already does."""
-    if axis is not None:   # only the components across the axis count
-        offset = offset - (offset * axis).sum(-1, keepdims=True) * axis
-        push = push - (push * axis).sum(-1, keepdims=True) * axis
-    a = np.maximum((push * push).sum(-1), 1e-9)
+def _exit(offset, push, radius):
+    """How far (T,) a point at `offset` from the nearest point of a capsule's axis (or a sphere's
+    centre) must move along unit `push` to lie `radius` from that point; 0 where it already does.
+    (Exact across a capsule's middle; near its ends, the next pass measures again.)"""
     b = (offset * push).sum(-1)
     c = (offset * offset).sum(-1) - radius * radius
-    distance = (-b + np.sqrt(np.maximum(b * b - a * c, 0.0))) / a
-    return np.where(c < 0, distance, 0.0)
+    return np.where(c < 0, -b + np.sqrt(np.maximum(b * b - c, 0.0)), 0.0)
 
 
 def penetrations(motion: Motion, side: str):
@@ -108,25 +107,100 @@ def penetrations(motion: Motion, side: str):
     hips, neck, head, forward = _body(positions, rotations, names)
     elbow, wrist = positions[:, names.index(f"{side}ForeArm")], positions[:, names.index(f"{side}Hand")]
     tip = wrist + rot.quat_apply(rotations[:, names.index(f"{side}Hand")], HAND_LENGTH * HAND_LONG_AXIS)
-    spine = (neck - hips) / np.linalg.norm(neck - hips, axis=-1, keepdims=True)
     candidates = []
     for start, end in ((elbow, wrist), (wrist, tip)):        # the arm's segments against the torso
         on_arm, on_axis = closest_points(start, end, hips, neck)
-        candidates.append((on_arm, on_arm - on_axis, TORSO_RADIUS, spine))
-    on_hand, _ = closest_points(wrist, tip, head, head)      # the hand against the head
-    candidates.append((on_hand, on_hand - head, HEAD_RADIUS, None))
+        candidates.append((on_arm, on_arm - on_axis, TORSO_RADIUS))
+    for start, end in ((elbow, wrist), (wrist, tip)):        # ... and against the head
+        on_arm, _ = closest_points(start, end, head, head)
+        candidates.append((on_arm, on_arm - head, HEAD_RADIUS))
     depth = np.zeros(len(positions))
     push = np.zeros((len(positions), 3))
     contact = wrist.copy()
-    for point, away, radius, axis in candidates:
+    for point, away, radius in candidates:
         lean = away + FORWARD_LEAN * radius * forward
         direction = lean / np.maximum(np.linalg.norm(lean, axis=-1, keepdims=True), 1e-9)
-        needed = _exit(away, direction, radius, axis)
+        needed = _exit(away, direction, radius)
         deeper = needed > depth
         depth = np.where(deeper, needed, depth)
         push[deeper] = direction[deeper]
         contact[deeper] = point[deeper]
     return depth, push, contact
+
+
+def _cone(values, step):
+    """The smallest series >= values (T,) that changes by at most `step` per frame: each peak
+    widened into a cone (a forward and a backward pass)."""
+    out = np.array(values, dtype=np.float64)
+    for t in range(1, len(out)):
+        out[t] = max(out[t], out[t - 1] - step)
+    for t in range(len(out) - 2, -1, -1):
+        out[t] = max(out[t], out[t + 1] - step)
+    return out
+
+
+def _turned(motion: Motion, turns: dict) -> Motion:
+    """The motion with each shoulder (by joint index) turned by its exp-maps (T, 3), given in the
+    shoulder's parent frame, before its own rotation; frames without a turn keep their bits."""
+    sk, rotations = motion.skeleton, motion.rotations.copy()
+    for arm, turn in turns.items():
+        near = np.linalg.norm(turn, axis=-1) > 1e-9
+        rest = sk.rest_rotations[arm]   # local = rest * own: the turn goes before both
+        local = rot.quat_mul(rest, rot.expmap_to_quat(rotations[near, arm]))
+        own = rot.quat_mul(rot.quat_inv(rest), rot.quat_mul(rot.expmap_to_quat(turn[near]), local))
+        rotations[near, arm] = rot.expmap_near(own, rotations[near, arm])
+    return Motion(sk, rotations, motion.root_positions, motion.fps, motion.translations)
+
+
+def _frame_turns(motion: Motion) -> dict:
+    """{shoulder joint: (T, 3)} the turns that take each arm out of the capsules frame by frame
+    (no easing yet): a few passes, each resolving what the previous left."""
+    sk = motion.skeleton
+    turns = {sk.names.index(f"{side}Arm"): np.zeros((motion.num_frames, 3)) for side in SIDES}
+    for _ in range(PASSES):
+        current = _turned(motion, turns)
+        positions, globals_ = fk(current)
+        moved = False
+        for side in SIDES:
+            depth, push, contact = penetrations(current, side)
+            inside = depth > 1e-4
+            if not inside.any():
+                continue
+            moved = True
+            arm = sk.names.index(f"{side}Arm")
+            lever = contact[inside] - positions[inside, arm]
+            axis = np.cross(lever, push[inside])                      # world: turns the contact along push
+            size = np.linalg.norm(axis, axis=-1)
+            angle = np.minimum((depth[inside] + OVERSHOOT) / np.maximum(size, 1e-6), MAX_TURN)   # |axis| = |lever| sin
+            local = rot.quat_apply(rot.quat_inv(globals_[inside, int(sk.parents[arm])]),
+                                   axis / np.maximum(size[:, None], 1e-9) * angle[:, None])
+            turns[arm][inside] = rot.quat_to_expmap(rot.quat_mul(rot.expmap_to_quat(local),
+                                                                 rot.expmap_to_quat(turns[arm][inside])))
+        if not moved:
+            break
+    return turns
+
+
+def _eased(turn, fps: float):
+    """A shoulder's turns (T, 3) spread over time: their size widened into cones of TURN_RATE and
+    rounded by a Gaussian (never below what a frame needs, bar the rounding), their axis that of
+    the nearest contact, averaged over the frames around; zero far from any contact."""
+    size = np.linalg.norm(turn, axis=-1)
+    if not size.any():
+        return turn
+    sigma = EASE_S * fps
+    envelope = gaussian_filter1d(_cone(size, TURN_RATE / fps), sigma, mode="nearest")
+    axis = gaussian_filter1d(_nearest_axes(turn, size), sigma, axis=0, mode="nearest")
+    axis /= np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
+    return np.where(envelope[:, None] > 1e-7, axis * envelope[:, None], 0.0)
+
+
+def _nearest_axes(turn, size):
+    """(T, 3) unit axis of each frame's turn, or where it has none, of the nearest frame's."""
+    from scipy.ndimage import distance_transform_edt
+
+    nearest = distance_transform_edt(size <= 1e-12, return_distances=False, return_indices=True)[0]
+    return turn[nearest] / size[nearest][:, None]
 
 
 def keep_arms_clear(motion: Motion) -> Motion:
@@ -135,40 +209,11 @@ def keep_arms_clear(motion: Motion) -> Motion:
     joints = ["Hips", "Spine3"] + [f"{s}{j}" for s in SIDES for j in ("Arm", "ForeArm", "Hand")]
     if not _has(motion, joints):
         return motion
-    sk = motion.skeleton
-    sigma = EASE_S * motion.fps
-    for _ in range(PASSES):
-        turned = False
-        rotations = motion.rotations.copy()
-        positions, globals_ = fk(motion)
-        for side in SIDES:
-            depth, push, contact = penetrations(motion, side)
-            if not (depth > 1e-4).any():
-                continue
-            turned = True
-            arm = sk.names.index(f"{side}Arm")
-            lever = contact - positions[:, arm]
-            axis = np.cross(lever, push)                              # world: turns the contact along push
-            size = np.linalg.norm(axis, axis=-1)
-            angle = np.minimum(depth / np.maximum(size, 1e-6), MAX_TURN)   # |axis| = |lever| sin: moves by depth
-            axis = axis / np.maximum(size[:, None], 1e-9)
-            # in the shoulder's parent frame, where a local rotation applies it
-            parent = globals_[:, int(sk.parents[arm])]
-            local_axis = rot.quat_apply(rot.quat_inv(parent), axis)
-            wide = 2 * int(np.ceil(sigma)) + 1
-            envelope = gaussian_filter1d(maximum_filter1d(angle, wide, mode="nearest"), sigma, mode="nearest")
-            weights = gaussian_filter1d(maximum_filter1d(angle, wide, mode="nearest")[:, None] * local_axis,
-                                        sigma, axis=0, mode="nearest")
-            direction = weights / np.maximum(np.linalg.norm(weights, axis=-1, keepdims=True), 1e-12)
-            near = envelope > 1e-7   # beyond the Gaussian's reach the frames keep their bits
-            correction = rot.expmap_to_quat(direction[near] * envelope[near, None])
-            rest = sk.rest_rotations[arm]   # local = rest * own: the correction goes before both
-            local = rot.quat_mul(rest, rot.expmap_to_quat(rotations[near, arm]))
-            rotations[near, arm] = rot.expmap_near(rot.quat_mul(rot.quat_inv(rest), rot.quat_mul(correction, local)),
-                                                   rotations[near, arm])
-        if not turned:
+    for _ in range(ROUNDS):   # the easing keeps every frame's turn but may bend its axis: check again
+        turns = _frame_turns(motion)
+        if not any(np.any(t) for t in turns.values()):
             break
-        motion = Motion(sk, rotations, motion.root_positions, motion.fps, motion.translations)
+        motion = _turned(motion, {arm: _eased(turn, motion.fps) for arm, turn in turns.items()})
     return motion
 
 

@@ -1,4 +1,5 @@
-"""core.pipeline.shaping.rhythm_motion: the rhythm amplifies strokes only up to human wrist speeds."""
+"""core.pipeline.shaping.rhythm_motion: strokes, amplified by the rhythm or not, go only up to
+human wrist speeds."""
 import numpy as np
 import torch
 
@@ -37,7 +38,6 @@ def test_a_gain_that_would_pass_human_speed_gives_way_around_the_fast_strokes():
     gain = 1.0 + 0.6 * np.exp(-0.5 * ((t - 5) / 1.0) ** 2)   # loud speech in the middle
     gain[:20] = 0.5                                          # a calm start stays calm
     rhythm = RhythmMap(gain, None)
-    assert np.array_equal(rhythm_motion(generator, poses, None).rotations, generator.decode(poses).rotations)
     unlimited = wrist_speed(generator.decode(with_rhythm(poses[None], rhythm, FPS)[0]))
     assert unlimited.max() > 1.2 * WRIST_SPEED_KNEE
     shaped = rhythm_motion(generator, poses, rhythm)
@@ -52,3 +52,14 @@ def test_a_gain_within_reach_is_applied_exactly():
     rhythm = RhythmMap(np.full(len(poses), 1.3), None)
     expected = generator.decode(with_rhythm(poses[None], rhythm, FPS)[0])
     assert np.array_equal(rhythm_motion(generator, poses, rhythm).rotations, expected.rotations)
+
+
+def test_a_stroke_too_fast_without_any_rhythm_slows_down_smoothly():
+    generator, poses = ArmSwing(), swing(amplitude=0.9, hz=1.4)
+    plain = wrist_speed(generator.decode(poses))
+    assert plain.max() > 1.2 * WRIST_SPEED_KNEE
+    shaped = rhythm_motion(generator, poses, None)
+    speed = wrist_speed(shaped)
+    assert speed.max() <= 1.1 * WRIST_SPEED_KNEE
+    assert np.abs(np.diff(speed)).max() <= np.abs(np.diff(plain)).max()
+    assert np.array_equal(shaped.rotations[:10], generator.decode(poses).rotations[:10])   # still frames stay

@@ -122,7 +122,8 @@ def test_strength_zero_is_the_plain_output_and_strength_moves_toward_the_referen
         # both follow a faster hand (the left one waves above the shoulder, and balance follows the
         # speeds) as far as the jerk budget and the head's clearance allow: the hand raised higher
         # at full strength may wave no faster than at half strength
-        limited = stat in ("left_speed", "balance") and (at_jerk_budget(styled, plain, "left") or near_head(styled, "left"))
+        limited = stat in ("left_speed", "balance") and (at_jerk_budget(styled, plain, "left") or near_head(styled, "left")
+                                                         or at_human_speed(styled))
         assert moved_full > (0.25 if limited else 0.5), (stat, moved_full)
         assert 0.1 < moved_half < (1.2 * moved_full if limited else moved_full), (stat, moved_half, moved_full)
 
@@ -135,6 +136,14 @@ def near_head(motion, side: str) -> bool:
     positions, parts = fk(motion)[0], BodyParts(motion.skeleton)
     distance = np.linalg.norm(positions[:, parts.arms[side][1]] - head_centre(positions, parts), axis=-1)
     return bool(distance.min() < 2 * HEAD_CLEARANCE * parts.torso_length)
+
+
+def at_human_speed(motion) -> bool:
+    """Whether a wrist reaches the speed up to which the rhythm amplifies strokes
+    (core.pipeline.shaping.WRIST_SPEED_KNEE, within a tenth)."""
+    from core.pipeline.shaping import WRIST_SPEED_KNEE, wrist_speed
+
+    return bool(wrist_speed(motion).max() > 0.9 * WRIST_SPEED_KNEE)
 
 
 def at_jerk_budget(styled, plain, side: str) -> bool:
@@ -229,4 +238,11 @@ def test_a_raised_hand_keeps_the_forearm_out_of_the_head(generators, kind):
     styled = generate(generator, speech, seed=0, style=reference, style_strength=1.0)[0]
     assert style_statistics(styled)["right_height"] > style_statistics(plain)["right_height"] + 0.3
     clearance = head_clearance(fk(styled)[0], BodyParts(styled.skeleton))
-    assert clearance["right_clearance"] < 0.005, clearance
+    # within a hundredth of an arm length of the correction's own (larger) head sphere; the body's
+    # guard, which may fold the raised elbow back below its limit, keeps the forearm and hand out
+    # of the head itself
+    assert clearance["right_clearance"] < 0.01, clearance
+    from core.motion.limits import TARGETS
+    from core.motion.measures import measure
+
+    assert measure(styled).wrist_head.min() >= TARGETS.head_clearance

@@ -49,6 +49,24 @@ def test_elbows_are_eased_below_their_limit_and_untouched_below_the_knee():
         return 2 * np.arctan2(q[:, 1], q[:, 3])   # the forearm's axis is its local y
     assert np.allclose(twist(ease_elbows(motion).rotations[:, 4]), twist(rotations[:, 4]), atol=1e-9)
 
+def test_an_elbow_folding_through_itself_is_eased_without_a_flip():
+    """Folded past 180 degrees (the forearm through the upper arm) while its direction drifts, the
+    eased elbow stays on the side it folded toward and turns no faster than the raw one."""
+    from core.pipeline.shaping import wrist_speed
+
+    frames = 120
+    t = np.linspace(0.0, 1.0, frames)
+    bend = np.radians(100.0 + 88.0 * np.sin(np.pi * t))          # 100 -> 188 -> 100 degrees
+    drift = 0.3 * t                                              # the fold's direction turns slowly
+    rotations = np.zeros((frames, 9, 3))
+    rotations[:, 3] = [-1.2, 0.0, 0.0]
+    rotations[:, 4] = np.stack([np.cos(drift), np.zeros(frames), np.sin(drift)], axis=-1) * bend[:, None]
+    motion = standing(rotations)
+    eased = ease_elbows(motion)
+    assert measure(eased).elbow_flexion.max() < TARGETS.elbow_flexion
+    assert wrist_speed(eased).max() <= 1.2 * wrist_speed(motion).max()
+
+
 CLEAR = [-1.546, 0.969, -2.286]        # the right upper arm out in front, forearm 13 cm from the chest's axis
 THROUGH = [-2.824, -1.020, 2.003]      # ... turned so that the forearm passes through the chest
 
