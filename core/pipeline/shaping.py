@@ -73,10 +73,13 @@ def rhythm_motion(generator, poses, rhythm):
     the Motion on the generator's skeleton, its gestures given way to human wrist speeds where
     the take would pass them (within_reach)."""
     motion = generator.decode(with_rhythm(poses[None], rhythm, generator.fps)[0])
-    reached = within_reach(rhythm, motion)
-    if reached is None:
-        return motion
-    return generator.decode(with_rhythm(poses[None], reached, generator.fps)[0])
+    for _ in range(2):   # a second look at what the first easing left above the knee
+        reached = within_reach(rhythm, motion)
+        if reached is None:
+            break
+        rhythm = reached
+        motion = generator.decode(with_rhythm(poses[None], rhythm, generator.fps)[0])
+    return motion
 
 
 def within_reach(rhythm, motion):
@@ -90,7 +93,7 @@ def within_reach(rhythm, motion):
         return None
     sigma = EASE_S * motion.fps
     excess = maximum_filter1d(1.0 - np.minimum(1.0, WRIST_SPEED_KNEE / np.maximum(speed, 1e-9)),
-                              2 * int(np.ceil(sigma)) + 1, mode="nearest")
+                              4 * int(np.ceil(sigma)) + 1, mode="nearest")   # the Gaussian keeps its peak
     factor = 1.0 - gaussian_filter1d(excess, sigma, mode="nearest")
     if rhythm is None:
         return speech_rhythm.RhythmMap(factor, None)
