@@ -31,7 +31,9 @@ HAND_LENGTH = 0.18     # m: the wrist to the fingertips of the ZEGGS hand, along
 HAND_LONG_AXIS = np.array([0.0, 1.0, 0.0])
 TURN_RATE = 1.0        # rad/s: the turn out of a contact grows and fades no faster (a wrist at arm's length: 0.6 m/s)
 EASE_S = 0.1           # s: then rounded (Gaussian sigma), so that it starts and stops without a jolt
-MAX_TURN = np.radians(45.0)
+AXIS_S = 0.2           # s: the turn's axis, averaged over the frames around (sigma): a contact's push
+                       # direction can swing from frame to frame
+MAX_TURN = np.radians(45.0)   # a shoulder's largest turn out of a contact
 FORWARD = np.array([0.0, 0.0, 1.0])   # the chest's front (the skeleton faces +z)
 FORWARD_LEAN = 0.5     # of the radius: how much a push leans out of the body's front
 OVERSHOOT = 0.005      # m: each turn aims this far past the capsule, so the easing's rounding stays clear
@@ -174,8 +176,9 @@ def _frame_turns(motion: Motion) -> dict:
             angle = np.minimum((depth[inside] + OVERSHOOT) / np.maximum(size, 1e-6), MAX_TURN)   # |axis| = |lever| sin
             local = rot.quat_apply(rot.quat_inv(globals_[inside, int(sk.parents[arm])]),
                                    axis / np.maximum(size[:, None], 1e-9) * angle[:, None])
-            turns[arm][inside] = rot.quat_to_expmap(rot.quat_mul(rot.expmap_to_quat(local),
-                                                                 rot.expmap_to_quat(turns[arm][inside])))
+            total = rot.quat_to_expmap(rot.quat_mul(rot.expmap_to_quat(local), rot.expmap_to_quat(turns[arm][inside])))
+            size = np.linalg.norm(total, axis=-1, keepdims=True)   # all passes together turn at most MAX_TURN
+            turns[arm][inside] = total * np.minimum(1.0, MAX_TURN / np.maximum(size, 1e-12))
         if not moved:
             break
     return turns
@@ -190,7 +193,10 @@ def _eased(turn, fps: float):
         return turn
     sigma = EASE_S * fps
     envelope = gaussian_filter1d(_cone(size, TURN_RATE / fps), sigma, mode="nearest")
-    axis = gaussian_filter1d(_nearest_axes(turn, size), sigma, axis=0, mode="nearest")
+    # the axis: the turns' own average over AXIS_S (the larger turns weigh more), and beyond their
+    # reach the nearest contact's
+    axis = gaussian_filter1d(turn, AXIS_S * fps, axis=0, mode="nearest")
+    axis += 1e-6 * _nearest_axes(turn, size)
     axis /= np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
     return np.where(envelope[:, None] > 1e-7, axis * envelope[:, None], 0.0)
 
