@@ -3,8 +3,9 @@ core.motion.limits.TARGETS, and where they come from.
 
 - `staged_takes`: one sampling of the generator, finished by the pipeline's own steps
   (core.pipeline.shaping, core.pipeline.rhythm, settle_root, core.rig.guard) with any of gesture
-  gain, smoothing, speech rhythm and the body's guards switched off; the variant with all on is
-  generate()'s take, bit for bit. The others are without the guards: they show where breaks come from.
+  gain, smoothing, speech rhythm and the body's guards (core.rig.guard and the cap at human wrist
+  speeds, shaping.within_reach) switched off; the variant with all on is generate()'s take, bit
+  for bit. The others are without the guards: they show where breaks come from.
 - `pop_shares`: which joints move a wrist in a frame faster than the target (the wrist's
   displacement split along the chain, root to elbow, joint by joint).
 - `outside_real`: frames whose pose channels leave the range real capture spans.
@@ -61,7 +62,7 @@ def staged_takes(generator, audio16k, seed: int, variants=VARIANTS, threads=None
             poses = shaping.gesture_gain(generator, sampled) if gain else sampled
             sigma = generator.output_smoothing(None) if smoothing else 0.0
             motion = settle_root(shaping.rhythm_motion(generator, shaping.smooth(poses, sigma)[0],
-                                                       rhythm if speech_rhythm else None))
+                                                       rhythm if speech_rhythm else None, reach=guards))
             out[label] = guarded(motion) if guards else motion
     return out
 

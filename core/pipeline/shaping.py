@@ -68,12 +68,12 @@ def wrist_speed(motion) -> np.ndarray:
     return speed
 
 
-def rhythm_motion(generator, poses, rhythm):
+def rhythm_motion(generator, poses, rhythm, reach: bool = True):
     """One take's smoothed pose vectors (T, C) with the rhythm's map (or None) applied, decoded:
     the Motion on the generator's skeleton, its gestures given way to human wrist speeds where
-    the take would pass them (within_reach)."""
+    the take would pass them (within_reach; reach False: as they come)."""
     motion = generator.decode(with_rhythm(poses[None], rhythm, generator.fps)[0])
-    for _ in range(2):   # a second look at what the first easing left above the knee
+    for _ in range(2 if reach else 0):   # a second look at what the first easing left above the knee
         reached = within_reach(rhythm, motion)
         if reached is None:
             break
