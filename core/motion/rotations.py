@@ -8,6 +8,7 @@ extrinsic "xyz", order "ZYX" above), and its angles are always (x, y, z).
 The conversions accept any leading batch shape; the Euler-mode functions take (T, 3) / (T, 4).
 Functions marked "numpy only" need no scipy: Blender's main thread uses them (the keyframe curves).
 """
+import math
 import warnings
 
 import numpy as np
@@ -301,6 +302,25 @@ def quat_to_expmap_continuous(q, axis=0):
 def expmap_continuity(r, axis=0):
     """Re-express exp-maps along `axis` so they have no 2 pi jumps (same rotations)."""
     return _unwrap_quats(expmap_to_quat(r), axis=axis)
+
+
+def rotation_between(v, u):
+    """Minimal rotation (xyzw) taking direction v onto direction u (scalar maths: called once per
+    mapped joint, where scipy's per-call overhead was most of the cost)."""
+    v = v / (np.linalg.norm(v) + 1e-12)
+    u = u / (np.linalg.norm(u) + 1e-12)
+    axis = np.cross(v, u)
+    s = float(np.linalg.norm(axis))
+    c = float(np.clip(np.dot(v, u), -1.0, 1.0))
+    if s < 1e-9:
+        if c > 0:
+            return np.array([0.0, 0.0, 0.0, 1.0])
+        perpendicular = np.cross(v, [1.0, 0.0, 0.0])
+        if np.linalg.norm(perpendicular) < 1e-6:
+            perpendicular = np.cross(v, [0.0, 1.0, 0.0])
+        return np.append(perpendicular / np.linalg.norm(perpendicular), 0.0)   # half a turn
+    half = 0.5 * math.atan2(s, c)
+    return np.append(axis / s * math.sin(half), math.cos(half))
 
 
 def expmap_near(q, reference):

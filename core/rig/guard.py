@@ -59,7 +59,7 @@ def ease_elbows(motion: Motion, knee: float = ELBOW_KNEE, limit: float = TARGETS
         rest = sk.rest_rotations[forearm]
         # local = rest * own; flexion is the swing of `upper` under local * straight^-1, where
         # `straight` turns the forearm's own axis onto the upper arm's
-        straight = _turn(lower, upper)
+        straight = rot.rotation_between(lower, upper)
         local = rot.quat_mul(rest, rot.expmap_to_quat(rotations[:, forearm]))
         relative = rot.quat_mul(local, rot.quat_inv(straight))
         eased = rot.soft_limit_swing(relative, upper, limit, knee, steady_axes=True)
@@ -67,18 +67,6 @@ def ease_elbows(motion: Motion, knee: float = ELBOW_KNEE, limit: float = TARGETS
         changed = rot.angle_between_quats(eased, relative) > 1e-12
         rotations[changed, forearm] = rot.expmap_near(own[changed], rotations[changed, forearm])
     return Motion(sk, rotations, motion.root_positions, motion.fps, motion.translations)
-
-
-def _turn(a, b):
-    """The shortest rotation (4,) xyzw taking unit vector a onto unit vector b."""
-    axis = np.cross(a, b)
-    sin, cos = np.linalg.norm(axis), float(np.dot(a, b))
-    if sin < 1e-12:
-        if cos > 0:
-            return np.array([0.0, 0.0, 0.0, 1.0])
-        other = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        return rot.expmap_to_quat(other / np.linalg.norm(other) * np.pi)
-    return rot.expmap_to_quat(axis / sin * np.arctan2(sin, cos))
 
 
 def _body(positions, rotations, names):
@@ -132,13 +120,12 @@ def penetrations(motion: Motion, side: str):
 
 def _cone(values, step):
     """The smallest series >= values (T,) that changes by at most `step` per frame: each peak
-    widened into a cone (a forward and a backward pass)."""
-    out = np.array(values, dtype=np.float64)
-    for t in range(1, len(out)):
-        out[t] = max(out[t], out[t - 1] - step)
-    for t in range(len(out) - 2, -1, -1):
-        out[t] = max(out[t], out[t + 1] - step)
-    return out
+    widened into a cone (a dilation by -step |k|)."""
+    from scipy.ndimage import grey_dilation
+
+    reach = int(np.ceil(np.max(values) / step)) if len(values) else 0
+    return grey_dilation(np.asarray(values, dtype=np.float64), structure=-step * np.abs(np.arange(-reach, reach + 1)),
+                         mode="nearest")
 
 
 def _turned(motion: Motion, turns: dict) -> Motion:

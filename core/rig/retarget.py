@@ -14,7 +14,6 @@ Unmapped target joints keep their rest. Blender armatures come as ordinary core 
 """
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -33,25 +32,6 @@ def _rest_globals(skeleton: Skeleton):
     """Rest positions and rotations (J, 3), (J, 4)."""
     positions, quats = skeleton.rest_globals()
     return positions[0], quats[0]
-
-
-def _rotation_between(v, u):
-    """Minimal rotation (xyzw) taking direction v onto direction u (scalar maths: called once per
-    mapped joint, where scipy's per-call overhead was most of the cost)."""
-    v = v / (np.linalg.norm(v) + 1e-12)
-    u = u / (np.linalg.norm(u) + 1e-12)
-    axis = np.cross(v, u)
-    s = float(np.linalg.norm(axis))
-    c = float(np.clip(np.dot(v, u), -1.0, 1.0))
-    if s < 1e-9:
-        if c > 0:
-            return np.array([0.0, 0.0, 0.0, 1.0])
-        perpendicular = np.cross(v, [1.0, 0.0, 0.0])
-        if np.linalg.norm(perpendicular) < 1e-6:
-            perpendicular = np.cross(v, [0.0, 1.0, 0.0])
-        return np.append(perpendicular / np.linalg.norm(perpendicular), 0.0)   # half a turn
-    half = 0.5 * math.atan2(s, c)
-    return np.append(axis / s * math.sin(half), math.cos(half))
 
 
 def _descendant_map(skeleton: Skeleton, mapped: set):
@@ -192,7 +172,7 @@ def rest_alignment(source: Skeleton, target: Skeleton, pairs: dict) -> dict:
             u = np.mean([src_pos[k] for k in kids], axis=0) - src_pos[i]
             v = np.mean([tgt_pos[pairs[k]] for k in kids], axis=0) - tgt_pos[j]
             if np.linalg.norm(u) > 1e-9 and np.linalg.norm(v) > 1e-9:
-                result[j] = _rotation_between(v, u)
+                result[j] = rot.rotation_between(v, u)
                 continue
         # a leaf (hand, head): follow the alignment of the nearest mapped ancestor
         p = int(source.parents[i])
