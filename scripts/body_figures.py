@@ -52,6 +52,18 @@ def track(scene, rig, bones, frames):
     return np.array(out)
 
 
+VIEWS = (("front", (0, -1, 0), (1.5708, 0, 0)), ("side", (1, 0, 0), (1.5708, 0, 1.5708)))
+
+
+def aim(camera, heads, offset, rotation, distance: float) -> None:
+    """The camera `distance` rig heights from the rig (its bones' heads (N, 3)) along the horizontal
+    `offset`, level with the middle of its height, turned by `rotation` (Euler, radians)."""
+    height, centre = float(np.ptp(heads[:, 2])), heads.mean(axis=0)
+    camera.location = (centre[0] + offset[0] * distance * height, centre[1] + offset[1] * distance * height,
+                       heads[:, 2].min() + 0.5 * height)
+    camera.rotation_euler = rotation
+
+
 def render_views(scene, rig, name, frames, out):
     """Front and side renders at each of `frames` ({label: scene frame or None for the rest pose})."""
     import bpy
@@ -64,8 +76,6 @@ def render_views(scene, rig, name, frames, out):
     scene.camera = camera
     camera.data.lens = 50
     heads = np.array([rig.matrix_world @ b.head_local for b in rig.data.bones])
-    height = float(np.ptp(heads[:, 2]))
-    centre = heads.mean(axis=0)
     written = []
     for label, frame in frames.items():
         if frame is None:  # the rest pose: no Action for a moment
@@ -75,10 +85,8 @@ def render_views(scene, rig, name, frames, out):
             bpy.context.view_layer.update()
         else:
             scene.frame_set(frame)
-        for view, offset, rotation in (("front", (0, -1, 0), (1.5708, 0, 0)), ("side", (1, 0, 0), (1.5708, 0, 1.5708))):
-            camera.location = (centre[0] + offset[0] * 2.0 * height, centre[1] + offset[1] * 2.0 * height,
-                               heads[:, 2].min() + 0.5 * height)
-            camera.rotation_euler = rotation
+        for view, offset, rotation in VIEWS:
+            aim(camera, heads, offset, rotation, 2.0)
             path = out / f"{name}_{label}_{view}.png"
             scene.render.filepath = str(path)
             bpy.ops.render.render(write_still=True)

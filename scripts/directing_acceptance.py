@@ -19,6 +19,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "scripts"))
+import body_figures  # noqa: E402
 import demo  # noqa: E402
 
 VOICE = REPO.parent / "shared" / "data" / "voices" / "fr_f_fleurs_fr-fr_01.wav"
@@ -291,8 +292,7 @@ def edge_cases(generator, results):
     results["dialogue"] = dict(from_bind=float(angle(waiting["local"][:, arms], rest).min()))
 
 
-def render(scene, rig, frames, label, out, views=(("front", (0, -1, 0), (1.5708, 0, 0)),
-                                                 ("side", (1, 0, 0), (1.5708, 0, 1.5708)))):
+def render(scene, rig, frames, label, out, views=body_figures.VIEWS):
     """Workbench renders of `frames`, front and side; returns {(frame, view): image array}."""
     import bpy
     from PIL import Image
@@ -311,14 +311,11 @@ def render(scene, rig, frames, label, out, views=(("front", (0, -1, 0), (1.5708,
         scene.camera = camera
         camera.data.lens = 50
     heads = np.array([rig.matrix_world @ b.head_local for b in rig.data.bones])
-    height, centre = float(np.ptp(heads[:, 2])), heads.mean(axis=0)
     images = {}
     for frame in frames:
         scene.frame_set(frame)
         for view, offset, rotation_euler in views:
-            camera.location = (centre[0] + offset[0] * 1.75 * height, centre[1] + offset[1] * 1.75 * height,
-                               heads[:, 2].min() + 0.5 * height)
-            camera.rotation_euler = rotation_euler
+            body_figures.aim(camera, heads, offset, rotation_euler, 1.75)
             path = out / f"_{label}_{frame}_{view}.png"
             scene.render.filepath = str(path)
             bpy.ops.render.render(write_still=True)

@@ -235,3 +235,10 @@ def generated_curves(obj):
 def played(curve, first, last):
     """The F-curve's values on every frame first..last (what plays, whatever the keys)."""
     return np.array([curve.evaluate(float(f)) for f in range(int(first), int(last) + 1)])
+
+
+def metres_per_unit(rig):
+    """1 for rigs built in metres, 0.01 for rigs in centimetres: from the rest height of a human."""
+    points = [rig.matrix_world @ p for b in rig.data.bones for p in (b.head_local, b.tail_local)]
+    height = max(np.ptp([tuple(p) for p in points], axis=0))
+    return 10.0 ** np.round(np.log10(1.7 / height))

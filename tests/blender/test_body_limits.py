@@ -24,11 +24,6 @@ def _module(addon, name):
     return importlib.import_module(f"{addon.__name__}.{name}")
 
 
-def _metres_per_unit(rig):
-    points = [rig.matrix_world @ p for b in rig.data.bones for p in (b.head_local, b.tail_local)]
-    return 10.0 ** np.round(np.log10(1.7 / max(np.ptp([tuple(p) for p in points], axis=0))))
-
-
 def _segment_distance(p, a, b):
     """Distance (T,) from points p to segments a-b, all (T, 3); the closest point of a wrist or of
     the forearm's samples is what counts."""
@@ -59,7 +54,7 @@ def test_the_default_result_keeps_the_bodys_limits(scene, addon, kind, generator
         j.startswith(f"{s}Hand") and j != f"{s}Hand" and j[-1] in "23" for s in SIDES)]   # the hinges
     bones = {j: mapping[j] for j in ("Hips", "Neck", "Head") + tuple(f"{s}{p}" for s in SIDES
                                                                     for p in ("Arm", "ForeArm", "Hand"))}
-    unit = _metres_per_unit(rig)
+    unit = h.metres_per_unit(rig)
     worst = {"elbow": 0.0, "speed": 0.0, "head": np.inf, "chest": np.inf, "finger": 0.0}
     strip = h.add_sound_strip(scene, h.shared_path("voices", voice), frame_start=1)
     scene.frame_start, scene.frame_end = strip.frame_final_start, strip.frame_final_end - 1

@@ -45,13 +45,6 @@ def _angle(a, b):
     return np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1.0, 1.0)))
 
 
-def _metres_per_unit(rig):
-    """1 for rigs built in metres, 0.01 for rigs in centimetres: from the rest height of a human."""
-    points = [rig.matrix_world @ p for b in rig.data.bones for p in (b.head_local, b.tail_local)]
-    height = max(np.ptp([tuple(p) for p in points], axis=0))
-    return 10.0 ** np.round(np.log10(1.7 / height))
-
-
 def _relative(rig, bone, pose=True):
     """A bone's rotation relative to its parent, posed or at rest (armature space)."""
     if pose:
@@ -89,7 +82,7 @@ def test_default_generate_on_each_rig(scene, addon, generator, tmp_path, kind):
     keyframes = _module(addon, "gesture_addon.keyframes")
     blend_in, blend_out = keyframes.blend_frames(keyframes.WriteOptions(), FPS, len(frames) - 1)
     playing = slice(int(np.ceil(2 * blend_in)), len(frames) - int(np.ceil(2 * blend_out)))
-    position = {j: _metres_per_unit(rig) * np.array([m[shown[j]][:3, 3] for m in world]) for j in track}
+    position = {j: h.metres_per_unit(rig) * np.array([m[shown[j]][:3, 3] for m in world]) for j in track}
 
     # the feet stay planted, the hips stay in place
     for foot in ("RightFoot", "LeftFoot"):
