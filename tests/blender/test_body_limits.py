@@ -24,14 +24,6 @@ def _module(addon, name):
     return importlib.import_module(f"{addon.__name__}.{name}")
 
 
-def _segment_distance(p, a, b):
-    """Distance (T,) from points p to segments a-b, all (T, 3); the closest point of a wrist or of
-    the forearm's samples is what counts."""
-    ab = b - a
-    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[:, None] * ab), axis=-1)
-
-
 def _swing(rig, bone):
     """Degrees a bone's axis swings from its rest direction in its parent's frame."""
     pb, b = rig.pose.bones[bone], rig.data.bones[bone]
@@ -45,6 +37,7 @@ def _swing(rig, bone):
 @pytest.mark.parametrize("kind", ["metarig", "laforge"])
 def test_the_default_result_keeps_the_bodys_limits(scene, addon, kind, generator, voice):
     targets = _module(addon, "core.motion.limits").TARGETS
+    measures = _module(addon, "core.motion.measures")
     h.needs_audaspace()
     rig = rig_builders.RIGS[kind]()
     scene.render.fps, scene.render.fps_base = FPS, 1.0
@@ -76,8 +69,7 @@ def test_the_default_result_keeps_the_bodys_limits(scene, addon, kind, generator
         worst["elbow"] = max(worst["elbow"], np.degrees(np.arccos(np.clip(cos, -1, 1))).max())
         worst["speed"] = max(worst["speed"], (np.linalg.norm(np.diff(wrist, axis=0), axis=-1) * FPS).max())
         worst["head"] = min(worst["head"], np.linalg.norm(wrist - head, axis=-1).min())
-        arm = [elbow + u * lower for u in np.linspace(0.0, 1.0, 6)]   # the forearm, elbow to wrist
-        worst["chest"] = min(worst["chest"], min(_segment_distance(q, p["Hips"], p["Neck"]).min() for q in arm))
+        worst["chest"] = min(worst["chest"], measures.segment_distance(elbow, wrist, p["Hips"], p["Neck"]).min())
     worst["finger"] = max(worst["finger"], np.max(bends) if fingers else 0.0)
     print(f"{kind} {generator} {voice}: {worst}")
     assert worst["elbow"] <= targets.elbow_flexion, worst
