@@ -38,7 +38,7 @@ NAME_COLUMNS = ("audio", "name")
 # value; a file sent to the worker with the line (content hashed); a file opened by path on the
 # worker (a checkpoint: large, shared by many lines; content hashed); not a column (the batch's own)
 VALUE_COLUMNS = ("generator", "seed", "steps", "sampler", "speech_adherence", "pause_calm", "emphasis", "takes",
-                 "fps", "temperature", "style_strength", "style_fps", "threads", "upper_body", "regenerate")
+                 "fps", "temperature", "style_strength", "style_fps", "threads", "precision", "upper_body", "regenerate")
 FILE_COLUMNS = ("style", "keys", "previous")
 PATH_COLUMNS = ("checkpoint",)
 NOT_COLUMNS = ("audio", "out", "quiet", "help")

@@ -57,6 +57,9 @@ def add_arguments(parser):
     parser.add_argument("--threads", type=check.cli_int(1, 1024), default=None,
                         help="torch CPU threads (default: core.threads.DEFAULT_THREADS, the fast choice "
                              "on a shared CPU)")
+    parser.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default=None,
+                        help="the diffusion network's arithmetic (default auto: bfloat16 where the CPU has it "
+                             "natively, about twice as fast, within a millimetre or so of float32's take)")
     parser.add_argument("--energy", default=None, metavar="VALUE|CSV",
                         help="gesture amplitude on top of the speech rhythm: a constant (0 to 2; 0.2 a calm "
                              "aside, 1 unchanged, 2 emphatic) or a CSV file of 'time in seconds, energy' rows "
@@ -125,6 +128,10 @@ def run(args, generators=None) -> int:
     paths = [check.output_file(p, "--out", inputs=inputs) for p in take_paths(args.out, args.takes)]
 
     generator = (generators or load_generator)(args.generator, args.checkpoint)
+    if hasattr(generator, "precision"):   # set every time: a batch worker reuses its generators
+        generator.precision = args.precision or "auto"
+    elif args.precision == "bfloat16":
+        raise ArgumentError(f"--precision bfloat16 applies to the diffusion generator; the {generator.kind} runs in float32")
     pipeline.sampling_options(generator, option_name, temperature=args.temperature, steps=args.steps,
                               sampler=args.sampler, speech_adherence=args.speech_adherence)
     if args.steps is not None:

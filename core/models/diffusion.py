@@ -43,6 +43,14 @@ from .samplers import NoiseSchedule, make_scheduler
 
 
 PREDICTIONS = ("noise", "sample")
+PRECISIONS = ("auto", "float32", "bfloat16")   # of the network's products while sampling
+
+
+def native_bfloat16() -> bool:
+    """Whether this CPU multiplies bfloat16 natively (AVX-512 BF16 or AMX): there the network runs
+    about twice as fast in bfloat16; elsewhere torch emulates it, slower than float32."""
+    return any(getattr(torch.cpu, name, lambda: False)() for name in ("_is_avx512_bf16_supported",
+                                                                      "_is_amx_tile_supported"))
 
 
 @dataclass
@@ -155,11 +163,6 @@ class GestureEncoder(nn.Module):
         return self.conv(x.transpose(1, 2)).transpose(1, 2)
 
 
-def causal_mask(length: int, device=None) -> torch.Tensor:
-    """True where attention is allowed: frame t sees frames 0..t."""
-    return torch.ones(length, length, dtype=torch.bool, device=device).tril()
-
-
 class CausalSelfAttention(nn.Module):
     def __init__(self, hidden: int, heads: int):
         super().__init__()
@@ -172,7 +175,7 @@ class CausalSelfAttention(nn.Module):
     def forward(self, x):
         b, t, h = x.shape
         q, k, v = self.qkv(x).view(b, t, 3, self.heads, h // self.heads).permute(2, 0, 3, 1, 4)
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=causal_mask(t, x.device))
+        y = F.scaled_dot_product_attention(q, k, v, is_causal=True)
         return self.proj(y.transpose(1, 2).reshape(b, t, h))
 
 
@@ -323,12 +326,13 @@ class WindowedDenoiser:
     batch_windows = 32
 
     def __init__(self, model: DiffMotionV2, speech: torch.Tensor, takes: int, overlap: int | None = None,
-                 guidance: float = 1.0):
+                 guidance: float = 1.0, bfloat16: bool = False):
         cfg = model.cfg
         if guidance != 1.0 and not model.guidable:
             raise GestureError("this diffusion checkpoint was trained without speech dropout, so speech "
                                "adherence (classifier-free guidance) must stay 1")
         self.guidance = float(guidance)
+        self.bfloat16 = bool(bfloat16)
         self.model, self.k = model, cfg.subframes
         self.total = speech.shape[0] // cfg.subframes
         self.window = min(cfg.window, self.total)
@@ -361,8 +365,8 @@ class WindowedDenoiser:
                     windows = torch.cat([windows, windows])
                     condition = torch.cat([condition, self.model.null_condition.detach().expand_as(condition)])
                 n = torch.full((windows.shape[0],), index, dtype=torch.long)
-                with torch.no_grad():
-                    eps = self.model.noise_prediction(windows, n, speech_condition=condition)
+                with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16):
+                    eps = self.model.noise_prediction(windows, n, speech_condition=condition).float()
                 if self.guidance != 1.0:  # classifier-free guidance: u + s (c - u)
                     conditional, unconditional = eps.chunk(2)
                     eps = unconditional + self.guidance * (conditional - unconditional)
@@ -385,16 +389,17 @@ def sample(model: DiffMotionV2, speech: torch.Tensor, *, takes: int = 1, seed: i
            sampler: str = "dpmpp", steps: int | None = None, temperature: float = 1.0,
            progress: Callable[[float, str], None] | None = None,
            should_cancel: Callable[[], bool] | None = None, stats: dict | None = None,
-           speech_adherence: float = 1.0) -> torch.Tensor:
+           speech_adherence: float = 1.0, bfloat16: bool = False) -> torch.Tensor:
     """Normalised pose sequences (takes, T, C) for one speech feature sequence (T*k, D).
 
     Take i uses its own generator seeded with seed + i, so a take depends only on its seed.
     speech_adherence: classifier-free guidance scale
     (1 = the conditional model alone; > 1 follows the speech more strongly; needs a checkpoint
-    trained with speech dropout).
+    trained with speech dropout). bfloat16: the network's products in bfloat16 (torch.autocast),
+    the sampler's arithmetic in float64 as always.
     """
     scheduler = make_scheduler(sampler, model.schedule, steps)
-    denoise = WindowedDenoiser(model, speech, takes, guidance=speech_adherence)
+    denoise = WindowedDenoiser(model, speech, takes, guidance=speech_adherence, bfloat16=bfloat16)
     total, pose_dim = denoise.total, model.cfg.pose_dim
     generators = [torch.Generator().manual_seed(seed + i) for i in range(takes)]
 
@@ -441,6 +446,15 @@ class DiffusionGenerator(CheckpointGenerator):
         self.default_steps = config.get("default_steps", 20)
         self.default_sampler = config.get("default_sampler", "dpmpp")
         self.config = config
+        # "auto": bfloat16 where the CPU has it natively; a seed's take then lies about half a
+        # millimetre from float32's (docs/reports/SPEED.md)
+        self.precision = "auto"
+
+    @property
+    def bfloat16(self) -> bool:
+        if self.precision not in PRECISIONS:
+            raise GestureError(f"unknown precision {self.precision!r}: use one of {', '.join(PRECISIONS)}")
+        return self.precision == "bfloat16" or (self.precision == "auto" and native_bfloat16())
 
     def speech_features(self, audio16k: np.ndarray) -> torch.Tensor:
         from ..speech.features import compute_features
@@ -467,7 +481,7 @@ class DiffusionGenerator(CheckpointGenerator):
                       temperature=1.0 if temperature is None else float(temperature),
                       progress=progress, should_cancel=should_cancel, stats=stats,
                       speech_adherence=self.default_speech_adherence if speech_adherence is None
-                      else float(speech_adherence))
+                      else float(speech_adherence), bfloat16=self.bfloat16)
 
     @property
     def max_steps(self) -> int:

@@ -380,6 +380,8 @@ class GestureFlow(nn.Module):
         return total, parts
 
     # ---- generation --------------------------------------------------------------------------
+    CHUNK = 256   # frames whose audio part of the couplings' input is computed at once
+
     @torch.no_grad()
     def sample(self, audio, start_poses, codes, progress=None, should_cancel=None):
         """Autoregressive generation. audio (B, N + history + lookahead, A) already padded,
@@ -387,37 +389,54 @@ class GestureFlow(nn.Module):
         Returns (B, N, C)."""
         c = self.config
         frames = codes.shape[1]
-        # per-frame audio projection; frame i's window of it is cut out in the loop (unfolded
-        # windows of every frame at once would hold audio_window copies of it)
+        # per-frame audio projection; its windows are unfolded CHUNK frames at a time (all frames at
+        # once would hold audio_window copies of it)
         projected = self.audio_proj(audio)                                   # (B, T, p)
         audio_code = self.global_encoder.encode_audio(audio)                # (B, N, G)
         # FlowStep.reverse with what does not change between frames taken out of the loop (inverse
-        # weights, the GRU's flat weights, the actnorm's scale): the per-frame calls are most of the time
-        steps = []
+        # weights, the GRU's weights, the actnorm's scale): the per-frame calls are most of the time.
+        # Each coupling's GRU input is [kept, history, audio window, f]; the input weights of all
+        # couplings apply to the last three at once, the audio window's part for CHUNK frames at a time
+        steps, gate_weights, gate_biases = [], [], []
         for step in reversed(self.steps):
             coupling, actnorm = step.coupling, step.actnorm
-            steps.append((coupling.keep, coupling.gru._flat_weights, coupling.out.weight, coupling.out.bias,
-                          torch.linalg.inv(step.invconv.weight()).T, torch.exp(-actnorm.logs), actnorm.bias))
+            w_ih, w_hh, b_ih, b_hh = coupling.gru._flat_weights
+            gate_weights.append(w_ih[:, coupling.keep:])
+            gate_biases.append(b_ih)
+            steps.append((coupling.keep, w_ih[:, :coupling.keep].contiguous(), w_hh, b_hh, coupling.out.weight,
+                          coupling.out.bias, torch.linalg.inv(step.invconv.weight()).T, torch.exp(-actnorm.logs),
+                          actnorm.bias))
+        gate_weights, gate_biases = torch.cat(gate_weights), torch.cat(gate_biases)   # (K * 3H, D), (K * 3H,)
+        history_width = c.history * c.pose_dim
+        audio_width = c.audio_window * c.audio_proj
+        audio_weights = gate_weights[:, history_width:history_width + audio_width]
+        pose_weights = torch.cat([gate_weights[:, :history_width], gate_weights[:, history_width + audio_width:]], 1)
+        gates_per_step = 3 * c.hidden
         history = start_poses.clone()
-        states = [history.new_zeros(1, history.shape[0], c.hidden) for _ in steps]
+        states = [history.new_zeros(history.shape[0], c.hidden) for _ in steps]
         out = torch.empty(codes.shape)
         report_every = max(1, frames // 50)
+        audio_gates = None
         for i in range(frames):
             if should_cancel is not None and should_cancel():
                 raise Cancelled("generation cancelled")
+            if i % self.CHUNK == 0:
+                windows = projected[:, i:i + self.CHUNK + c.audio_window - 1].unfold(1, c.audio_window, 1)
+                audio_gates = F.linear(windows.transpose(2, 3).flatten(2), audio_weights, gate_biases)
             pose_code = self.global_encoder.encode_pose(history)           # (B, 1, G)
             f = self.global_encoder.combine(pose_code, audio_code[:, i:i + 1])
-            audio_small = projected[:, i:i + c.audio_window].flatten(1)[:, None]
-            cond = torch.cat([history.flatten(1)[:, None], audio_small, f], -1)
-            x = codes[:, i:i + 1]
-            for k, (keep, gru_weights, out_weight, out_bias, inverse_t, unscale, bias) in enumerate(steps):
-                kept = x[..., :keep]
+            gates = torch.addmm(audio_gates[:, i % self.CHUNK], torch.cat([history.flatten(1), f[:, 0]], -1),
+                                pose_weights.T)
+            x = codes[:, i]
+            for k, (keep, w_kept, w_hh, b_hh, out_weight, out_bias, inverse_t, unscale, bias) in enumerate(steps):
+                kept = x[:, :keep]
                 # AffineCoupling.reverse, InvConv1x1LU.reverse, ActNorm.reverse
-                hidden, states[k] = torch.gru(torch.cat([kept, cond], -1), states[k], gru_weights,
-                                              True, 1, 0.0, False, False, True)
-                shift, raw = F.linear(hidden, out_weight, out_bias).chunk(2, -1)
-                x = torch.cat([kept, x[..., keep:] / (2 * torch.sigmoid(raw)) - shift], -1)
+                states[k] = torch.gru_cell(kept, states[k], w_kept, w_hh,
+                                           gates[:, k * gates_per_step:(k + 1) * gates_per_step], b_hh)
+                shift, raw = F.linear(states[k], out_weight, out_bias).chunk(2, -1)
+                x = torch.cat([kept, x[:, keep:] / (2 * torch.sigmoid(raw)) - shift], -1)
                 x = (x @ inverse_t) * unscale - bias
+            x = x[:, None]
             out[:, i] = x[:, 0]
             history = torch.cat([history[:, 1:], x], 1)
             if progress is not None and i % report_every == 0:

@@ -203,3 +203,17 @@ def test_the_speech_is_freed_before_sampling(speech_wav, tmp_path, monkeypatch, 
     assert main(["generate", "--audio", str(speech_wav), "--out", str(tmp_path / "x.bvh"), "--generator",
                  generator, "--quiet"] + extra) == 0
     assert loaded and alive_at_sampling == [False]
+
+
+def test_precision_float32_and_auto_write_nearby_takes_and_the_flow_refuses_bfloat16(speech_wav, tmp_path, capsys):
+    exact, auto = tmp_path / "exact.bvh", tmp_path / "auto.bvh"
+    assert main(["generate", "--audio", str(speech_wav), "--out", str(exact), "--seed", "2", "--quiet",
+                 "--precision", "float32", "--upper-body"]) == 0
+    assert main(["generate", "--audio", str(speech_wav), "--out", str(auto), "--seed", "2", "--quiet",
+                 "--upper-body"]) == 0
+    a, b = read_bvh(exact), read_bvh(auto)
+    assert a.rotations.shape == b.rotations.shape
+    assert np.abs(a.root_positions - b.root_positions).max() < 0.02   # metres: rounding, not another take
+    assert main(["generate", "--generator", "flow", "--audio", str(speech_wav), "--out", str(tmp_path / "f.bvh"),
+                 "--precision", "bfloat16", "--quiet"]) != 0
+    assert "--precision bfloat16 applies to the diffusion generator" in capsys.readouterr().err

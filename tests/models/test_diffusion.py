@@ -10,7 +10,6 @@ from core.models.diffusion import (
     FinalLayer,
     WindowedDenoiser,
     blend_weights,
-    causal_mask,
     sample,
     window_starts,
 )
@@ -42,12 +41,6 @@ def test_model_output_shape_matches_the_pose_input():
     speech = torch.randn(3, 24 * cfg.subframes, cfg.speech_dim)
     out = model(x, speech, torch.tensor([0, 10, 499]))
     assert out.shape == x.shape and torch.isfinite(out).all()
-
-
-def test_causal_mask_is_lower_triangular():
-    mask = causal_mask(4)
-    assert mask.tolist() == [[True, False, False, False], [True, True, False, False],
-                             [True, True, True, False], [True, True, True, True]]
 
 
 def test_attention_output_does_not_depend_on_future_frames():
@@ -182,6 +175,35 @@ def test_same_seed_same_bits_different_seed_different_take():
     assert (a - c).abs().mean() > 0.1
     takes = sample(model, speech, seed=7, takes=2, steps=5)   # take i is seed + i, batched
     assert torch.allclose(takes[0], a, atol=1e-5) and torch.allclose(takes[1], c, atol=1e-5)
+
+
+def test_bfloat16_products_sample_what_float32_samples_to_within_rounding():
+    """The network in bfloat16 (torch.autocast) moves a take by rounding only: same shape, the same
+    seed's bits again, within a few hundredths of float32's in normalised units."""
+    cfg = tiny_config(diffusion_steps=50)
+    model = randomised(DiffMotionV2(cfg))
+    speech = torch.randn(50 * cfg.subframes, cfg.speech_dim)
+    exact = sample(model, speech, seed=7, steps=5)
+    rounded = sample(model, speech, seed=7, steps=5, bfloat16=True)
+    assert torch.equal(rounded, sample(model, speech, seed=7, steps=5, bfloat16=True))
+    assert not torch.equal(rounded, exact)
+    assert (rounded - exact).abs().mean() < 0.03 * exact.std()
+
+
+def test_the_generators_precision_chooses_the_products(monkeypatch):
+    from core.models import diffusion
+    from core.models.generator import load_generator
+
+    generator = load_generator("diffusion", None)
+    monkeypatch.setattr(diffusion, "native_bfloat16", lambda: False)
+    assert generator.bfloat16 is False                       # auto, on a CPU without bfloat16
+    monkeypatch.setattr(diffusion, "native_bfloat16", lambda: True)
+    assert generator.bfloat16 is True
+    generator.precision = "float32"
+    assert generator.bfloat16 is False
+    generator.precision = "half"
+    with pytest.raises(GestureError, match="unknown precision 'half'"):
+        generator.bfloat16
 
 
 def test_windows_in_small_batches_sample_what_one_batch_samples(monkeypatch):

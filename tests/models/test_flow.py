@@ -298,9 +298,11 @@ def test_random_codes_are_truncated_at_latent_clip_times_temperature(monkeypatch
     assert float(seen[-1].abs().max()) > 2.5
 
 
-def test_sampling_loop_equals_the_flow_steps_reverse_bit_for_bit():
-    """GestureFlow.sample runs FlowStep.reverse with its per-frame constants taken out of the loop:
-    the same bits as the layers' own reverse, frame by frame with carried GRU states."""
+@pytest.mark.parametrize("chunk", [GestureFlow.CHUNK, 4])
+def test_sampling_loop_equals_the_flow_steps_reverse(chunk):
+    """GestureFlow.sample runs FlowStep.reverse with its per-frame constants taken out of the loop
+    and the couplings' input weights applied at once: the layers' own reverse, frame by frame with
+    carried GRU states, up to float rounding (the products sum in another order)."""
     model = GestureFlow(tiny_config())
     model.loss(torch.randn(2, 12, 6), torch.randn(2, 14, 4))
     randomise(model, 0.2)
@@ -309,6 +311,7 @@ def test_sampling_loop_equals_the_flow_steps_reverse_bit_for_bit():
     audio = torch.randn(1, 15 + c.history + c.lookahead, 4)
     start = torch.randn(1, c.history, 6)
     codes = model.latent.sample((1, 15, 6), 1.0, torch.Generator().manual_seed(4))
+    model.CHUNK = chunk   # 4: the audio part of the couplings' input over several chunks
     sampled = model.sample(audio, start, codes)
     with torch.no_grad():
         projected, audio_code = model.audio_proj(audio), model.global_encoder.encode_audio(audio)
@@ -319,4 +322,4 @@ def test_sampling_loop_equals_the_flow_steps_reverse_bit_for_bit():
             x, states = model.flow_reverse(codes[:, i:i + 1], cond, states)
             frames.append(x)
             history = torch.cat([history[:, 1:], x], 1)
-    assert torch.equal(sampled, torch.cat(frames, 1))
+    torch.testing.assert_close(sampled, torch.cat(frames, 1), rtol=1e-5, atol=1e-5)
