@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import keyframes, rig, sound, style_preview
-from .job import Job
+from .job import Job, join_window
 from ..core.errors import GestureError
 from ..core.pipeline.directing import JOIN_MARGIN_S
 from ..core.validation import ENERGY_RANGE, MAX_SEED
@@ -276,6 +276,7 @@ ENERGY_PATH = "gesture.energy"
 # how far beyond a regenerated range an old key may carry its join (core.pipeline.directing's
 # JOIN_MARGIN_S where no key lies that far): nothing further from the range changes
 JOIN_REACH_S = 0.5
+RANGE_CONTEXT_S = 0.25   # speech sampled on each side of the frames a regenerated range may change
 
 
 def scene_energy(scene, frame_start: int, frame_count: int):
@@ -377,30 +378,46 @@ def prepare_range(context, request: Request, frame_first: int, frame_last: int) 
         raise GestureError(f"frames {first}-{last} lie outside the take of {strip.name!r} (frames "
                            f"{job.frame_start}-{strip_last}): set the preview range over the part to regenerate.")
     first, last = max(first, job.frame_start), min(last, strip_last)
-    job.regenerate = (first - job.frame_start, last - job.frame_start + 1)
-    job.previous = _take_values(obj, action, job.frame_start, job.frame_count)
-    margin, reach = (int(round(s * job.scene_fps)) for s in (JOIN_MARGIN_S, JOIN_REACH_S))
-    job.join = keyframes.join_windows(obj, action, job.frame_start, job.frame_count, *job.regenerate, margin, reach)
+    prepared.job = range_job(obj, action, job, first - job.frame_start, last - job.frame_start + 1)
     prepared.take = action
     return prepared
 
 
-def _take_values(obj, action, frame_start, frame_count) -> dict:
-    """{bone: {path: (frame_count, k)}}: what the take plays on each of its frames, per channel group."""
+def range_job(obj, action, job: Job, first: int, stop: int) -> Job:
+    """The job that regenerates frames [first, stop) (from job.frame_start) of the take `action`:
+    joined to the take around them (keyframes.join_windows), and sampled only over the frames that
+    may change and RANGE_CONTEXT_S of speech either side, with the take's values there."""
+    job.regenerate = (first, stop)
+    margin, reach = (int(round(s * job.scene_fps)) for s in (JOIN_MARGIN_S, JOIN_REACH_S))
+    job.join = keyframes.join_windows(obj, action, job.frame_start, job.frame_count, first, stop, margin, reach)
+    context = int(round(RANGE_CONTEXT_S * job.scene_fps))
+    changed_first, changed_stop = join_window(job)
+    job = job.window(changed_first - context, changed_stop + context)
+    job.previous = _take_values(obj, action, job)
+    return job
+
+
+def _take_values(obj, action, job) -> dict:
+    """{bone: {path: (frame_count, k)}}: what the take plays on the job's frames, per channel
+    group, evaluated where joining the range reads it (the three frames at each end of the group's
+    join window, core.pipeline.directing.join_rotations) and linear between them."""
     groups = {}
     for curve in keyframes.compat.action_fcurves(action, obj):
         bone, path = rig._bone_of(curve.data_path)
         if bone is not None and path in ("rotation_quaternion", "rotation_euler", "rotation_axis_angle", "location"):
             groups.setdefault(bone, {}).setdefault(path, {})[curve.array_index] = curve
-    frames = range(frame_start, frame_start + frame_count)
     values = {}
     for bone, entry in groups.items():
         for path, curves in entry.items():
             width = 4 if path != "rotation_euler" and path != "location" else 3
             if sorted(curves) != list(range(width)):
                 continue
-            values.setdefault(bone, {})[path] = np.array([[curves[i].evaluate(float(f)) for i in range(width)]
-                                                          for f in frames])
+            first, stop = join_window(job, bone, path)
+            read = sorted({min(max(f, 0), job.frame_count - 1)
+                           for f in (first - 1, first, first + 1, stop - 2, stop - 1, stop)})
+            known = np.array([[curves[i].evaluate(float(job.frame_start + f)) for i in range(width)] for f in read])
+            frames = np.arange(job.frame_count)
+            values.setdefault(bone, {})[path] = np.stack([np.interp(frames, read, known[:, i]) for i in range(width)], 1)
     return values
 
 
@@ -417,10 +434,11 @@ def finish_range(prepared: Prepared, results) -> int:
         raise GestureError(f"another take plays on {prepared.obj.name!r} now; nothing was written: "
                            "regenerate the range again.")
     result = results[0]
-    unedited = not keyframes.is_edited(action)
+    read = {}   # the take's keys, read once for the edit check and the replacing
+    unedited = not keyframes.is_edited(action, read)
     written = keyframes.replace_range(prepared.obj, action, job.frame_start, job.join, result.channels,
-                                      prepared.options)
+                                      prepared.options, read)
     action[keyframes.TAG_REGENERATED] = int(action.get(keyframes.TAG_REGENERATED, 0)) + 1
     if unedited:   # the range is ours: the take still counts as unedited
-        action[keyframes.TAG_FINGERPRINT] = keyframes.fingerprint(action)
+        action[keyframes.TAG_FINGERPRINT] = keyframes.fingerprint(action, read)
     return written

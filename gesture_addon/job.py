@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import functools
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import rig_channels as rc
 from ..core.rig import retarget as rt
-from ..core.speech.audio import n_frames, visible_audio
+from ..core.speech.audio import SAMPLE_RATE, n_frames, visible_audio
 from ..core.errors import GestureError, RetargetError
 
 ROTATION_PATH = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
@@ -207,6 +207,26 @@ class Job:
     regenerate: tuple = ()
     previous: dict = field(default_factory=dict)
     join: dict = field(default_factory=dict)
+
+    def window(self, first: int, stop: int) -> "Job":
+        """This job over its frames [first, stop) only, as if the strip began at `first`: the
+        speech cut to them and every frame-indexed field moved (a regenerated range samples the
+        frames it may change, not the whole strip). The hips settle only at the strip's own ends."""
+        first, stop = max(0, int(first)), min(self.frame_count, int(stop))
+        offset = int(round(first / self.scene_fps * SAMPLE_RATE))
+        count = int(round((stop - first) / self.scene_fps * SAMPLE_RATE))
+        audio = None if self.audio is None else visible_audio(self.audio, offset, count)
+        return replace(
+            self, audio=audio, frame_start=self.frame_start + first, frame_count=stop - first,
+            encoded_first=self.encoded_first + offset if self.encoded is not None else self.encoded_first,
+            encoded_count=count if self.encoded is not None else self.encoded_count,
+            keys={bone: {f - first: v for f, v in poses.items() if first <= f < stop} for bone, poses in self.keys.items()},
+            energy=None if self.energy is None else np.asarray(self.energy)[first:stop],
+            settle_frames=(self.settle_frames[0] if first == 0 else 0.0,
+                           self.settle_frames[1] if stop == self.frame_count else 0.0),
+            regenerate=tuple(f - first for f in self.regenerate),
+            previous={bone: {path: v[first:stop] for path, v in entry.items()} for bone, entry in self.previous.items()},
+            join={bone: {path: (a - first, b - first) for path, (a, b) in entry.items()} for bone, entry in self.join.items()})
 
     # --- exchange with a worker process: arrays + JSON, no pickle --------------------------
     def to_arrays(self) -> dict:
@@ -515,16 +535,21 @@ def directed_rotations(job, quaternions, bones) -> np.ndarray:
     from ..core.pipeline import directing
 
     q = np.array(quaternions, dtype=np.float64, copy=True)
-    for c, bone in enumerate(bones):
-        path = rotation_path(job.rotation_modes[job.rig.names.index(bone)])
-        window = None
-        if job.regenerate:
-            window = join_window(job, bone, path)
+    paths = [rotation_path(job.rotation_modes[job.rig.names.index(bone)]) for bone in bones]
+    if job.regenerate:   # the bones joined over the same frames, at once
+        joined = {}
+        for c, (bone, path) in enumerate(zip(bones, paths)):
             old = job.previous.get(bone, {}).get(path)
-            if old is None:
-                continue   # a bone the take does not key: the range leaves it alone
-            q[:, c:c + 1] = directing.join_rotations(_bone_quaternions(job, bone, old)[:, None], q[:, c:c + 1],
+            if old is not None:   # else a bone the take does not key: the range leaves it alone
+                joined.setdefault(join_window(job, bone, path), []).append((c, _bone_quaternions(job, bone, old)))
+        for window, members in joined.items():
+            columns = [c for c, _old in members]
+            q[:, columns] = directing.join_rotations(np.stack([old for _c, old in members], axis=1), q[:, columns],
                                                      *job.regenerate, job.scene_fps, window)
+    for c, (bone, path) in enumerate(zip(bones, paths)):
+        window = join_window(job, bone, path) if job.regenerate else None
+        if job.regenerate and job.previous.get(bone, {}).get(path) is None:
+            continue
         poses = {int(f): v for f, v in job.keys.get(bone, {}).items()
                  if window is None or window[0] < int(f) < window[1] - 1}
         if poses:

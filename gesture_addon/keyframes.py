@@ -691,23 +691,28 @@ def _set_key_arrays(curve, arrays) -> None:
     points.foreach_set("co", np.ascontiguousarray(arrays["co"], dtype=np.float32).ravel())
 
 
-def fingerprint(action) -> str:
-    """A digest of every key of `action` (frames, values, handles, interpolation)."""
+def fingerprint(action, read=None) -> str:
+    """A digest of every key of `action` (frames, values, handles, interpolation). `read`: the
+    curves' _key_arrays by (data path, index), taken from there where they are and added."""
     import hashlib
 
+    read = {} if read is None else read
     digest = hashlib.blake2b(digest_size=16)
     for curve in sorted(compat.action_fcurves(action), key=lambda c: (c.data_path, c.array_index)):
         digest.update(f"{curve.data_path}[{curve.array_index}]".encode())
-        for name, values in _key_arrays(curve).items():
+        key = (curve.data_path, curve.array_index)
+        if key not in read:
+            read[key] = _key_arrays(curve)
+        for name, values in read[key].items():
             digest.update(name.encode())
             digest.update(np.ascontiguousarray(values).tobytes())
     return digest.hexdigest()
 
 
-def is_edited(action) -> bool:
-    """Whether the user changed the keys of a take since it was written."""
+def is_edited(action, read=None) -> bool:
+    """Whether the user changed the keys of a take since it was written (read: as fingerprint's)."""
     stored = action.get(TAG_FINGERPRINT) if action is not None else None
-    return stored is not None and stored != fingerprint(action)
+    return stored is not None and stored != fingerprint(action, read)
 
 
 def _drop_duplicates(anim, action) -> None:
@@ -771,15 +776,17 @@ def join_windows(obj, action, frame_start, frame_count, start, end, margin, sear
     return windows
 
 
-def replace_range(obj, action, frame_start, windows, channels, options=None) -> int:
+def replace_range(obj, action, frame_start, windows, channels, options=None, read=None) -> int:
     """The keys of take `action` inside each channel group's window ({bone: {path: (first,
     stop)}}: frames of the take from `frame_start`, join_windows) replaced by keys fitted to
     `channels` ({bone: {path: (frames, k)}}, every frame of the take); every key outside is kept
     as it is, so the take plays there as before (a window edge without a key splits the curve
-    there). Returns the number of keys written."""
+    there). `read`: the curves' _key_arrays by (data path, index) read before, taken from there
+    and updated where keys are written. Returns the number of keys written."""
     options = options or WriteOptions()
+    read = {} if read is None else read
     curves = {(c.data_path, c.array_index): c for c in compat.action_fcurves(action, obj)}
-    written = 0
+    groups = []   # (curves, kind, new values on frames a..b, a, b, tolerance) of every group to replace
     for bone, entry in channels.items():
         for path, values in entry.items():
             window = windows.get(bone, {}).get(path)
@@ -789,39 +796,50 @@ def replace_range(obj, action, frame_start, windows, channels, options=None) -> 
             group = [curves.get((_bone_path(bone, path), i)) for i in range(np.shape(values)[1])]
             if any(c is None or len(c.keyframe_points) == 0 for c in group):
                 continue   # a channel the take does not key: left alone
+            a, b = frame_start + window[0], frame_start + window[1] - 1
+            if b - a < 2:
+                continue
             tolerance = options.tolerance_deg
             if bone in options.chain_bones:
                 tolerance = min(tolerance, cv.CHAIN_TOLERANCE_DEG)
             elif bone in options.finger_bones:
                 tolerance *= cv.FINGER_TOLERANCE_SCALE
-            written += _replace_group(group, kind, np.asarray(values, dtype=np.float64), frame_start, *window,
-                                      options.keys, cv.default_tolerance(kind, tolerance))
+            groups.append((group, kind, np.asarray(values, dtype=np.float64)[a - frame_start:b - frame_start + 1],
+                           a, b, cv.default_tolerance(kind, tolerance)))
+    arrays = [[read.get((c.data_path, c.array_index)) or _key_arrays(c) for c in group[0]] for group in groups]
+    played = iter(_played([c for group in groups for c in group[0]], [k for keyed in arrays for k in keyed],
+                          [np.arange(g[3], g[4] + 1) for g in groups for _c in g[0]]))
+    moved = []
+    for (group, kind, values, a, b, tolerance), keyed in zip(groups, arrays):
+        old = np.stack([next(played) for _c in group], axis=1)
+        new = _aligned(values, old, 0, kind)
+        new[0], new[-1] = old[0], old[-1]
+        if cv.curve_error(new, old, kind).max() > 0.5 * tolerance:   # else a bone held still: its keys stay
+            moved.append((group, kind, new, a, b, tolerance, keyed))
+    inner = {}   # group number -> (the kept frames' indices inside the window, their slopes or None)
+    for kind in {m[1] for m in moved}:
+        numbers = [n for n, m in enumerate(moved) if m[1] == kind]
+        if options.keys == "EVERY_FRAME":
+            inner.update({n: (np.arange(1, len(moved[n][2]) - 1), None) for n in numbers})
+            continue
+        references = [cv.channel_rotations(moved[n][2], kind) if kind in cv.ROTATION_KINDS else None for n in numbers]
+        for width in {moved[n][2].shape[1] for n in numbers}:   # one reduction per kind and width
+            same = [(n, r) for n, r in zip(numbers, references) if moved[n][2].shape[1] == width]
+            reduced = cv.reduce_key_groups([moved[n][2] for n, _r in same], kind, [moved[n][5] for n, _r in same],
+                                           [r for _n, r in same])
+            for (n, _r), keys in zip(same, reduced):
+                interior = (keys.indices > 0) & (keys.indices < len(moved[n][2]) - 1)
+                inner[n] = (keys.indices[interior], keys.slopes[interior])
+    written = 0
+    for n, (group, _kind, new, a, b, _tolerance, keyed) in enumerate(moved):
+        kept, slopes = inner[n]
+        frames = np.arange(a, b + 1)
+        for index, (curve, keys) in enumerate(zip(group, keyed)):   # split: no-ops where the group has keys there
+            _set_key_arrays(curve, _joined_keys(_split(_split(keys, a), b), a, b, frames[kept], new[kept, index],
+                                                None if slopes is None else slopes[:, index]))
+            read[(curve.data_path, curve.array_index)] = _key_arrays(curve)
+        written += len(kept) * len(group)
     return written
-
-
-def _replace_group(group, kind, values, frame_start, first, stop, keys, tolerance):
-    a, b = frame_start + first, frame_start + stop - 1
-    if b - a < 2:
-        return 0
-    frames = np.arange(a, b + 1)
-    old = np.array([[c.evaluate(float(f)) for c in group] for f in frames])
-    new = _aligned(values[a - frame_start:b - frame_start + 1], old, 0, kind)
-    new[0], new[-1] = old[0], old[-1]
-    if cv.curve_error(new, old, kind).max() <= 0.5 * tolerance:
-        return 0   # the new sample does not move this channel (a bone held still): its keys stay
-    arrays = [_split(_split(_key_arrays(c), a), b) for c in group]   # no-ops where the group has keys there
-    if keys == "EVERY_FRAME":
-        inner = np.arange(1, len(frames) - 1)
-        slopes = None
-    else:
-        reference = cv.channel_rotations(new, kind) if kind in cv.ROTATION_KINDS else None
-        reduced = cv.reduce_key_groups([new], kind, [tolerance], [reference])[0]
-        interior = (reduced.indices > 0) & (reduced.indices < len(frames) - 1)
-        inner, slopes = reduced.indices[interior], reduced.slopes[interior]
-    for index, (curve, keyed) in enumerate(zip(group, arrays)):
-        _set_key_arrays(curve, _joined_keys(keyed, a, b, frames[inner], new[inner, index],
-                                            None if slopes is None else slopes[:, index]))
-    return len(inner) * len(group)
 
 
 def _join_key(arrays, low, high, last):
@@ -838,6 +856,61 @@ def _join_key(arrays, low, high, last):
     return int(round(max(common) if last else min(common)))
 
 
+def _bezier_parameter(p0, p1, p2, p3, x):
+    """u in [0, 1] where Bezier segments (their control points' x, arrays alike) reach x: Newton's
+    steps inside a shrinking bracket (x(u) increases over each segment), bisection where a step
+    would leave it."""
+    p0, p1, p2, p3, x = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (p0, p1, p2, p3, x)))
+    low, high = np.zeros(x.shape), np.ones(x.shape)
+    u = np.clip((x - p0) / np.maximum(p3 - p0, 1e-300), 0.0, 1.0)
+    for _ in range(16):
+        v = 1.0 - u
+        error = v * v * v * p0 + 3 * v * v * u * p1 + 3 * v * u * u * p2 + u * u * u * p3 - x
+        slope = 3 * (v * v * (p1 - p0) + 2 * v * u * (p2 - p1) + u * u * (p3 - p2))
+        low, high = np.where(error < 0, u, low), np.where(error > 0, u, high)
+        step = u - error / np.where(slope > 1e-12, slope, 1.0)
+        u = np.where((slope > 1e-12) & (step > low) & (step < high), step, 0.5 * (low + high))
+    return u
+
+
+def _played(curves, arrays, frames) -> list:
+    """What each curve plays on its frames (curves, their keys as _key_arrays reads them, and an
+    array of frames inside its keys' span for each): the keys' own segments, all curves at once in
+    numpy where Blender's evaluation is theirs alone (constant, linear and Bezier keys, no
+    modifiers), else curve.evaluate frame by frame."""
+    out, segments = [None] * len(curves), []
+    for n, (curve, keyed, at) in enumerate(zip(curves, arrays, frames)):
+        co, at = keyed["co"].astype(np.float64), np.asarray(at, dtype=np.float64)
+        interpolation = keyed["interpolation"][:-1]
+        if len(curve.modifiers) or len(co) < 2 or at.min() < co[0, 0] or at.max() > co[-1, 0] or not np.isin(
+                interpolation, (INTERPOLATION_CONSTANT, INTERPOLATION_LINEAR, INTERPOLATION_BEZIER)).all():
+            out[n] = np.array([curve.evaluate(float(f)) for f in at])
+            continue
+        k = np.clip(np.searchsorted(co[:, 0], at, side="right") - 1, 0, len(co) - 2)   # segment k -> k + 1
+        segments.append((n, co[k], keyed["handle_right"][k].astype(np.float64),
+                         keyed["handle_left"][k + 1].astype(np.float64), co[k + 1], interpolation[k], at))
+    if not segments:
+        return out
+    p0, p1, p2, p3 = (np.concatenate([seg[i] for seg in segments]) for i in range(1, 5))
+    kinds, at = np.concatenate([seg[5] for seg in segments]), np.concatenate([seg[6] for seg in segments])
+    length = p3[:, 0] - p0[:, 0]
+
+    def shortened(key, handle):   # as Blender plays a handle reaching past the segment's other key
+        reach = np.abs(key[:, 0] - handle[:, 0])
+        return key - np.where(reach > length, length / np.maximum(reach, 1e-300), 1.0)[:, None] * (key - handle)
+
+    p1, p2 = shortened(p0, p1), shortened(p3, p2)
+    u = _bezier_parameter(p0[:, 0], p1[:, 0], p2[:, 0], p3[:, 0], at)
+    v = 1.0 - u
+    bezier = v * v * v * p0[:, 1] + 3 * v * v * u * p1[:, 1] + 3 * v * u * u * p2[:, 1] + u * u * u * p3[:, 1]
+    linear = p0[:, 1] + (p3[:, 1] - p0[:, 1]) * (at - p0[:, 0]) / np.maximum(length, 1e-300)
+    values = np.where(kinds == INTERPOLATION_BEZIER, bezier, np.where(kinds == INTERPOLATION_LINEAR, linear, p0[:, 1]))
+    values = np.where(np.abs(at - p3[:, 0]) < 1e-9, p3[:, 1], np.where(np.abs(at - p0[:, 0]) < 1e-9, p0[:, 1], values))
+    for segment, part in zip(segments, np.split(values, np.cumsum([len(seg[6]) for seg in segments])[:-1])):
+        out[segment[0]] = part
+    return out
+
+
 def _split(keyed, frame):
     """The keys with one more at `frame` on the curve they make (a Bezier segment split exactly
     by de Casteljau; linear and constant segments at their value there). No-op where a key is."""
@@ -850,12 +923,7 @@ def _split(keyed, frame):
     interpolation = int(keyed["interpolation"][k])
     if interpolation == INTERPOLATION_BEZIER:
         p1, p2 = keyed["handle_right"][k].astype(np.float64), keyed["handle_left"][k + 1].astype(np.float64)
-        low, high = 0.0, 1.0   # x(u) increases over the segment: bisection for x(u) = frame
-        for _ in range(60):
-            u = 0.5 * (low + high)
-            x = ((1 - u) ** 3) * p0[0] + 3 * ((1 - u) ** 2) * u * p1[0] + 3 * (1 - u) * u * u * p2[0] + u ** 3 * p3[0]
-            low, high = (u, high) if x < frame else (low, u)
-        u = 0.5 * (low + high)
+        u = float(_bezier_parameter(p0[0], p1[0], p2[0], p3[0], np.float64(frame)))
         p01, p12, p23 = p0 + u * (p1 - p0), p1 + u * (p2 - p1), p2 + u * (p3 - p2)
         p012, p123 = p01 + u * (p12 - p01), p12 + u * (p23 - p12)
         point = p012 + u * (p123 - p012)

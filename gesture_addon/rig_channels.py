@@ -53,41 +53,34 @@ class ArmatureRest:
 
 
 def _orthonormal(m):
+    """The nearest rotations to matrices (..., 3, 3) (their polar factors; a reflection flipped)."""
     u, _s, vt = np.linalg.svd(np.asarray(m, dtype=np.float64))
-    r = u @ vt
-    if np.linalg.det(r) < 0:
-        u[:, -1] *= -1
-        r = u @ vt
-    return r
+    flip = np.linalg.det(u @ vt) < 0
+    u[..., :, -1] *= np.where(flip, -1.0, 1.0)[..., None]
+    return u @ vt
 
 
 def armature_skeleton(rest: ArmatureRest) -> Skeleton:
     """Core Skeleton (y-up world units) of an armature: joint 0 is the object, joint k + 1 bone k."""
-    names, parents = rest.names, rest.parents
+    names, parents = rest.names, np.asarray(rest.parents, dtype=np.int64)
     order = _parents_first(parents)
     if order != list(range(len(names))):
         raise RetargetError("bones must be listed parents first (export them in that order)")
-    scale = rest.object_scale
-    r_obj = rest.object_rotation()
-    bone_rot = np.stack([_orthonormal(m[:3, :3]) for m in rest.matrix_local]) if len(names) else np.zeros((0, 3, 3))
-    heads = rest.matrix_local[:, :3, 3]
     count = len(names) + 1
     offsets = np.zeros((count, 3))
     rest_q = np.zeros((count, 4))
     offsets[0] = Y_UP_TO_Z_UP.T @ rest.matrix_world[:3, 3]
-    rest_q[0] = rot.matrix_to_quat(Y_UP_TO_Z_UP.T @ r_obj)
-    joint_parents = np.zeros(count, dtype=np.int64)
-    joint_parents[0] = -1
-    for k in range(len(names)):
-        p = int(parents[k])
-        if p < 0:
-            joint_parents[k + 1] = 0
-            offsets[k + 1] = scale * heads[k]
-            rest_q[k + 1] = rot.matrix_to_quat(bone_rot[k])
-        else:
-            joint_parents[k + 1] = p + 1
-            offsets[k + 1] = scale * (bone_rot[p].T @ (heads[k] - heads[p]))
-            rest_q[k + 1] = rot.matrix_to_quat(bone_rot[p].T @ bone_rot[k])
+    rest_q[0] = rot.matrix_to_quat(Y_UP_TO_Z_UP.T @ rest.object_rotation())
+    joint_parents = np.concatenate([[-1], np.where(parents < 0, 0, parents + 1)]).astype(np.int64)
+    if len(names):
+        bone_rot = _orthonormal(rest.matrix_local[:, :3, :3])
+        heads = rest.matrix_local[:, :3, 3]
+        root = parents < 0
+        parent = np.where(root, 0, parents)
+        # a bone's rest in its parent's frame; a root bone's in the object's
+        frame = np.where(root[:, None, None], np.eye(3), np.swapaxes(bone_rot[parent], 1, 2))
+        offsets[1:] = rest.object_scale * np.einsum("kij,kj->ki", frame, heads - np.where(root[:, None], 0.0, heads[parent]))
+        rest_q[1:] = rot.matrix_to_quat(frame @ bone_rot)
     return Skeleton([ARMATURE_ROOT] + names, joint_parents, offsets, rest_q)
 
 

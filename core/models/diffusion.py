@@ -175,7 +175,8 @@ class CausalSelfAttention(nn.Module):
     def forward(self, x):
         b, t, h = x.shape
         q, k, v = self.qkv(x).view(b, t, 3, self.heads, h // self.heads).permute(2, 0, 3, 1, 4)
-        y = F.scaled_dot_product_attention(q, k, v, is_causal=True)
+        with torch.autocast(x.device.type, enabled=False):   # bfloat16 attention is slower on CPU
+            y = F.scaled_dot_product_attention(q.float(), k.float(), v.float(), is_causal=True)
         return self.proj(y.transpose(1, 2).reshape(b, t, h))
 
 

@@ -79,3 +79,36 @@ def test_takes_go_to_nla_and_previous_action_is_kept(scene, addon, monkeypatch):
     # each take is a different sample
     a, b = (np.array([k.co[1] for k in compat.action_fcurves(x)[3].keyframe_points]) for x in actions[:2])
     assert not np.allclose(a, b)
+
+
+@pytest.mark.parametrize("handles", ["AUTO_CLAMPED", "FREE"])
+def test_what_a_curve_plays_is_read_from_its_keys_as_blender_evaluates_it(scene, addon, handles):
+    """Regenerate Range reads the take's curves between keys from the keys themselves
+    (keyframes._played): Bezier, linear and constant segments, and free handles long enough
+    to overlap the next key (which Blender shortens), play what FCurve.evaluate plays."""
+    keyframes = importlib.import_module(f"{addon.__name__}.gesture_addon.keyframes")
+    obj = bpy.data.objects.new("holder", None)
+    scene.collection.objects.link(obj)
+    obj.keyframe_insert("location", index=0, frame=1)
+    curve = keyframes.compat.action_fcurves(obj.animation_data.action)[0]
+    rng = np.random.default_rng(1)
+    points = curve.keyframe_points
+    points.clear()
+    frames = np.array([1.0, 4.0, 11.0, 13.0, 20.0, 30.0, 31.0])
+    points.add(len(frames))
+    points.foreach_set("co", np.stack([frames, rng.normal(size=len(frames))], 1).astype(np.float32).ravel())
+    kinds = ["BEZIER", "BEZIER", "LINEAR", "BEZIER", "CONSTANT", "BEZIER", "BEZIER"]
+    for point, kind in zip(points, kinds):
+        point.interpolation = kind
+        point.handle_left_type = point.handle_right_type = handles
+    curve.update()
+    if handles == "FREE":   # handles past the neighbouring keys: Blender shortens them when it plays
+        for point in points:
+            x, y = point.co
+            point.handle_left = (x - 6.0, y + rng.normal())
+            point.handle_right = (x + 6.0, y + rng.normal())
+    at = np.linspace(1.0, 31.0, 241)
+    keyed = keyframes._key_arrays(curve)
+    played = keyframes._played([curve, curve], [keyed, keyed], [at, at[::7]])   # curves read at once
+    expected = np.array([curve.evaluate(float(f)) for f in at])
+    assert np.abs(played[0] - expected).max() < 1e-4 and np.array_equal(played[1], played[0][::7])

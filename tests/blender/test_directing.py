@@ -137,17 +137,37 @@ def test_the_job_carries_keys_energy_and_a_range_through_the_worker_exchange(sce
 
 # --- Regenerate Range ---------------------------------------------------------------------------
 
+def test_a_jobs_window_is_the_job_as_if_its_strip_began_there(scene, addon):
+    """Regenerate Range samples only the frames it may change: the job over them has the speech,
+    keys, energy, range, joins and old values of those frames, from their first."""
+    jobs = _mod(addon, "gesture_addon.job")
+    rig = _keyed_rig(scene)
+    old = np.arange(COUNT * 4.0).reshape(COUNT, 4)
+    job = _job(addon, rig, energy=np.linspace(0.2, 2.0, COUNT), regenerate=(50, 70), settle_frames=(5.0, 5.0),
+               join={"forearm.L": {"rotation_quaternion": (40, 80)}},
+               previous={"forearm.L": {"rotation_quaternion": old}})
+    part = job.window(30, 90)
+    assert (part.frame_start, part.frame_count) == (START + 30, 60)
+    assert np.array_equal(part.audio, job.audio[16000:48000])        # 1 s to 3 s at 30 fps
+    assert part.regenerate == (20, 40) and part.join == {"forearm.L": {"rotation_quaternion": (10, 50)}}
+    assert np.array_equal(part.energy, job.energy[30:90])
+    assert np.array_equal(part.previous["forearm.L"]["rotation_quaternion"], old[30:90])
+    assert part.keys and all(set(part.keys[b]) == {f - 30 for f in job.keys[b] if 30 <= f < 90} for b in job.keys)
+    assert part.settle_frames == (0.0, 0.0)                          # the hips settle at the strip's ends only
+    assert job.window(0, 60).settle_frames == (5.0, 0.0) and job.window(60, COUNT).settle_frames == (0.0, 5.0)
+    assert job.frame_count == COUNT and job.regenerate == (50, 70)   # the job itself is as it was
+
+
+
 def _regenerate(addon, rig, start, end, seed=7, keys="REDUCED"):
     """What Regenerate Range does, without a sound strip: the take's values, a job for the range, the keys replaced."""
     jobs, gen, keyframes = (_mod(addon, f"gesture_addon.{n}") for n in ("job", "generate", "keyframes"))
     action = keyframes.playing_take(rig)
-    job = _job(addon, rig, seed=seed, regenerate=(start - START, end - START + 1))
-    job.previous = gen._take_values(rig, action, START, COUNT)
-    margin, reach = (int(round(s * FPS)) for s in (gen.JOIN_MARGIN_S, gen.JOIN_REACH_S))
-    job.join = keyframes.join_windows(rig, action, START, COUNT, *job.regenerate, margin, reach)
+    job = gen.range_job(rig, action, _job(addon, rig, seed=seed), start - START, end - START + 1)
+    assert job.frame_count < COUNT   # only the frames around the range are sampled
     result = jobs.run_job(job)[0]
-    keyframes.replace_range(rig, action, START, job.join, result.channels, keyframes.WriteOptions(keys=keys))
-    return result.window
+    keyframes.replace_range(rig, action, job.frame_start, job.join, result.channels, keyframes.WriteOptions(keys=keys))
+    return tuple(job.frame_start - START + f for f in result.window)   # take frames from START
 
 
 @pytest.mark.parametrize("keys", ["REDUCED", "EVERY_FRAME"])
