@@ -1,5 +1,6 @@
 """What the platform zips cost: zip size per platform, install time and the first Generate after
-installing (torch from the bundled wheels, in process) in a stock-Blender stand-in (bpy + numpy only).
+installing (torch from the bundled wheels, in process) in a stock-Blender stand-in (bpy + numpy only),
+without and with the model preloaded in the background as enabling the add-on does where Blender has a UI.
 
     .venv/bin/python scripts/benchmark_platform_zip.py [--threads 1]
 
@@ -76,6 +77,11 @@ def main(argv=None):
                         f"bytecode caches added) | {folder_size(extensions) / 1e9:.2f} GB |")
             rows.append(f"| Blender {generated['blender']}: first Generate in a new session, diffusion, "
                         f"14.6 s of speech{strip} | {generated['generate_seconds']:.1f} s |")
+            preloaded = run_session_phase(python, user, "generate-preloaded", SPEECH, env=env)
+            rows.append(f"| Blender {generated['blender']}: with a UI, the model's preloading after enabling "
+                        f"(in the background) | {preloaded['preload_seconds']:.1f} s |")
+            rows.append(f"| Blender {generated['blender']}: with a UI, the first Generate once it is preloaded, "
+                        f"diffusion, 14.6 s of speech{strip} | {preloaded['generate_seconds']:.1f} s |")
             run_session_phase(python, user, "uninstall", env=env)
             shutil.rmtree(user)
     load = os.getloadavg()[0]

@@ -4,6 +4,7 @@ across Blender sessions (tests/test_platform_extension.py, scripts/benchmark_pla
 
   platform_session.py install ZIP        install + enable the platform zip, save the preferences
   platform_session.py generate WAV       a new session: Generate on a meta-rig, in process
+  platform_session.py generate-preloaded WAV   the same after the model's background preloading
   platform_session.py uninstall          a new session: remove the extension
 
 Each phase prints one `REPORT {json}` line. BLENDER_USER_RESOURCES is set by the caller."""
@@ -80,7 +81,9 @@ def sound_strip_stand_in(scene, wav):
     sound_module.find_strip = lambda _scene, name: strip if name == strip.name else None
 
 
-def generate(wav):
+def generate(wav, preloaded=False):
+    """preloaded: first what enabling the add-on does in a session with a UI (the model loaded in
+    the background, gesture_addon.job.preloader), timed to its end, then the Generate."""
     enabled_at_start = start_session()
     prefs = bpy.context.preferences.addons[MODULE].preferences
     found = dependencies()  # before anything imports torch
@@ -98,6 +101,13 @@ def generate(wav):
         sys.modules[f"{MODULE}.gesture_addon.compat"].new_sound_strip(scene, "speech", wav, 1, 1)
     runner = sys.modules[f"{MODULE}.gesture_addon.runner"]
     status = runner.probe(prefs.python_path)  # what the preferences show, before torch is imported
+    preload_seconds = None
+    if preloaded:   # what the add-on's enabling starts where Blender has a UI (never under -b)
+        preloader = sys.modules[f"{MODULE}.gesture_addon.job"].preloader
+        start = time.perf_counter()
+        preloader.start("diffusion", "")
+        preloader.join()
+        preload_seconds = time.perf_counter() - start
     start = time.perf_counter()
     result = bpy.ops.anim.gesture_generate(strip="speech", armature=rig.name)
     seconds = time.perf_counter() - start
@@ -110,7 +120,8 @@ def generate(wav):
         scene.frame_set(frame)
         poses[frame] = {name: [list(row) for row in rig.pose.bones[name].matrix] for name in ARM_BONES}
     return {"enabled_at_start": enabled_at_start, "worker_python": prefs.python_path, "found": found,
-            "result": sorted(result), "generate_seconds": seconds, "stand_in_strip": stand_in,
+            "result": sorted(result), "generate_seconds": seconds, "preload_seconds": preload_seconds,
+            "stand_in_strip": stand_in,
             "runtime": status.mode, "runtime_summary": status.summary,
             "torch_file": getattr(torch, "__file__", None), "torch_version": getattr(torch, "__version__", None),
             "action": generated.name if generated else None, "poses": poses,
@@ -131,7 +142,8 @@ def uninstall():
 
 if __name__ == "__main__":
     phase, *args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
-    report = {"install": install, "generate": generate, "uninstall": uninstall}[phase](*args)
+    report = {"install": install, "generate": generate, "uninstall": uninstall,
+              "generate-preloaded": lambda wav: generate(wav, preloaded=True)}[phase](*args)
     print("REPORT " + json.dumps(report), flush=True)
     # bpy 4.2's module build can crash in its own teardown once torch is loaded (seen here, after
     # the report); the phase is complete by then, so leave without the teardown

@@ -403,9 +403,14 @@ class GestureFlow(nn.Module):
             w_ih, w_hh, b_ih, b_hh = coupling.gru._flat_weights
             gate_weights.append(w_ih[:, coupling.keep:])
             gate_biases.append(b_ih)
-            steps.append((coupling.keep, w_ih[:, :coupling.keep].contiguous(), w_hh, b_hh, coupling.out.weight,
-                          coupling.out.bias, torch.linalg.inv(step.invconv.weight()).T, torch.exp(-actnorm.logs),
-                          actnorm.bias))
+            keep, change = coupling.keep, coupling.change
+            # the coupling's output layer gives -shift (its shift rows negated) and the scale's logit;
+            # the inverse 1x1 conv with the actnorm's scale folded in, split at the kept channels
+            negate = torch.cat([-torch.ones(change), torch.ones(change)])[:, None]
+            unmix = torch.linalg.inv(step.invconv.weight()).T * torch.exp(-actnorm.logs)
+            steps.append((keep, w_ih[:, :keep].contiguous(), w_hh, b_hh, coupling.out.weight * negate,
+                          coupling.out.bias * negate[:, 0], unmix[:keep].contiguous(), unmix[keep:].contiguous(),
+                          -actnorm.bias))
         gate_weights, gate_biases = torch.cat(gate_weights), torch.cat(gate_biases)   # (K * 3H, D), (K * 3H,)
         history_width = c.history * c.pose_dim
         audio_width = c.audio_window * c.audio_proj
@@ -428,14 +433,14 @@ class GestureFlow(nn.Module):
             gates = torch.addmm(audio_gates[:, i % self.CHUNK], torch.cat([history.flatten(1), f[:, 0]], -1),
                                 pose_weights.T)
             x = codes[:, i]
-            for k, (keep, w_kept, w_hh, b_hh, out_weight, out_bias, inverse_t, unscale, bias) in enumerate(steps):
+            for k, (keep, w_kept, w_hh, b_hh, out_weight, out_bias, unmix_kept, unmix_changed, unbias) in enumerate(steps):
                 kept = x[:, :keep]
-                # AffineCoupling.reverse, InvConv1x1LU.reverse, ActNorm.reverse
+                # AffineCoupling.reverse: changed / (2 sigmoid(raw)) - shift; InvConv1x1LU.reverse, ActNorm.reverse
                 states[k] = torch.gru_cell(kept, states[k], w_kept, w_hh,
                                            gates[:, k * gates_per_step:(k + 1) * gates_per_step], b_hh)
-                shift, raw = F.linear(states[k], out_weight, out_bias).chunk(2, -1)
-                x = torch.cat([kept, x[:, keep:] / (2 * torch.sigmoid(raw)) - shift], -1)
-                x = (x @ inverse_t) * unscale - bias
+                negative_shift, raw = F.linear(states[k], out_weight, out_bias).chunk(2, -1)
+                changed = torch.addcdiv(negative_shift, x[:, keep:], torch.sigmoid(raw), value=0.5)
+                x = torch.addmm(torch.addmm(unbias, kept, unmix_kept), changed, unmix_changed)
             x = x[:, None]
             out[:, i] = x[:, 0]
             history = torch.cat([history[:, 1:], x], 1)

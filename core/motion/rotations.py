@@ -389,18 +389,19 @@ def _steady_swing(axis, angle, norm):
 
 
 def soft_limit_swing(q, direction, limit_deg: float, knee_deg: float, steady_axes: bool = False):
-    """(..., 4) rotations whose swing of `direction` (3,) — the angle between it and the rotated
-    direction — is eased smoothly above `knee_deg` toward `limit_deg`, never reaching it (tanh:
+    """(..., 4) rotations whose swing of `direction` ((3,), or (..., 3) one per rotation) — the angle
+    between it and the rotated direction — is eased smoothly above `knee_deg` toward `limit_deg`, never reaching it (tanh:
     continuous in value and slope, so no pop); the twist about the direction is kept.
     steady_axes: q is a series over time (T, 4); where the swing nears 180 degrees its axis is
     undefined and would flip from frame to frame, so it is taken from the nearest frame where
     it is defined, a swing through 180 continues on its side, and near the limit the swing's
     direction is averaged over the frames around (a folding joint keeps folding the same way)."""
     q = np.asarray(q, dtype=np.float64)
-    d = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
-    turned = quat_apply(q, np.broadcast_to(d, q.shape[:-1] + (3,)))
-    angle = np.arccos(np.clip(turned @ d, -1.0, 1.0))
-    axis = np.cross(np.broadcast_to(d, turned.shape), turned)
+    d = np.asarray(direction, dtype=np.float64)
+    d = np.broadcast_to(d / np.linalg.norm(d, axis=-1, keepdims=True), q.shape[:-1] + (3,))
+    turned = quat_apply(q, d)
+    angle = np.arccos(np.clip((turned * d).sum(-1), -1.0, 1.0))
+    axis = np.cross(d, turned)
     norm = np.linalg.norm(axis, axis=-1, keepdims=True)
     axis = np.where(norm > 1e-12, axis / np.maximum(norm, 1e-12), 0.0)
     knee, room = np.radians(knee_deg), np.radians(limit_deg - knee_deg)

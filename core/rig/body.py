@@ -258,12 +258,15 @@ class BodyModel:
         """A finger's local rotations (T, len(used), 4) with each joint's bend of the next bone eased
         below FINGER_BEND_LIMIT: the channels' real marginals bound each axis, not their sum."""
         names = self.skeleton.names
-        for c in used:
+        columns, offsets = [], []
+        for k, c in enumerate(used):
             child = names.index(finger[c + 1]) if c + 1 < len(finger) else None
             offset = self.skeleton.offsets[child] if child is not None else self.skeleton.end_sites.get(names.index(finger[c]))
             if offset is not None and np.linalg.norm(offset) > 1e-9:
-                k = used.index(c)
-                q[:, k] = rot.soft_limit_swing(q[:, k], offset, FINGER_BEND_LIMIT, FINGER_BEND_KNEE)
+                columns.append(k)
+                offsets.append(offset)
+        if columns:   # the finger's joints at once
+            q[:, columns] = rot.soft_limit_swing(q[:, columns], np.array(offsets), FINGER_BEND_LIMIT, FINGER_BEND_KNEE)
         return q
 
     def whole_body(self, upper: Motion, audio16k: np.ndarray | None = None, *, seed: int = 0,

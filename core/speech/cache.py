@@ -16,7 +16,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-ENTRIES = 4
+ENTRIES = 8
 MAX_BYTES = 64 << 20   # an hour and a half of features: longer speech (hundreds of MB) is not kept
 
 
