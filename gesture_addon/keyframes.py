@@ -866,6 +866,8 @@ def _bezier_parameter(p0, p1, p2, p3, x):
     for _ in range(16):
         v = 1.0 - u
         error = v * v * v * p0 + 3 * v * v * u * p1 + 3 * v * u * u * p2 + u * u * u * p3 - x
+        if not error.size or np.abs(error).max() < 1e-9:   # frames: well below float32 keys' rounding
+            break
         slope = 3 * (v * v * (p1 - p0) + 2 * v * u * (p2 - p1) + u * u * (p3 - p2))
         low, high = np.where(error < 0, u, low), np.where(error > 0, u, high)
         step = u - error / np.where(slope > 1e-12, slope, 1.0)
