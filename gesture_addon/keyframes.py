@@ -763,13 +763,13 @@ def join_windows(obj, action, frame_start, frame_count, start, end, margin, sear
     windows = {}
     for bone, entry in groups.items():
         for path, curves in entry.items():
-            arrays = [_key_arrays(c) for c in curves]
-            keyed = _join_key(arrays, frame_start + start - search, frame_start + start - margin, last=True)
-            keyed = keyed if keyed is not None else _join_key(arrays, frame_start + start - margin, frame_start + start,
+            key_frames = [_key_frames(c) for c in curves]
+            keyed = _join_key(key_frames, frame_start + start - search, frame_start + start - margin, last=True)
+            keyed = keyed if keyed is not None else _join_key(key_frames, frame_start + start - margin, frame_start + start,
                                                              last=True)
             first = keyed - frame_start if keyed is not None else start - margin
-            keyed = _join_key(arrays, frame_start + end - 1 + margin, frame_start + end - 1 + search, last=False)
-            keyed = keyed if keyed is not None else _join_key(arrays, frame_start + end - 1,
+            keyed = _join_key(key_frames, frame_start + end - 1 + margin, frame_start + end - 1 + search, last=False)
+            keyed = keyed if keyed is not None else _join_key(key_frames, frame_start + end - 1,
                                                              frame_start + end - 1 + margin, last=False)
             last = keyed - frame_start if keyed is not None else end - 1 + margin
             windows.setdefault(bone, {})[path] = (max(0, min(first, left + 1)), min(frame_count, max(last, right - 1) + 1))
@@ -842,12 +842,18 @@ def replace_range(obj, action, frame_start, windows, channels, options=None, rea
     return written
 
 
-def _join_key(arrays, low, high, last):
+def _key_frames(curve) -> np.ndarray:
+    """The frames of a curve's keys."""
+    co = np.zeros(2 * len(curve.keyframe_points), dtype=np.float32)
+    curve.keyframe_points.foreach_get("co", co)
+    return co[0::2]
+
+
+def _join_key(frames_of_curves, low, high, last):
     """A whole frame in [low, high] where every curve of the group has a key (the last or first
     such), or None."""
     common = None
-    for keyed in arrays:
-        x = keyed["co"][:, 0]
+    for x in frames_of_curves:
         whole = np.round(x)
         frames = set(x[(np.abs(x - whole) < 1e-4) & (low <= whole) & (whole <= high)].tolist())
         common = frames if common is None else common & frames

@@ -392,18 +392,17 @@ def _join_offset(ends, count, fps) -> np.ndarray:
             continue
         value, slope, curve = d[1], (d[2] - d[0]) / 2, d[2] - 2 * d[1] + d[0]
         moving, turning = (max(min(s * fps, count - 1), 1.0) for s in (JOIN_VELOCITY_S, JOIN_ACCELERATION_S))
-        for joint in range(shape[0]):
-            h = (_hermite_to_zero(t / length, value[joint], 0.0, 0.0)
-                 + _hermite_to_zero(t / moving, 0.0, slope[joint] * moving, 0.0)
-                 + _hermite_to_zero(t / turning, 0.0, 0.0, curve[joint] * turning ** 2))
-            offset[:, joint] += h if side == 0 else h[::-1]
+        h = (_hermite_to_zero(t / length, value, 0.0, 0.0)
+             + _hermite_to_zero(t / moving, 0.0, slope * moving, 0.0)
+             + _hermite_to_zero(t / turning, 0.0, 0.0, curve * turning ** 2))
+        offset += h if side == 0 else h[::-1]
     return offset
 
 
 def _hermite_to_zero(u, value, slope, curve):
     """The quintic on [0, 1] from (value, slope, curvature) at 0 to (0, 0, 0) at 1 (in units of
-    the interval), 0 beyond; u (N,), the rest (k,) -> (N, k)."""
-    u = np.clip(u, 0.0, 1.0)[:, None]
+    the interval), 0 beyond; u (N,), the rest arrays alike (J, k) or numbers -> (N, J, k)."""
+    u = np.clip(u, 0.0, 1.0).reshape((-1,) + (1,) * max(np.ndim(v) for v in (value, slope, curve)))
     h0 = 1 - 10 * u ** 3 + 15 * u ** 4 - 6 * u ** 5
     h1 = u - 6 * u ** 3 + 8 * u ** 4 - 3 * u ** 5
     h2 = 0.5 * u ** 2 - 1.5 * u ** 3 + 1.5 * u ** 4 - 0.5 * u ** 5
