@@ -413,11 +413,11 @@ def _take_values(obj, action, job) -> dict:
             if sorted(curves) != list(range(width)):
                 continue
             first, stop = join_window(job, bone, path)
-            read = sorted({min(max(f, 0), job.frame_count - 1)
+            ends = sorted({min(max(f, 0), job.frame_count - 1)
                            for f in (first - 1, first, first + 1, stop - 2, stop - 1, stop)})
-            known = np.array([[curves[i].evaluate(float(job.frame_start + f)) for i in range(width)] for f in read])
+            known = np.array([[curves[i].evaluate(float(job.frame_start + f)) for i in range(width)] for f in ends])
             frames = np.arange(job.frame_count)
-            values.setdefault(bone, {})[path] = np.stack([np.interp(frames, read, known[:, i]) for i in range(width)], 1)
+            values.setdefault(bone, {})[path] = np.stack([np.interp(frames, ends, known[:, i]) for i in range(width)], 1)
     return values
 
 

@@ -59,7 +59,7 @@ def add_arguments(parser):
                              "on a shared CPU)")
     parser.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default=None,
                         help="the diffusion network's arithmetic (default auto: bfloat16 where the CPU has it "
-                             "natively, about twice as fast, within a millimetre or so of float32's take)")
+                             "natively, about 1.7 times as fast; joints then lie about 0.5 mm from float32's take)")
     parser.add_argument("--energy", default=None, metavar="VALUE|CSV",
                         help="gesture amplitude on top of the speech rhythm: a constant (0 to 2; 0.2 a calm "
                              "aside, 1 unchanged, 2 emphatic) or a CSV file of 'time in seconds, energy' rows "

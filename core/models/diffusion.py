@@ -48,7 +48,7 @@ PRECISIONS = ("auto", "float32", "bfloat16")   # of the network's products while
 
 def native_bfloat16() -> bool:
     """Whether this CPU multiplies bfloat16 natively (AVX-512 BF16 or AMX): there the network runs
-    about twice as fast in bfloat16; elsewhere torch emulates it, slower than float32."""
+    about 1.7 times as fast in bfloat16; elsewhere torch emulates it, slower than float32."""
     return any(getattr(torch.cpu, name, lambda: False)() for name in ("_is_avx512_bf16_supported",
                                                                       "_is_amx_tile_supported"))
 
