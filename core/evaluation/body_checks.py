@@ -45,7 +45,6 @@ def staged_takes(generator, audio16k, seed: int, variants=VARIANTS, threads=None
     each finished as core.pipeline.generate.generate does with the variant's steps on."""
     import torch
 
-    from ..models.representation import settle_root
     from ..pipeline import shaping
     from ..rig.guard import guarded
     from ..pipeline.rhythm import rhythm_map
@@ -61,8 +60,8 @@ def staged_takes(generator, audio16k, seed: int, variants=VARIANTS, threads=None
         for label, (gain, smoothing, speech_rhythm, guards) in variants.items():
             poses = shaping.gesture_gain(generator, sampled) if gain else sampled
             sigma = generator.output_smoothing(None) if smoothing else 0.0
-            motion = settle_root(shaping.rhythm_motion(generator, shaping.smooth(poses, sigma)[0],
-                                                       rhythm if speech_rhythm else None, reach=guards))
+            motion = shaping.rhythm_motion(generator, shaping.smooth(poses, sigma)[0],
+                                           rhythm if speech_rhythm else None, reach=guards)
             out[label] = guarded(motion) if guards else motion
     return out
 

@@ -41,6 +41,9 @@ ROOT_MODES = {"velocity": "root_vxz_heading", "offset": "root_xz_offset"}
 ROOT_SWAY_SECONDS = 4.0   # sigma of the running centre
 ROOT_SWAY_KNEE = 0.12     # metres: sways up to here are kept as generated
 ROOT_SWAY_LIMIT = 0.15    # metres: larger ones approach this smoothly (so 2 x 15 cm from any start)
+# and they are slow: 89 % of a swaying take's hip speed lies below 0.5 Hz, where the models' root
+# channel puts 70 % of its speed at 1-4 Hz, a jitter no real hips show (docs/reports/NATURALNESS.md)
+ROOT_SHIFT_SECONDS = 0.2  # sigma of the Gaussian that keeps a sway's slow part (0.5 Hz: 82 %, 2 Hz: 4 %)
 
 
 def _heading_quat(angle):
@@ -50,12 +53,12 @@ def _heading_quat(angle):
 
 
 def settle_root(motion: Motion, start_xz=(0.0, 0.0)) -> Motion:
-    """The generated root x/z as weight shifts about `start_xz`: the running centre (Gaussian,
-    ROOT_SWAY_SECONDS) is removed (slow wander, and any drift of integrated velocities), and sways
-    beyond ROOT_SWAY_KNEE are compressed smoothly towards ROOT_SWAY_LIMIT (no frame leaves that
-    radius, so the hips stay within twice it of their first position over any length). Rotations
-    and the root height are unchanged."""
-    xz = motion.root_positions[:, [0, 2]]
+    """The generated root x/z as weight shifts about `start_xz`: as slow as real ones (Gaussian,
+    ROOT_SHIFT_SECONDS), the running centre (Gaussian, ROOT_SWAY_SECONDS) removed (slow wander,
+    and any drift of integrated velocities), and sways beyond ROOT_SWAY_KNEE compressed smoothly
+    towards ROOT_SWAY_LIMIT (no frame leaves that radius, so the hips stay within twice it of
+    their first position over any length). Rotations and the root height are unchanged."""
+    xz = gaussian_filter1d(motion.root_positions[:, [0, 2]], ROOT_SHIFT_SECONDS * motion.fps, axis=0, mode="nearest")
     sway = xz - gaussian_filter1d(xz, ROOT_SWAY_SECONDS * motion.fps, axis=0, mode="nearest")
     radius = np.linalg.norm(sway, axis=1, keepdims=True)
     span = ROOT_SWAY_LIMIT - ROOT_SWAY_KNEE

@@ -17,7 +17,6 @@ from pathlib import Path
 
 from .. import validation as check
 from ..errors import ArgumentError
-from ..models.representation import settle_root
 from ..rig.guard import guarded
 from . import directing, shaping
 from .rhythm import rhythm_map
@@ -97,7 +96,7 @@ def generate(generator, audio16k, *, seed=0, takes=1, temperature=None, steps=No
         poses = shaping.gesture_gain(generator, poses)
 
         def finish(poses):
-            return [guarded(settle_root(shaping.rhythm_motion(generator, p, shaped)))
+            return [guarded(shaping.rhythm_motion(generator, p, shaped))
                     for p in shaping.smooth(poses, sigma)]
 
         if strength > 0 and style_guidance:

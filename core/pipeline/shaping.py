@@ -3,6 +3,7 @@ speech rhythm, on normalised pose vectors (takes, T, C) as torch tensors."""
 import numpy as np
 
 from . import rhythm as speech_rhythm
+from ..models.representation import settle_root
 
 ARM_ROOTS = ("RightArm", "LeftArm")   # model skeleton joints whose chains the gesture gain scales
 WRISTS = ("RightHand", "LeftHand")
@@ -69,16 +70,20 @@ def wrist_speed(motion) -> np.ndarray:
 
 
 def rhythm_motion(generator, poses, rhythm, reach: bool = True):
-    """One take's smoothed pose vectors (T, C) with the rhythm's map (or None) applied, decoded:
-    the Motion on the generator's skeleton, its gestures given way to human wrist speeds where
-    the take would pass them (within_reach; reach False: as they come)."""
-    motion = generator.decode(with_rhythm(poses[None], rhythm, generator.fps)[0])
+    """One take's smoothed pose vectors (T, C) with the rhythm's map (or None) applied, decoded
+    with its root settled (settle_root): the Motion on the generator's skeleton, its gestures given
+    way to human wrist speeds where the take would pass them (within_reach, which measures them on
+    the settled root; reach False: as they come)."""
+    def decoded(rhythm):
+        return settle_root(generator.decode(with_rhythm(poses[None], rhythm, generator.fps)[0]))
+
+    motion = decoded(rhythm)
     for _ in range(2 if reach else 0):   # a second look at what the first easing left above the knee
         reached = within_reach(rhythm, motion)
         if reached is None:
             break
         rhythm = reached
-        motion = generator.decode(with_rhythm(poses[None], rhythm, generator.fps)[0])
+        motion = decoded(rhythm)
     return motion
 
 

@@ -36,6 +36,23 @@ def test_settle_root_keeps_weight_shifts_and_removes_wander_and_lunges():
     assert np.array_equal(settled.root_positions[:, 1], root[:, 1])
 
 
+def test_settle_root_keeps_a_slow_sway_and_takes_out_a_jitter_no_real_hips_show():
+    """Real hips shift weight slowly (a swaying take's speed lies below 0.5 Hz); the models' root
+    channel also moves at 1-4 Hz, which settle_root takes out and the slow sway keeps."""
+    fps, frames = 20.0, 800
+    t = np.arange(frames) / fps
+    sway, jitter = 0.05 * np.sin(2 * np.pi * 0.3 * t), 0.02 * np.sin(2 * np.pi * 3.0 * t)
+    root = np.zeros((frames, 3))
+    root[:, 0], root[:, 1] = sway + jitter, 0.9
+    skeleton = zeggs_upper9_skeleton()
+    settled = settle_root(Motion(skeleton, np.zeros((frames, skeleton.num_joints, 3)), root, fps))
+    x = settled.root_positions[100:-100, 0]
+    assert np.abs(np.fft.rfft(x - x.mean())).argmax() == round(0.3 * len(x) / fps)   # the sway stays
+    def amplitude(signal, hertz):
+        return 2 * np.abs(np.exp(-2j * np.pi * hertz * t[100:-100]) @ signal) / len(signal)
+    assert amplitude(x, 0.3) > 0.8 * 0.05 and amplitude(x, 3.0) < 0.02 * 0.02      # the jitter goes
+
+
 @pytest.mark.parametrize("kind", ["diffusion", "flow"])
 def test_cli_hips_stay_where_the_speaker_stands_over_a_minute_of_unseen_voices(kind, tmp_path):
     import soundfile as sf
