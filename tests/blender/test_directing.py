@@ -4,6 +4,7 @@ strip's edges, Replace then Layer, a dialogue, the batch run again). The job-lev
 sound strip and run on the 4.2 wheel too; the operator tests skip where it has no Audaspace."""
 import importlib
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import bpy
@@ -156,6 +157,9 @@ def test_a_jobs_window_is_the_job_as_if_its_strip_began_there(scene, addon):
     assert part.settle_frames == (0.0, 0.0)                          # the hips settle at the strip's ends only
     assert job.window(0, 60).settle_frames == (5.0, 0.0) and job.window(60, COUNT).settle_frames == (0.0, 5.0)
     assert job.frame_count == COUNT and job.regenerate == (50, 70)   # the job itself is as it was
+    # speech Blender could not decode: which of the file's samples to read moves with the window
+    encoded = replace(job, audio=None, encoded=b"RIFF", encoded_first=480, encoded_count=len(job.audio)).window(30, 90)
+    assert (encoded.audio, encoded.encoded_first, encoded.encoded_count) == (None, 480 + 16000, 32000)
 
 
 
