@@ -82,6 +82,10 @@ def main(argv=None):
                         f"(in the background) | {preloaded['preload_seconds']:.1f} s |")
             rows.append(f"| Blender {generated['blender']}: with a UI, the first Generate once it is preloaded, "
                         f"diffusion, 14.6 s of speech{strip} | {preloaded['generate_seconds']:.1f} s |")
+            preloading = run_session_phase(python, user, "generate-preloading", SPEECH, env=env)
+            rows.append(f"| Blender {generated['blender']}: with a UI, the first Generate clicked as the add-on is "
+                        f"enabled (it waits for the preloading), diffusion, 14.6 s of speech{strip} | "
+                        f"{preloading['generate_seconds']:.1f} s |")
             run_session_phase(python, user, "uninstall", env=env)
             shutil.rmtree(user)
     load = os.getloadavg()[0]

@@ -5,6 +5,7 @@ across Blender sessions (tests/test_platform_extension.py, scripts/benchmark_pla
   platform_session.py install ZIP        install + enable the platform zip, save the preferences
   platform_session.py generate WAV       a new session: Generate on a meta-rig, in process
   platform_session.py generate-preloaded WAV   the same after the model's background preloading
+  platform_session.py generate-preloading WAV  the same while it preloads (clicked at once)
   platform_session.py uninstall          a new session: remove the extension
 
 Each phase prints one `REPORT {json}` line. BLENDER_USER_RESOURCES is set by the caller."""
@@ -81,9 +82,10 @@ def sound_strip_stand_in(scene, wav):
     sound_module.find_strip = lambda _scene, name: strip if name == strip.name else None
 
 
-def generate(wav, preloaded=False):
+def generate(wav, preloaded=None):
     """preloaded: first what enabling the add-on does in a session with a UI (the model loaded in
-    the background, gesture_addon.job.preloader), timed to its end, then the Generate."""
+    the background, gesture_addon.job.preloader); "done": timed to its end, then the Generate;
+    "started": the Generate at once, while it loads (the earliest click)."""
     enabled_at_start = start_session()
     prefs = bpy.context.preferences.addons[MODULE].preferences
     found = dependencies()  # before anything imports torch
@@ -106,8 +108,9 @@ def generate(wav, preloaded=False):
         preloader = sys.modules[f"{MODULE}.gesture_addon.job"].preloader
         start = time.perf_counter()
         preloader.start("diffusion", "")
-        preloader.join()
-        preload_seconds = time.perf_counter() - start
+        if preloaded == "done":
+            preloader.join()
+            preload_seconds = time.perf_counter() - start
     start = time.perf_counter()
     result = bpy.ops.anim.gesture_generate(strip="speech", armature=rig.name)
     seconds = time.perf_counter() - start
@@ -143,7 +146,8 @@ def uninstall():
 if __name__ == "__main__":
     phase, *args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
     report = {"install": install, "generate": generate, "uninstall": uninstall,
-              "generate-preloaded": lambda wav: generate(wav, preloaded=True)}[phase](*args)
+              "generate-preloaded": lambda wav: generate(wav, preloaded="done"),
+              "generate-preloading": lambda wav: generate(wav, preloaded="started")}[phase](*args)
     print("REPORT " + json.dumps(report), flush=True)
     # bpy 4.2's module build can crash in its own teardown once torch is loaded (seen here, after
     # the report); the phase is complete by then, so leave without the teardown
