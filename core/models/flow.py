@@ -441,9 +441,8 @@ class GestureFlow(nn.Module):
                 negative_shift, raw = F.linear(states[k], out_weight, out_bias).chunk(2, -1)
                 changed = torch.addcdiv(negative_shift, x[:, keep:], torch.sigmoid(raw), value=0.5)
                 x = torch.addmm(torch.addmm(unbias, kept, unmix_kept), changed, unmix_changed)
-            x = x[:, None]
-            out[:, i] = x[:, 0]
-            history = torch.cat([history[:, 1:], x], 1)
+            out[:, i] = x
+            history = torch.cat([history[:, 1:], x[:, None]], 1)
             if progress is not None and i % report_every == 0:
                 progress(i / frames, "sampling gestures")
         return out
