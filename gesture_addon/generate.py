@@ -11,7 +11,7 @@ import numpy as np
 from . import keyframes, rig, sound, style_preview
 from .job import Job, join_window
 from ..core.errors import GestureError
-from ..core.pipeline.directing import JOIN_MARGIN_S
+from ..core.pipeline.directing import JOIN_MARGIN_S, sampled_window
 from ..core.validation import ENERGY_RANGE, MAX_SEED
 from ..core.motion.joints import BODY_JOINTS, BODY_PARENTS
 
@@ -276,7 +276,6 @@ ENERGY_PATH = "gesture.energy"
 # how far beyond a regenerated range an old key may carry its join (core.pipeline.directing's
 # JOIN_MARGIN_S where no key lies that far): nothing further from the range changes
 JOIN_REACH_S = 0.5
-RANGE_CONTEXT_S = 0.25   # speech sampled on each side of the frames a regenerated range may change
 
 
 def scene_energy(scene, frame_start: int, frame_count: int):
@@ -386,13 +385,12 @@ def prepare_range(context, request: Request, frame_first: int, frame_last: int) 
 def range_job(obj, action, job: Job, first: int, stop: int) -> Job:
     """The job that regenerates frames [first, stop) (from job.frame_start) of the take `action`:
     joined to the take around them (keyframes.join_windows), and sampled only over the frames that
-    may change and RANGE_CONTEXT_S of speech either side, with the take's values there."""
+    may change and a little speech either side (core.pipeline.directing.sampled_window), with the
+    take's values there."""
     job.regenerate = (first, stop)
     margin, reach = (int(round(s * job.scene_fps)) for s in (JOIN_MARGIN_S, JOIN_REACH_S))
     job.join = keyframes.join_windows(obj, action, job.frame_start, job.frame_count, first, stop, margin, reach)
-    context = int(round(RANGE_CONTEXT_S * job.scene_fps))
-    changed_first, changed_stop = join_window(job)
-    job = job.window(changed_first - context, changed_stop + context)
+    job = job.window(*sampled_window(job.frame_count, *join_window(job), job.scene_fps))
     job.previous = _take_values(obj, action, job)
     return job
 

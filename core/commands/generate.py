@@ -108,7 +108,7 @@ def option_name(name: str) -> str:
 def run(args, generators=None) -> int:
     """generators: a function (kind, checkpoint) -> Generator used instead of loading the model
     (the batch command's workers keep theirs loaded)."""
-    from ..speech.audio import SAMPLE_RATE, load_audio, n_frames, over_frames
+    from ..speech.audio import SAMPLE_RATE, load_audio, n_frames, over_frames, visible_audio
     from ..models.generator import load_generator
     from ..motion.bvh import read_bvh, write_bvh_takes
     from ..pipeline import generate as pipeline
@@ -145,6 +145,13 @@ def run(args, generators=None) -> int:
                   f"{STYLE_MAX_SECONDS:g} s", file=sys.stderr)
     fps = args.fps or generator.fps
     audio = over_frames(load_audio(audio_path), fps)
+    seconds = len(audio) / SAMPLE_RATE
+    previous, window = None, (0, n_frames(len(audio), fps))
+    if args.regenerate is not None:   # only the frames the range may change are sampled again
+        previous, window = regenerated_window(args, fps, window[1])
+        audio = visible_audio(audio, int(round(window[0] / fps * SAMPLE_RATE)),
+                              int(round((window[1] - window[0]) / fps * SAMPLE_RATE)))
+        energy = energy.later(window[0] / fps) if energy is not None else None
     replaced = [str(p) for p in paths if p.exists()]
     if replaced:
         print(f"note: replacing {len(replaced)} existing file(s) when all {len(paths)} take(s) are done: "
@@ -178,11 +185,11 @@ def run(args, generators=None) -> int:
             motion = plant_feet(motion, find_legs(motion.skeleton), hips=0, follow_seconds=FOLLOW_SECONDS,
                                 in_place=True)
         whole.append(motion)
-    whole = directed(args, whole, poses)
+    whole = directed(args, whole, poses, previous, window[0])
     write_bvh_takes(paths, whole)
     for path, motion in zip(paths, whole):
         print(f"wrote {path} ({motion.num_frames} frames at {fps:g} fps)")
-    print(f"{samples / SAMPLE_RATE:.1f} s of speech in {time.perf_counter() - start:.1f} s")
+    print(f"{seconds:.1f} s of speech in {time.perf_counter() - start:.1f} s")
     return 0
 
 
@@ -202,19 +209,31 @@ def energy_option(value):
         raise ArgumentError(f"--energy {value}: {error}") from None
 
 
-def directed(args, takes, poses):
-    """The takes after --keys and --regenerate (core.pipeline.directing), on the output skeleton."""
+def regenerated_window(args, fps: float, frames: int) -> tuple:
+    """(the --previous take, the frames (first, stop) of it that --regenerate samples again)."""
     from ..motion.bvh import read_bvh
     from ..pipeline import directing
 
-    keys = directing.motion_keys(takes[0], poses) if poses else {}
-    if args.regenerate is None:
-        return [directing.follow_motion_keys(take, keys) for take in takes]
     previous = read_bvh(args.previous)
-    if abs(previous.fps - takes[0].fps) > 1e-3 * takes[0].fps:
-        raise ArgumentError(f"--previous {args.previous} is at {previous.fps:g} fps and this take at {takes[0].fps:g}: "
+    if abs(previous.fps - fps) > 1e-3 * fps:
+        raise ArgumentError(f"--previous {args.previous} is at {previous.fps:g} fps and this take at {fps:g}: "
                             f"give --fps {previous.fps:g}")
     start, last = args.regenerate
     if last >= previous.num_frames:
         raise ArgumentError(f"--regenerate {start} {last}: the previous take has frames 0 to {previous.num_frames - 1}")
-    return [directing.join_motion(previous, takes[0], start, last + 1, keys)]
+    if previous.num_frames != frames:
+        raise ArgumentError(f"the previous take has {previous.num_frames} frames and the speech gives {frames}: "
+                            "give the take made from this speech at this frame rate")
+    return previous, directing.sampled_window(frames, *directing.join_window(frames, start, last + 1, fps), fps)
+
+
+def directed(args, takes, poses, previous=None, offset=0):
+    """The takes after --keys and --regenerate (core.pipeline.directing), on the output skeleton:
+    with --regenerate, takes[0] is the sample of `previous`' frames from `offset` on."""
+    from ..pipeline import directing
+
+    keys = directing.motion_keys(takes[0] if previous is None else previous, poses) if poses else {}
+    if args.regenerate is None:
+        return [directing.follow_motion_keys(take, keys) for take in takes]
+    start, last = args.regenerate
+    return [directing.join_motion(previous, takes[0], start, last + 1, keys, offset=offset)]

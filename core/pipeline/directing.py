@@ -24,6 +24,7 @@ MAX_KEY_REACH_S = 1.5    # and at most this far, however far the key lies from t
 # take (a far key reaches further), so that the approach is no faster than the take's gestures
 KEY_SPEED_SHARE = 0.4
 JOIN_MARGIN_S = 0.25     # a regenerated range joins the take this far outside it on each side
+RANGE_CONTEXT_S = 0.25   # speech sampled on each side of the frames a regenerated range may change
 # the offset from the new sample to the old take fades over half the join window, within these
 # (one length for every joint: a chain of bones blends as one, leaning no way neither take leans)
 MIN_JOIN_S = 0.3
@@ -94,6 +95,10 @@ class Energy:
 
     def at(self, times) -> np.ndarray:
         return np.interp(np.asarray(times, dtype=np.float64), self.times, self.values)
+
+    def later(self, seconds: float) -> "Energy":
+        """The curve of a clip starting `seconds` into this one."""
+        return Energy(self.times - float(seconds), self.values)
 
 
 def energy_curve(energy) -> Energy | None:
@@ -314,6 +319,13 @@ def join_window(frames: int, start: int, end: int, fps: float) -> tuple:
     return max(0, start - margin), min(frames, end + margin)
 
 
+def sampled_window(frames: int, first: int, stop: int, fps: float) -> tuple:
+    """(first, stop): the frames to sample again for a range that may change take frames
+    [first, stop): those and RANGE_CONTEXT_S of speech on each side, within the take."""
+    context = int(round(RANGE_CONTEXT_S * fps))
+    return max(0, int(first) - context), min(int(frames), int(stop) + context)
+
+
 def join_rotations(old, new, start: int, end: int, fps: float, window=None) -> np.ndarray:
     """(T, J, 4): the old take outside the join window of [start, end) (join_window, or the
     frames `window` (first, stop) that hold the range, e.g. from old keys to old keys), the new
@@ -409,19 +421,27 @@ def _hermite_to_zero(u, value, slope, curve):
     return h0 * value + h1 * slope + h2 * curve
 
 
-def join_motion(old, new, start: int, end: int, anchors_keys: dict | None = None):
+def join_motion(old, new, start: int, end: int, anchors_keys: dict | None = None, offset: int = 0):
     """A regenerated range on core Motions of one skeleton and rate: rotations joined as
     join_rotations, root positions (and per-frame translations) as join_values; then the keyed
     poses `anchors_keys` ({joint: {frame: xyzw}}) inside the window are followed again, the
-    window's ends held. Frames outside the window are the old take's, bit for bit."""
+    window's ends held. `new` may be the sample of old frames offset .. offset + its length only
+    (sampled_window). Frames outside the window are the old take's, bit for bit."""
     if old.skeleton.names != new.skeleton.names:
         raise ArgumentError("the previous take and the new one are on different skeletons "
                             f"({len(old.skeleton.names)} and {len(new.skeleton.names)} joints): generate the "
                             "previous take with the same options (--upper-body or not)")
-    if old.num_frames != new.num_frames:
-        raise ArgumentError(f"the previous take has {old.num_frames} frames and the speech gives {new.num_frames}: "
-                            "give the take made from this speech at this frame rate")
     fps = old.fps
+    if offset or new.num_frames != old.num_frames:   # a sample of the window: the old take around it
+        if offset < 0 or offset + new.num_frames > old.num_frames:
+            raise ArgumentError(f"the new sample of {new.num_frames} frames from frame {offset} does not lie inside "
+                                f"the previous take (frames 0 to {old.num_frames - 1})")
+        part, new = new, _copy_motion(old)
+        frames = slice(offset, offset + part.num_frames)
+        new.rotations[frames], new.root_positions[frames] = part.rotations, part.root_positions
+        if old.translations is not None and part.translations is not None:
+            new.translations = old.translations.copy()
+            new.translations[frames] = part.translations
     first, stop = join_window(old.num_frames, start, end, fps)
     q = join_rotations(rot.expmap_to_quat(old.rotations), rot.expmap_to_quat(new.rotations), start, end, fps)
     if anchors_keys:

@@ -154,6 +154,31 @@ def test_the_sign_of_a_quaternion_never_makes_a_join_or_a_key_spin():
     assert rot.angle_between_quats(plus, minus).max() < 1e-9
 
 
+def test_a_sample_of_the_window_alone_joins_as_the_whole_new_take_does():
+    """--regenerate samples only the frames a range may change (sampled_window): the join of that
+    sample, placed at its offset, is the join of a whole take holding it there."""
+    from core.motion.motion import Motion
+    from core.motion.zeggs import zeggs_upper9_skeleton
+
+    skeleton = zeggs_upper9_skeleton()
+    rng = np.random.default_rng(3)
+    def motion(frames):
+        return Motion(skeleton, 0.2 * rng.normal(size=(frames, skeleton.num_joints, 3)).cumsum(0) / frames,
+                      rng.normal(size=(frames, 3)) * 0.01, FPS)
+    old, part = motion(300), motion(90)
+    first, stop = directing.sampled_window(300, *directing.join_window(300, 120, 180, FPS), FPS)
+    assert (first, stop) == (120 - 8 - 8, 180 + 8 + 8)          # and 0.25 s of speech each side
+    whole = directing._copy_motion(old)
+    whole.rotations[first:first + 90], whole.root_positions[first:first + 90] = part.rotations, part.root_positions
+    joined = directing.join_motion(old, part, 120, 180, offset=first)
+    assert np.array_equal(joined.rotations, directing.join_motion(old, whole, 120, 180).rotations)
+    assert np.array_equal(joined.root_positions[:first], old.root_positions[:first])
+    with pytest.raises(ArgumentError, match="does not lie inside"):
+        directing.join_motion(old, part, 120, 180, offset=250)
+    energy = directing.Energy(np.array([0.0, 10.0]), np.array([0.5, 1.5]))
+    assert np.allclose(energy.later(4.0).at([0.0, 6.0]), energy.at([4.0, 10.0]))
+
+
 def test_a_range_must_lie_inside_the_take():
     for start, end in ((-1, 10), (10, 10), (290, 301)):
         with pytest.raises(ArgumentError, match="inside the take"):
