@@ -202,6 +202,22 @@ def test_a_regenerated_range_leaves_the_rest_bit_for_bit_and_joins_smoothly(scen
     _check_keys_followed(rig)   # the key at 80 lies outside; the one at 40 too: both still hold
 
 
+@pytest.mark.parametrize("first,last", [(START, START + 20), (START + COUNT - 21, START + COUNT - 1)])
+def test_a_range_at_either_end_of_the_strip_is_regenerated_there_alone(scene, addon, monkeypatch, first, last):
+    h.use_double(monkeypatch, addon)
+    rig = _keyed_rig(scene)
+    _write(addon, rig, _mod(addon, "gesture_addon.job").run_job(_job(addon, rig)))
+    frames = list(range(START, START + COUNT))
+    before = _poses(rig, frames)
+    window = _regenerate(addon, rig, first, last)
+    after = _poses(rig, frames)
+    assert START + window[0] >= first - 15 and START + window[1] - 1 <= last + 15
+    far = [f for f in frames if f < first - 15 or f > last + 15]
+    assert max(_angle(before[f][n], after[f][n]) for f in far for n in before[f]) < 1e-4
+    middle = (first + last) // 2
+    assert max(_angle(before[middle][n], after[middle][n]) for n in before[middle]) > 1.0
+
+
 def test_keys_inside_a_regenerated_range_are_followed_again(scene, addon, monkeypatch):
     h.use_double(monkeypatch, addon)
     rig = _keyed_rig(scene)
