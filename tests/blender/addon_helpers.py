@@ -11,6 +11,14 @@ import bpy
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
+DIFFUSION_CHECKPOINT = REPO / "checkpoints" / "diffusion" / "model.safetensors"
+
+
+def needs_diffusion_checkpoint():
+    """A module's pytestmark: its tests skip where the bundled diffusion checkpoint is missing."""
+    import pytest
+
+    return pytest.mark.skipif(not DIFFUSION_CHECKPOINT.is_file(), reason="needs the bundled diffusion checkpoint")
 
 
 def _shared_path():

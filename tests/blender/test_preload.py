@@ -6,8 +6,7 @@ import pytest
 
 import addon_helpers as h  # noqa: E402
 
-DIFFUSION = h.REPO / "checkpoints" / "diffusion" / "model.safetensors"
-pytestmark = pytest.mark.skipif(not DIFFUSION.is_file(), reason="needs the bundled diffusion checkpoint")
+pytestmark = h.needs_diffusion_checkpoint()
 
 
 def _mods(addon):

@@ -14,8 +14,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import addon_helpers as h  # noqa: E402
 
-DIFFUSION = h.REPO / "checkpoints" / "diffusion" / "model.safetensors"
-pytestmark = pytest.mark.skipif(not DIFFUSION.is_file(), reason="needs the bundled diffusion checkpoint")
+pytestmark = h.needs_diffusion_checkpoint()
 
 
 def _mods(addon):
@@ -97,8 +96,8 @@ def test_in_process_model_is_kept_until_its_checkpoint_changes(addon, tmp_path):
     _runner, jobs, _errors = _mods(addon)
     assert jobs._load_generator("diffusion", "") is jobs._load_generator("diffusion", "")
     copy = tmp_path / "model.safetensors"
-    shutil.copy(DIFFUSION, copy)
-    shutil.copy(DIFFUSION.with_name("model.config.json"), tmp_path / "model.config.json")
+    shutil.copy(h.DIFFUSION_CHECKPOINT, copy)
+    shutil.copy(h.DIFFUSION_CHECKPOINT.with_name("model.config.json"), tmp_path / "model.config.json")
     loaded = jobs._load_generator("diffusion", str(copy))
     assert jobs.generator_loaded("diffusion", str(copy)) and jobs._load_generator("diffusion", str(copy)) is loaded
     os.utime(copy, ns=(copy.stat().st_atime_ns, copy.stat().st_mtime_ns + 10**9))  # a retrained file
