@@ -35,6 +35,9 @@ def add_arguments(parser):
     parser.add_argument("--root-encoding", choices=("offset", "velocity"), default="velocity",
                         help="hips x/z as offsets from where the speaker stands (no drift) or as "
                              "velocities (integrated when decoding; the older checkpoints)")
+    parser.add_argument("--exclude-takes", nargs="+", default=(), metavar="TAKE",
+                        help="leave these takes out of training and validation (names without _mirror, "
+                             "e.g. 067_Speech_2), with their mirrors and augmented copies")
     speech = parser.add_argument_group("speech features and augmentation (core.speech.features, core.speech.augment)")
     speech.add_argument("--vad", action="store_true", help="add the Silero speech probability")
     speech.add_argument("--prosody", action="store_true",
@@ -88,7 +91,7 @@ def run(args) -> int:
         torch.set_num_threads(args.threads)
     _module, builder = _training_modules()[args.generator]
     features = FeatureConfig(vad=args.vad, prosody=args.prosody, utterance_normalise=args.utterance_normalise)
-    dataset = load_dataset(data, fps=args.fps, features=features)
+    dataset = load_dataset(data, fps=args.fps, features=features, exclude_groups=args.exclude_takes)
     if args.augment_copies > 0:
         print(f"augmenting: {args.augment_copies} copies of {len(dataset.train)} training clips", flush=True)
         dataset.train = dataset.train + augmented_clips(dataset.train, features, args.augment_copies,

@@ -206,7 +206,11 @@ def reference_windows(reference) -> N.WindowSet:
 
 def real_floors(reference: list, extra: RealTake) -> list:
     """Real against real: the actor's two sessions (each with its mirror), random halves of the
-    same four takes (the test's own null level), the full-body take against the four."""
+    same four takes (the test's own null level), the full-body take against the four, and the
+    four through the generators' path (their 9 joints on rigid links, as a generator outputs
+    them, then the body model): the level a generator that moved exactly like them would reach."""
+    from ..pipeline.generate import body_model
+
     sessions = sorted({t.group for t in reference})
     first, second = (N.WindowSet.of(N.windows_of(t.motion, t.group) for t in reference if t.group == session)
                      for session in sessions[:2])
@@ -226,6 +230,11 @@ def real_floors(reference: list, extra: RealTake) -> list:
                         {m: (min(h.auc[m] for h in halves), max(h.auc[m] for h in halves)) for m in N.MODELS}))
     rows.append(two_sample(f"real {extra.group} (the full-body take, Speech style) against the four takes",
                            pooled, N.WindowSet.of([N.windows_of(extra.motion, extra.group)])))
+    model = body_model()
+    through = [model.whole_body(t.motion.rigid(), None, seed=0) for t in reference]
+    rows.append(two_sample("the four takes' 9 joints on rigid links (what a generator outputs) through the body "
+                           "model, against the four takes", pooled,
+                           N.WindowSet.of(N.windows_of(m, t.group) for m, t in zip(through, reference))))
     return rows
 
 

@@ -43,6 +43,7 @@ from .samplers import NoiseSchedule, make_scheduler
 
 
 PREDICTIONS = ("noise", "sample")
+ATTENTIONS = ("causal", "full")   # a frame attends to the frames before it (the paper) or to all
 PRECISIONS = ("auto", "float32", "bfloat16")   # of the network's products while sampling
 
 
@@ -71,11 +72,15 @@ class DiffusionConfig:
     speech_dropout: float = 0.0   # training windows whose speech is replaced by a learned null
                                   # condition: enables classifier-free guidance ("speech adherence")
     velocity_weight: float = 0.0  # training only: weight of the velocity loss on the predicted clean poses
+    acceleration_weight: float = 0.0   # training only, "sample" prediction: the same on their acceleration
     prediction: str = "noise"     # what the network predicts: "noise" (eps, DDPM) or "sample" (x0, as MDM)
+    attention: str = "causal"
 
     def __post_init__(self):
         if self.prediction not in PREDICTIONS:
             raise ValueError(f"unknown prediction {self.prediction!r}: use one of {', '.join(PREDICTIONS)}")
+        if self.attention not in ATTENTIONS:
+            raise ValueError(f"unknown attention {self.attention!r}: use one of {', '.join(ATTENTIONS)}")
 
     @classmethod
     def from_dict(cls, values: dict) -> "DiffusionConfig":
@@ -164,11 +169,14 @@ class GestureEncoder(nn.Module):
 
 
 class CausalSelfAttention(nn.Module):
-    def __init__(self, hidden: int, heads: int):
+    """causal False: every frame attends to the whole window (a denoiser that sees both
+    neighbours of a frame can keep them consistent)."""
+
+    def __init__(self, hidden: int, heads: int, causal: bool = True):
         super().__init__()
         if hidden % heads:
             raise ValueError(f"hidden {hidden} is not divisible by heads {heads}")
-        self.heads = heads
+        self.heads, self.causal = heads, causal
         self.qkv = nn.Linear(hidden, 3 * hidden)
         self.proj = nn.Linear(hidden, hidden)
 
@@ -176,17 +184,17 @@ class CausalSelfAttention(nn.Module):
         b, t, h = x.shape
         q, k, v = self.qkv(x).view(b, t, 3, self.heads, h // self.heads).permute(2, 0, 3, 1, 4)
         with torch.autocast(x.device.type, enabled=False):   # bfloat16 attention is slower on CPU
-            y = F.scaled_dot_product_attention(q.float(), k.float(), v.float(), is_causal=True)
+            y = F.scaled_dot_product_attention(q.float(), k.float(), v.float(), is_causal=self.causal)
         return self.proj(y.transpose(1, 2).reshape(b, t, h))
 
 
 class AdaLNCausalBlock(nn.Module):
     """DiT block with per-frame conditioning: adaLN-Zero around causal attention and the MLP."""
 
-    def __init__(self, hidden: int, heads: int, mlp_ratio: float, dropout: float = 0.0):
+    def __init__(self, hidden: int, heads: int, mlp_ratio: float, dropout: float = 0.0, causal: bool = True):
         super().__init__()
         self.norm1 = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
-        self.attention = CausalSelfAttention(hidden, heads)
+        self.attention = CausalSelfAttention(hidden, heads, causal)
         self.norm2 = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
         inner = int(hidden * mlp_ratio)
         self.mlp = nn.Sequential(nn.Linear(hidden, inner), nn.GELU(approximate="tanh"),
@@ -228,7 +236,8 @@ class DiffMotionV2(nn.Module):
         self.schedule = NoiseSchedule(cfg.diffusion_steps, cfg.beta_start, cfg.beta_end)
         self.condition_encoder = ConditionEncoder(cfg)
         self.gesture_encoder = GestureEncoder(cfg)
-        self.blocks = nn.ModuleList(AdaLNCausalBlock(cfg.hidden, cfg.heads, cfg.mlp_ratio, cfg.dropout)
+        self.blocks = nn.ModuleList(AdaLNCausalBlock(cfg.hidden, cfg.heads, cfg.mlp_ratio, cfg.dropout,
+                                                     causal=cfg.attention == "causal")
                                     for _ in range(cfg.blocks))
         self.final_layer = FinalLayer(cfg.hidden, cfg.pose_dim)
         if cfg.speech_dropout > 0:  # only then: checkpoints trained without it keep their weights
@@ -267,12 +276,16 @@ class DiffMotionV2(nn.Module):
             condition = torch.where(dropped, self.null_condition.expand_as(condition), condition)
         predicted = self(self.schedule.q_sample(x0, n, noise), None, n, speech_condition=condition)
         if self.cfg.prediction == "sample":
-            # MDM's losses: the clean poses and their frame-to-frame change, every step alike
+            # MDM's losses: the clean poses and their frame-to-frame change, every step alike; the
+            # change of that change weighs frame-to-frame jitter most
             mse = F.mse_loss(predicted, x0)
-            if not self.cfg.velocity_weight:
-                return mse, {"mse": mse.detach()}
-            velocity = F.mse_loss(predicted[:, 1:] - predicted[:, :-1], x0[:, 1:] - x0[:, :-1])
-            return mse + self.cfg.velocity_weight * velocity, {"mse": mse.detach(), "velocity": velocity.detach()}
+            loss, parts = mse, {"mse": mse.detach()}
+            for order, weight in ((1, self.cfg.velocity_weight), (2, self.cfg.acceleration_weight)):
+                if weight:
+                    term = F.mse_loss(torch.diff(predicted, n=order, dim=1), torch.diff(x0, n=order, dim=1))
+                    loss = loss + weight * term
+                    parts["velocity" if order == 1 else "acceleration"] = term.detach()
+            return loss, parts
         mse = F.mse_loss(predicted, noise)
         if not self.cfg.velocity_weight:
             return mse, {"mse": mse.detach()}

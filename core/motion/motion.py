@@ -42,6 +42,10 @@ class Motion:
         return Motion(self.skeleton.copy(), self.rotations.copy(), self.root_positions.copy(), self.fps,
                       None if self.translations is None else self.translations.copy())
 
+    def rigid(self) -> "Motion":
+        """The same rotations on the skeleton's rest offsets (no per-frame translations)."""
+        return Motion(self.skeleton, self.rotations, self.root_positions, self.fps)
+
     def global_positions(self) -> np.ndarray:
         return fk(self)[0]
 

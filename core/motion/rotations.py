@@ -323,6 +323,15 @@ def rotation_between(v, u):
     return np.append(axis / s * math.sin(half), math.cos(half))
 
 
+def rotations_between(v, u):
+    """(..., 4) minimal rotations taking directions v (..., 3) onto u (..., 3), for directions
+    less than half a turn apart (the half-way quaternion [v x u, |v||u| + v.u], normalised)."""
+    v, u = np.asarray(v, dtype=np.float64), np.asarray(u, dtype=np.float64)
+    w = np.linalg.norm(v, axis=-1) * np.linalg.norm(u, axis=-1) + np.sum(v * u, axis=-1)
+    q = np.concatenate([np.cross(v, u), w[..., None]], axis=-1)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
 def expmap_near(q, reference):
     """The exp-map (..., 3) of rotations q (..., 4) nearest to exp-maps `reference` (..., 3) among
     the rotation's equivalents (angle + 2 pi k about its axis): a small change of a frame keeps the

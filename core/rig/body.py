@@ -4,6 +4,12 @@ The generators drive 9 joints (hips, two spine joints, arms to the wrists). `Bod
 turns their output into a Motion on the full 75-joint ZEGGS skeleton:
 - Spine, Spine1, Spine2 share the hips-to-Spine2 bend equally; Spine3, arms and wrists keep the
   generated world rotations.
+- Links the generators keep rigid: in capture the chest's base (Spine2) shifts against the hips
+  and the shoulder joints move against the chest (shrugs) as the spine bends and the arms move.
+  Both are placed where a linear prediction from the generated pose puts them, fitted on the
+  four Neutral upper-body takes (the generators' own data): the lower spine swings to carry
+  Spine2 there while Spine2 keeps the chest's generated rotation, and each clavicle swings to
+  carry its shoulder joint there.
 - Neck, Neck1 and Head: the real take's relaxed posture plus a linear prediction from the chest's
   motion (the partial counter-rotation that keeps the gaze steady) and from speech onsets (nods
   on stressed syllables), plus smooth seeded variation whose amplitude follows the loudness, so
@@ -39,7 +45,7 @@ from ..paths import CHECKPOINT_DIR
 from ..motion.skeleton import Skeleton, fk
 
 DEFAULT_MODEL = CHECKPOINT_DIR / "body" / "body_model.json"
-MODEL_FORMAT = "gesture-body-model-3"   # 3: finger channels mapped onto the real take's marginals
+MODEL_FORMAT = "gesture-body-model-4"   # 4: Spine2 and the shoulder joints placed by the "links" fit
 HEAD_JOINTS = ("Neck", "Neck1", "Head")
 SIDES = ("Right", "Left")
 JOINTS_PER_FINGER = 4
@@ -294,10 +300,17 @@ class BodyModel:
             rotations[:, [names.index(name) for name in joints]] = upper.rotations[:, [up.index(name) for name in joints]]
 
         keep(("Hips", "Spine3"))
-        # Spine, Spine1 and Spine2 turn alike: converted once
-        third = rot.expmap_to_quat(upper.rotations[:, up.index("Spine2")] / 3.0)
-        rotations[:, [names.index(name) for name in ("Spine", "Spine1", "Spine2")]] = \
-            rot.quat_to_expmap_continuous(third, axis=0)[:, None]
+        bend = upper.rotations[:, up.index("Spine2")]
+        third = rot.expmap_to_quat(bend / 3.0)   # Spine, Spine1 and Spine2 turn alike
+        put(("Spine1",), third[:, None])
+        # the lower spine swings Spine2 to where the links fit puts it; Spine2 turns back so that
+        # the chest keeps its generated rotation
+        lower, middle, upper_link = (self.skeleton.offsets[names.index(n)] for n in ("Spine", "Spine1", "Spine2"))
+        reach = rot.quat_apply(third, middle + rot.quat_apply(third, upper_link))
+        swing = rot.rotations_between(reach, with_bias(bend) @ self._array("links", "Spine2") - lower)
+        q_spine = rot.quat_mul(swing, third)
+        q_spine2 = rot.quat_mul(rot.quat_inv(rot.quat_mul(q_spine, third)), rot.expmap_to_quat(bend))
+        put(("Spine", "Spine2"), np.stack([q_spine, q_spine2], axis=1))
         chest = g[:, up.index("Spine3")]
 
         if level is None:
@@ -313,6 +326,10 @@ class BodyModel:
             direction = arm_directions(positions, chest, up.index(f"{side}Arm"), up.index(f"{side}ForeArm"))
             shrug = with_bias(direction) @ self._array("clavicle", side, "weights")
             q_shoulder = rot.quat_mul(self._array("clavicle", side, "mean")[None], rot.expmap_to_quat(shrug))
+            # the clavicle swings the shoulder joint to where the links fit puts it
+            base, bone = (self.skeleton.offsets[names.index(f"{side}{n}")] for n in ("Shoulder", "Arm"))
+            target = with_bias(direction) @ self._array("links", f"{side}Arm") - base
+            q_shoulder = rot.quat_mul(rot.rotations_between(rot.quat_apply(q_shoulder, bone), target), q_shoulder)
             # the upper arm keeps its generated world rotation under the moved clavicle
             q_arm = rot.quat_mul(rot.quat_inv(rot.quat_mul(chest, q_shoulder)), g[:, up.index(f"{side}Arm")])
             put([f"{side}Shoulder", f"{side}Arm"], np.stack([q_shoulder, q_arm], axis=1))

@@ -3,7 +3,9 @@
     .venv/bin/python -m core.training.body_fit [--data ../shared/data] [--out checkpoints/body] [--report docs/reports/BODY.md]
 
 Data: `zeggs/067_Speech_2_x_1_0.bvh` (68.8 s, the only take with head, neck, clavicle and finger
-channels; read with the 067 arm-channel inverse, core.motion.zeggs) and its WAV, at 20 fps. The
+channels; read with the 067 arm-channel inverse, core.motion.zeggs) and its WAV, at 20 fps; the
+links (where Spine2 and the shoulder joints sit) from the four `zeggs_upper9` takes, whose stored
+positions carry them (the generators' own data, Neutral style). The
 shipped parameters are fitted on the whole take; the report also fits on the first 80 % and
 measures on the held-out last 20 %, and runs the shipped diffusion generator on the take's speech.
 Licence: the parameters derive from ZEGGS (© 2022 Ubisoft, CC BY-NC-ND 4.0): non-commercial use.
@@ -22,7 +24,7 @@ from ..motion import rotations as rot
 from ..speech.audio import load_audio
 from ..paths import DEFAULT_DATA, REPO
 from ..motion.skeleton import fk
-from ..motion.zeggs import read_zeggs_bvh, zeggs_bvh_to_upper9
+from ..motion.zeggs import load_upper9, read_zeggs_bvh, zeggs_bvh_to_upper9
 from ..pipeline.generate import generate
 
 TAKE = "067_Speech_2_x_1_0"
@@ -75,8 +77,36 @@ def _local_q(motion, name):
     return rot.quat_continuity(rot.expmap_to_quat(motion.rotations[:, motion.skeleton.index(name)]), axis=0)
 
 
-def fit(full, audio16k) -> dict:
-    """Parameters of core.rig.body.BodyModel from a full-body ZEGGS Motion at 20 fps and its speech."""
+def fit_links(takes) -> dict:
+    """Where the links the generators keep rigid sit in capture, linear in what a generator's
+    rigid output gives: Hips -> Spine2 (hips frame) from the Spine2 bend, and Spine3 -> Arm
+    (chest frame) from the upper-arm direction. takes: upper9 Motions with their per-frame
+    offsets (core.motion.zeggs.load_upper9) at 20 fps."""
+    x, y = {}, {}
+    for take in takes:
+        names = take.skeleton.names
+        positions, g = fk(take.rigid())
+        chest = g[:, names.index("Spine3")]
+        inputs = {"Spine2": take.rotations[:, names.index("Spine2")]}
+        for side in bd.SIDES:
+            inputs[f"{side}Arm"] = bd.arm_directions(positions, chest, names.index(f"{side}Arm"),
+                                                     names.index(f"{side}ForeArm"))
+        for joint, values in inputs.items():
+            x.setdefault(joint, []).append(bd.with_bias(values))
+            y.setdefault(joint, []).append(take.translations[:, names.index(joint)])
+    return {joint: _ridge(np.concatenate(x[joint]), np.concatenate(y[joint]), 1e-3).tolist() for joint in x}
+
+
+def upper9_takes(data: Path) -> list:
+    files = sorted((Path(data) / "zeggs_upper9").glob("*.npy"))
+    if not files:
+        raise SystemExit(f"the body fit needs the zeggs_upper9 takes in {data}")
+    return [load_upper9(path).resample(FPS) for path in files]
+
+
+def fit(full, audio16k, links: dict) -> dict:
+    """Parameters of core.rig.body.BodyModel from a full-body ZEGGS Motion at 20 fps and its
+    speech, and the links fit (fit_links)."""
     skeleton = full.skeleton
     positions, g = fk(full)
     chest = g[:, skeleton.index("Spine3")]
@@ -113,7 +143,7 @@ def fit(full, audio16k) -> dict:
     return {
         "format": bd.MODEL_FORMAT,
         "fps": full.fps,
-        "licence": "fitted on ZEGGS take 067 (c) 2022 Ubisoft, CC BY-NC-ND 4.0: non-commercial use only",
+        "licence": "fitted on ZEGGS takes 067, 001 and 003 (c) 2022 Ubisoft, CC BY-NC-ND 4.0: non-commercial use only",
         "fitted_by": "python -m core.training.body_fit",
         "frames": int(full.num_frames),
         "skeleton": {"names": list(skeleton.names), "parents": [int(p) for p in skeleton.parents],
@@ -122,6 +152,7 @@ def fit(full, audio16k) -> dict:
         "head": head,
         "clavicle": clavicle,
         "fingers": fingers,
+        "links": links,
     }
 
 
@@ -176,8 +207,9 @@ def evaluate(data: Path) -> tuple[dict, str]:
     level = bd.loudness(audio, full.num_frames, FPS)
     split = int(0.8 * full.num_frames)
     hop = int(16000 / FPS)
-    held = bd.BodyModel(fit(full.slice(0, split), audio[:split * hop]))
-    shipped = bd.BodyModel(fit(full, audio))
+    links = fit_links(upper9_takes(data))
+    held = bd.BodyModel(fit(full.slice(0, split), audio[:split * hop], links))
+    shipped = bd.BodyModel(fit(full, audio, links))
     upper = zeggs_bvh_to_upper9(full)
 
     rows = []

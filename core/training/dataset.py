@@ -257,8 +257,10 @@ def _segment(clip: Clip, start, stop, k, part):
 
 
 def load_dataset(root, fps: float = 20.0, features: FeatureConfig | None = None, split: str = "tail",
-                 val_fraction: float = 0.2, val_groups=DEFAULT_VAL_GROUPS, cache=None) -> Dataset:
-    """Load all paired data below `root` on the 9-joint model skeleton, resampled to `fps`."""
+                 val_fraction: float = 0.2, val_groups=DEFAULT_VAL_GROUPS, cache=None,
+                 exclude_groups=()) -> Dataset:
+    """Load all paired data below `root` on the 9-joint model skeleton, resampled to `fps`, but
+    the takes (groups, mirrors included) in `exclude_groups`."""
     features = features or FeatureConfig()
     root = Path(root)
     if not root.is_dir():
@@ -275,6 +277,13 @@ def load_dataset(root, fps: float = 20.0, features: FeatureConfig | None = None,
                       c.start_frame, c.mirrored) for c in clips]
     if not clips:
         raise DatasetError(f"{root}: no paired speech and motion found")
+    unknown = set(exclude_groups) - {c.group for c in clips}
+    if unknown:
+        raise DatasetError(f"no take named {', '.join(sorted(unknown))} to leave out; takes here: "
+                           f"{', '.join(sorted({c.group for c in clips}))}")
+    clips = [c for c in clips if c.group not in set(exclude_groups)]
+    if not clips:
+        raise DatasetError(f"{root}: leaving out {', '.join(exclude_groups)} leaves no takes")
     for c in clips:
         if c.motion.skeleton.names != skeleton.names:
             raise DatasetError(f"{c.name}: not on the model skeleton")

@@ -7,7 +7,7 @@ import torch
 
 from ..checkpoint import LICENCE
 from .dataset import windows as make_windows
-from ..models.diffusion import PREDICTIONS, DiffMotionV2, DiffusionConfig
+from ..models.diffusion import ATTENTIONS, PREDICTIONS, DiffMotionV2, DiffusionConfig
 from .. import validation as check
 from ..errors import GestureError
 
@@ -29,6 +29,11 @@ def add_training_arguments(parser) -> None:
                         help="fraction of windows trained without speech (enables --speech-adherence)")
     parser.add_argument("--diffusion-velocity-weight", type=check.cli_float(0.0, 100.0), default=defaults.velocity_weight,
                         help="weight of a velocity loss on the predicted clean poses (less jitter)")
+    parser.add_argument("--diffusion-acceleration-weight", type=check.cli_float(0.0, 100.0),
+                        default=defaults.acceleration_weight,
+                        help="weight of the same loss on their acceleration (--diffusion-prediction sample)")
+    parser.add_argument("--diffusion-attention", choices=ATTENTIONS, default=defaults.attention,
+                        help="each frame attends to the frames before it (the paper) or to the whole window")
     parser.add_argument("--diffusion-prediction", choices=PREDICTIONS, default=defaults.prediction,
                         help="what the network predicts: the noise (DDPM) or the clean poses (MDM)")
     parser.add_argument("--diffusion-speech-adherence", type=check.cli_float(0.0, 10.0), default=1.0,
@@ -60,6 +65,8 @@ def build_diffusion_for_training(args, dataset):
     if parts["train"] is None or parts["train"]["pose"].shape[0] == 0:
         raise GestureError(f"no training windows of {window} frames in {args.data}; use a smaller "
                            "--diffusion-window or a folder with longer takes")
+    if getattr(args, "diffusion_acceleration_weight", 0.0) and getattr(args, "diffusion_prediction", "noise") != "sample":
+        raise GestureError("--diffusion-acceleration-weight needs --diffusion-prediction sample")
     speech = parts["train"]["speech"].reshape(-1, parts["train"]["speech"].shape[-1])
     cfg = DiffusionConfig(pose_dim=int(parts["train"]["pose"].shape[-1]), speech_dim=int(speech.shape[-1]),
                           subframes=features.subframes, hidden=args.diffusion_hidden,
@@ -68,6 +75,8 @@ def build_diffusion_for_training(args, dataset):
                           mlp_ratio=getattr(args, "diffusion_mlp_ratio", DiffusionConfig.mlp_ratio),
                           speech_dropout=getattr(args, "diffusion_speech_dropout", 0.0),
                           velocity_weight=getattr(args, "diffusion_velocity_weight", 0.0),
+                          acceleration_weight=getattr(args, "diffusion_acceleration_weight", 0.0),
+                          attention=getattr(args, "diffusion_attention", "causal"),
                           prediction=getattr(args, "diffusion_prediction", "noise"))
     model = DiffMotionV2(cfg)
     with torch.no_grad():

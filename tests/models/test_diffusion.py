@@ -52,6 +52,11 @@ def test_attention_output_does_not_depend_on_future_frames():
     a, b = attention(x), attention(changed)
     assert torch.allclose(a[:, :6], b[:, :6], atol=1e-6)
     assert not torch.allclose(a[:, 6:], b[:, 6:], atol=1e-3)
+    full = CausalSelfAttention(16, 4, causal=False).eval()
+    full.load_state_dict(attention.state_dict())
+    assert not torch.allclose(full(x)[:, :6], full(changed)[:, :6], atol=1e-3)   # attention "full" sees ahead
+    with pytest.raises(ValueError, match="attention"):
+        tiny_config(attention="sideways")
 
 
 def test_adaln_blocks_start_as_identity_and_the_final_layer_as_zero():
@@ -267,6 +272,11 @@ def test_a_clean_sample_model_trains_on_the_poses_and_their_velocity():
     loss, parts = model.training_loss(batch)
     assert set(parts) == {"mse", "velocity"}
     assert torch.isclose(loss, parts["mse"] + 2.0 * parts["velocity"])
+    model.cfg.acceleration_weight = 3.0
+    with_acceleration, parts = model.training_loss(batch)
+    assert set(parts) == {"mse", "velocity", "acceleration"}
+    assert torch.isclose(with_acceleration, parts["mse"] + 2.0 * parts["velocity"] + 3.0 * parts["acceleration"])
+    model.cfg.acceleration_weight = 0.0
     optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
     first = float(loss)
     for _ in range(60):

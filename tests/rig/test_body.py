@@ -96,6 +96,28 @@ def test_relaxed_hands_and_clavicles_that_follow_the_arm(model):
     assert shoulder_up > shoulder_down + 0.003
 
 
+def test_spine_and_shoulder_joints_sit_where_capture_puts_them(model):
+    """A real take's 9 joints on rigid links (what a generator outputs): the whole body puts its
+    chest's base and its shoulder joints nearer to where the capture had them than the rigid
+    links do, and they move as the capture's do."""
+    from core.motion.zeggs import load_upper9
+
+    take = load_upper9(shared_path("zeggs_upper9", "003_Neutral_2_x_1_0.npy")).resample(20.0)
+    rigid = take.rigid()
+    full = model.whole_body(rigid, None)
+
+    def link(motion, child, parent):
+        p, g = fk(motion)
+        names = motion.skeleton.names
+        return rot.quat_apply(rot.quat_inv(g[:, names.index(parent)]), p[:, names.index(child)] - p[:, names.index(parent)])
+
+    for child, parent in (("Spine2", "Hips"), ("RightArm", "Spine3"), ("LeftArm", "Spine3")):
+        real, placed, kept = (link(m, child, parent) for m in (take, full, rigid))
+        placed_error = np.linalg.norm(placed - real, axis=1).mean()
+        assert placed_error < 0.008 and placed_error < 0.8 * np.linalg.norm(kept - real, axis=1).mean(), child
+        assert np.corrcoef(placed[:, 1], real[:, 1])[0, 1] > 0.25, child
+
+
 def test_loudness_ignores_the_recording_gain():
     audio = _speech(5, np.random.default_rng(1))
     assert np.allclose(bd.loudness(audio, 100, 20.0), bd.loudness(0.05 * audio, 100, 20.0), atol=1e-6)

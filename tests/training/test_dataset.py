@@ -64,6 +64,13 @@ def test_take_split_keeps_groups_apart(tmp_path):
     assert {c.mirrored for c in dataset.val} == {True, False}
 
 
+def test_excluded_takes_leave_with_their_mirrors(tmp_path):
+    dataset = load_dataset(shared_path(), cache=tmp_path, exclude_groups=["067_Speech_2"])
+    assert {c.group for c in dataset.train + dataset.val} == {"001_Neutral_0", "003_Neutral_2"}
+    with pytest.raises(DatasetError, match="no take named 999_Nothing.*001_Neutral_0"):
+        load_dataset(shared_path(), cache=tmp_path, exclude_groups=["999_Nothing"])
+
+
 def test_windows_and_encoding_round_trip(shared_dataset):
     encoding = shared_dataset.fit_encoding()
     batch = windows(shared_dataset.train, length=60, stride=30, encoding=encoding)
