@@ -44,6 +44,8 @@ def add_arguments(parser):
                         help="add per-utterance prosody (relative energy, F0 z, voicing, onsets, rate)")
     speech.add_argument("--utterance-normalise", action="store_true",
                         help="normalise the log-mel part per utterance (mean/variance over its speech)")
+    speech.add_argument("--mels", type=check.cli_int(1, 256), default=64,
+                        help="log-mel bands (fewer: a coarser spectrum, less of who is speaking)")
     speech.add_argument("--augment-copies", type=check.cli_int(0, 20), default=0,
                         help="transformed copies of every training clip (pitch, formants, EQ, reverb, noise, gain)")
     speech.add_argument("--time-stretch", type=check.cli_float(0.0, 0.5), default=0.1,
@@ -90,7 +92,8 @@ def run(args) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     _module, builder = _training_modules()[args.generator]
-    features = FeatureConfig(vad=args.vad, prosody=args.prosody, utterance_normalise=args.utterance_normalise)
+    features = FeatureConfig(vad=args.vad, prosody=args.prosody, utterance_normalise=args.utterance_normalise,
+                             n_mels=args.mels)
     dataset = load_dataset(data, fps=args.fps, features=features, exclude_groups=args.exclude_takes)
     if args.augment_copies > 0:
         print(f"augmenting: {args.augment_copies} copies of {len(dataset.train)} training clips", flush=True)

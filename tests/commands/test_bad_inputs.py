@@ -235,6 +235,8 @@ def test_info_reads_the_audio_formats_generate_reads(files, tmp_path, capsys, fm
     (["train", "--data", "{folder}", "--out", "{tmp}", "--batch-size", "0"], ["--batch-size"]),
     (["train", "--data", "{folder}", "--out", "{tmp}", "--steps", "0"], ["--steps"]),
     (["train", "--data", "{folder}", "--out", "{tmp}", "--fps", "inf"], ["--fps"]),
+    (["train", "--data", "{folder}", "--out", "{tmp}", "--mels", "0"], ["--mels"]),
+    (["train", "--data", "{folder}", "--out", "{tmp}", "--diffusion-attention", "sideways"], ["--diffusion-attention"]),
     (["train-perceptual", "--data", "{folder}", "--out", "{tmp}/p.safetensors", "--steps", "0"], ["--steps"]),
     (["train-fgd", "--data", "{folder}", "--out", "{tmp}", "--steps", "0"], ["--steps"]),
     (["benchmark", "--seconds", "0"], ["--seconds"]),
