@@ -75,6 +75,8 @@ class DiffusionConfig:
     acceleration_weight: float = 0.0   # training only, "sample" prediction: the same on their acceleration
     prediction: str = "noise"     # what the network predicts: "noise" (eps, DDPM) or "sample" (x0, as MDM)
     attention: str = "causal"
+    speech_blur: float = 0.0      # sigma (motion frames) of a fixed Gaussian low-pass over the speech
+                                  # features: the network cannot follow the syllable rate (0 = off)
 
     def __post_init__(self):
         if self.prediction not in PREDICTIONS:
@@ -147,10 +149,22 @@ class ConditionEncoder(nn.Module):
         # speech feature statistics of the training data (saved with the weights)
         self.register_buffer("speech_mean", torch.zeros(cfg.speech_dim))
         self.register_buffer("speech_std", torch.ones(cfg.speech_dim))
+        kernel = None
+        if cfg.speech_blur > 0:   # fixed, not learned: rebuilt from the config, not saved
+            sigma = cfg.speech_blur * cfg.subframes
+            t = torch.arange(-math.ceil(3 * sigma), math.ceil(3 * sigma) + 1, dtype=torch.float32)
+            kernel = torch.exp(-0.5 * (t / sigma) ** 2)
+            kernel = (kernel / kernel.sum()).view(1, 1, -1)
+        self.register_buffer("blur", kernel, persistent=False)
 
     def speech(self, speech):
         """The step-independent part, computed once per sampling run: (B, T*k, D) -> (B, T, H)."""
         speech = (speech - self.speech_mean) / self.speech_std
+        if self.blur is not None:   # each channel low-passed over time, the window's edges held
+            b, rows, channels = speech.shape
+            x = speech.transpose(1, 2).reshape(b * channels, 1, rows)
+            x = F.conv1d(F.pad(x, (self.blur.shape[-1] // 2,) * 2, mode="replicate"), self.blur)
+            speech = x.view(b, channels, rows).transpose(1, 2)
         z_a = self.speech_embedding(speech.transpose(1, 2))
         z_a = z_a + self.style_token(z_a)
         return self.downsampling(F.silu(z_a)).transpose(1, 2)

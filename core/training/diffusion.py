@@ -34,6 +34,8 @@ def add_training_arguments(parser) -> None:
                         help="weight of the same loss on their acceleration (--diffusion-prediction sample)")
     parser.add_argument("--diffusion-attention", choices=ATTENTIONS, default=defaults.attention,
                         help="each frame attends to the frames before it (the paper) or to the whole window")
+    parser.add_argument("--diffusion-speech-blur", type=check.cli_float(0.0, 50.0), default=defaults.speech_blur,
+                        help="sigma (motion frames) of a fixed Gaussian low-pass over the speech features")
     parser.add_argument("--diffusion-prediction", choices=PREDICTIONS, default=defaults.prediction,
                         help="what the network predicts: the noise (DDPM) or the clean poses (MDM)")
     parser.add_argument("--diffusion-speech-adherence", type=check.cli_float(0.0, 10.0), default=1.0,
@@ -77,6 +79,7 @@ def build_diffusion_for_training(args, dataset):
                           velocity_weight=getattr(args, "diffusion_velocity_weight", 0.0),
                           acceleration_weight=getattr(args, "diffusion_acceleration_weight", 0.0),
                           attention=getattr(args, "diffusion_attention", "causal"),
+                          speech_blur=getattr(args, "diffusion_speech_blur", 0.0),
                           prediction=getattr(args, "diffusion_prediction", "noise"))
     model = DiffMotionV2(cfg)
     with torch.no_grad():

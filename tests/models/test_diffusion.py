@@ -59,6 +59,23 @@ def test_attention_output_does_not_depend_on_future_frames():
         tiny_config(attention="sideways")
 
 
+def test_speech_blur_removes_the_syllable_rate_and_keeps_slow_changes():
+    """speech_blur: the normalised features are low-passed over time before the network sees
+    them (not learned, not saved): a syllable-rate wobble goes, a slow rise stays."""
+    cfg = tiny_config(window=80, speech_blur=1.5)
+    encoder = DiffMotionV2(cfg).condition_encoder
+    assert "blur" not in encoder.state_dict()
+    rows = torch.arange(80 * cfg.subframes, dtype=torch.float32) / (20.0 * cfg.subframes)   # seconds at 20 fps
+    slow = 0.5 * rows[None, :, None].expand(1, -1, cfg.speech_dim)
+    fast = slow + torch.sin(2 * torch.pi * 5.0 * rows)[None, :, None]   # 5 Hz
+    captured = {}
+    encoder.speech_embedding.register_forward_pre_hook(lambda module, args: captured.update(x=args[0]))
+    encoder.speech(fast)
+    seen = captured["x"].transpose(1, 2)
+    assert (seen - slow)[:, 20:-20].abs().max() < 0.15   # 1 before the blur
+    assert tiny_config().speech_blur == 0.0 and DiffMotionV2(tiny_config()).condition_encoder.blur is None
+
+
 def test_adaln_blocks_start_as_identity_and_the_final_layer_as_zero():
     torch.manual_seed(0)
     block = AdaLNCausalBlock(16, 4, 4.0)
