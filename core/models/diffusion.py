@@ -5,9 +5,11 @@ The whole model is in this file, one small class per term of the paper:
     ConditionEncoder   speech features -> per-frame condition C_{1:T}: a global StyleToken (Conv1D
                        over the whole sequence, mean-pooled) broadcast-added to the speech
                        embedding, Conv1D Downsampling from audio sub-frames to motion frames, plus
-                       the diffusion StepEmbedding.
+                       the diffusion StepEmbedding (the features optionally low-passed first:
+                       cfg.speech_blur).
     GestureEncoder     Conv1D, kernel 3, pose channels -> hidden.
-    AdaLNCausalBlock   multi-head causal self-attention + MLP, each with adaptive layer norm
+    AdaLNCausalBlock   multi-head causal self-attention (cfg.attention "full": over the whole
+                       window) + MLP, each with adaptive layer norm
                        (shift/scale/gate regressed from C_t, gates zero-initialised as in DiT's
                        adaLN-Zero, so a fresh block is the identity).
     FinalLayer         adaLN + the gesture decoder (1x1 Conv1D) predicting the noise.

@@ -324,8 +324,9 @@ def rotation_between(v, u):
 
 
 def rotations_between(v, u):
-    """(..., 4) minimal rotations taking directions v (..., 3) onto u (..., 3), for directions
-    less than half a turn apart (the half-way quaternion [v x u, |v||u| + v.u], normalised)."""
+    """rotation_between for arrays: (..., 4) minimal rotations taking directions v (..., 3) onto
+    u (..., 3), for directions less than half a turn apart (the half-way quaternion
+    [v x u, |v||u| + v.u], normalised)."""
     v, u = np.asarray(v, dtype=np.float64), np.asarray(u, dtype=np.float64)
     w = np.linalg.norm(v, axis=-1) * np.linalg.norm(u, axis=-1) + np.sum(v * u, axis=-1)
     q = np.concatenate([np.cross(v, u), w[..., None]], axis=-1)

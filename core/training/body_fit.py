@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..rig import body as bd
+from ..errors import DatasetError
 from ..motion import rotations as rot
 from ..speech.audio import load_audio
 from ..paths import DEFAULT_DATA, REPO
@@ -100,7 +101,7 @@ def fit_links(takes) -> dict:
 def upper9_takes(data: Path) -> list:
     files = sorted((Path(data) / "zeggs_upper9").glob("*.npy"))
     if not files:
-        raise SystemExit(f"the body fit needs the zeggs_upper9 takes in {data}")
+        raise DatasetError(f"the body fit needs the zeggs_upper9 takes in {data}")
     return [load_upper9(path).resample(FPS) for path in files]
 
 
