@@ -211,7 +211,7 @@ def main(argv=None) -> int:
     layers = max(full - bare, 0.0) + max(keys_full - keys_bare, 0.0)
     shares = [100 * layers_of(r) / r["total"] for r in rounds]
     tip_error, finger_keys, hand_error = _fingertip_error(bpy, rig, scene, keyframes, compat, times,
-                                              job_module.take_channels(job, motion, target, job.audio),
+                                              job_module.take_channels(job, whole, target),
                                               prepared.options)
     rows = [
         f"| Generate, diffusion, default settings, {args.seconds:.0f} s of speech ({speech_name}) -> {frames} frames: the least "
