@@ -535,21 +535,23 @@ def directed_rotations(job, quaternions, bones) -> np.ndarray:
     from ..core.pipeline import directing
 
     q = np.array(quaternions, dtype=np.float64, copy=True)
-    paths = [rotation_path(job.rotation_modes[job.rig.names.index(bone)]) for bone in bones]
+    windows = {}   # column: the join window of each bone a regenerated range joins
     if job.regenerate:   # the bones joined over the same frames, at once
         joined = {}
-        for c, (bone, path) in enumerate(zip(bones, paths)):
+        for c, bone in enumerate(bones):
+            path = rotation_path(job.rotation_modes[job.rig.names.index(bone)])
             old = job.previous.get(bone, {}).get(path)
             if old is not None:   # else a bone the take does not key: the range leaves it alone
-                joined.setdefault(join_window(job, bone, path), []).append((c, _bone_quaternions(job, bone, old)))
+                windows[c] = join_window(job, bone, path)
+                joined.setdefault(windows[c], []).append((c, _bone_quaternions(job, bone, old)))
         for window, members in joined.items():
             columns = [c for c, _old in members]
             q[:, columns] = directing.join_rotations(np.stack([old for _c, old in members], axis=1), q[:, columns],
                                                      *job.regenerate, job.scene_fps, window)
-    for c, (bone, path) in enumerate(zip(bones, paths)):
-        window = join_window(job, bone, path) if job.regenerate else None
-        if job.regenerate and job.previous.get(bone, {}).get(path) is None:
+    for c, bone in enumerate(bones):
+        if job.regenerate and c not in windows:
             continue
+        window = windows.get(c)
         poses = {int(f): v for f, v in job.keys.get(bone, {}).items()
                  if window is None or window[0] < int(f) < window[1] - 1}
         if poses:

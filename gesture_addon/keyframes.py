@@ -862,6 +862,12 @@ def _join_key(frames_of_curves, low, high, last):
     return int(round(max(common) if last else min(common)))
 
 
+def _cubic(p0, p1, p2, p3, u):
+    """The cubic Bezier of control values p0..p3 at u (arrays alike)."""
+    v = 1.0 - u
+    return v * v * v * p0 + 3 * v * v * u * p1 + 3 * v * u * u * p2 + u * u * u * p3
+
+
 def _bezier_parameter(p0, p1, p2, p3, x):
     """u in [0, 1] where Bezier segments (their control points' x, arrays alike) reach x: Newton's
     steps inside a shrinking bracket (x(u) increases over each segment), bisection where a step
@@ -870,10 +876,10 @@ def _bezier_parameter(p0, p1, p2, p3, x):
     low, high = np.zeros(x.shape), np.ones(x.shape)
     u = np.clip((x - p0) / np.maximum(p3 - p0, 1e-300), 0.0, 1.0)
     for _ in range(16):
-        v = 1.0 - u
-        error = v * v * v * p0 + 3 * v * v * u * p1 + 3 * v * u * u * p2 + u * u * u * p3 - x
+        error = _cubic(p0, p1, p2, p3, u) - x
         if not error.size or np.abs(error).max() < 1e-9:   # frames: well below float32 keys' rounding
             break
+        v = 1.0 - u
         slope = 3 * (v * v * (p1 - p0) + 2 * v * u * (p2 - p1) + u * u * (p3 - p2))
         low, high = np.where(error < 0, u, low), np.where(error > 0, u, high)
         step = u - error / np.where(slope > 1e-12, slope, 1.0)
@@ -909,8 +915,7 @@ def _played(curves, arrays, frames) -> list:
 
     p1, p2 = shortened(p0, p1), shortened(p3, p2)
     u = _bezier_parameter(p0[:, 0], p1[:, 0], p2[:, 0], p3[:, 0], at)
-    v = 1.0 - u
-    bezier = v * v * v * p0[:, 1] + 3 * v * v * u * p1[:, 1] + 3 * v * u * u * p2[:, 1] + u * u * u * p3[:, 1]
+    bezier = _cubic(p0[:, 1], p1[:, 1], p2[:, 1], p3[:, 1], u)
     linear = p0[:, 1] + (p3[:, 1] - p0[:, 1]) * (at - p0[:, 0]) / np.maximum(length, 1e-300)
     values = np.where(kinds == INTERPOLATION_BEZIER, bezier, np.where(kinds == INTERPOLATION_LINEAR, linear, p0[:, 1]))
     values = np.where(np.abs(at - p3[:, 0]) < 1e-9, p3[:, 1], np.where(np.abs(at - p0[:, 0]) < 1e-9, p0[:, 1], values))
