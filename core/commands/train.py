@@ -50,6 +50,9 @@ def add_arguments(parser):
                         help="transformed copies of every training clip (pitch, formants, EQ, reverb, noise, gain)")
     speech.add_argument("--time-stretch", type=check.cli_float(0.0, 0.5), default=0.1,
                         help="augmented copies: speech and motion stretched together by up to this fraction")
+    speech.add_argument("--shorten-pauses", type=check.cli_float(0.0, 10.0), default=0.0, metavar="SECONDS",
+                        help="also train on every clip with its pauses cut to at most this long, speech and "
+                             "motion together (long unbroken speech, as in read speech; needs --vad; 0: off)")
     loop = parser.add_argument_group("training loop (core.training.TrainConfig)")
     loop.add_argument("--steps", type=check.cli_int(1), default=5000)
     loop.add_argument("--batch-size", type=check.cli_int(1), default=32, help="per process")
@@ -71,7 +74,7 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from ..training.dataset import augmented_clips, load_dataset
+    from ..training.dataset import augmented_clips, load_dataset, pause_shortened_clips
     from ..speech.features import FeatureConfig
     from ..training import TrainConfig, fit
 
@@ -82,6 +85,8 @@ def run(args) -> int:
         raise DatasetError(f"dataset folder not found: {data}. Pass --data pointing at a folder of "
                            "takes (e.g. ../shared/data).")
     check.output_folder(args.out, "--out", inputs=[data])
+    if args.shorten_pauses > 0 and not args.vad:
+        raise ArgumentError("--shorten-pauses finds the pauses with the voice activity feature: add --vad")
     if args.generator == "diffusion":
         if args.diffusion_hidden % args.diffusion_heads:
             raise ArgumentError(f"--diffusion-hidden {args.diffusion_hidden} must be a multiple of "
@@ -95,11 +100,16 @@ def run(args) -> int:
     features = FeatureConfig(vad=args.vad, prosody=args.prosody, utterance_normalise=args.utterance_normalise,
                              n_mels=args.mels)
     dataset = load_dataset(data, fps=args.fps, features=features, exclude_groups=args.exclude_takes)
+    originals = list(dataset.train)
     if args.augment_copies > 0:
         print(f"augmenting: {args.augment_copies} copies of {len(dataset.train)} training clips", flush=True)
         dataset.train = dataset.train + augmented_clips(dataset.train, features, args.augment_copies,
                                                         args.time_stretch, args.seed,
                                                         log=lambda line: print(line, flush=True))
+    if args.shorten_pauses > 0:
+        print(f"shortening pauses to {args.shorten_pauses:g} s in {len(originals)} training clips", flush=True)
+        dataset.train = dataset.train + pause_shortened_clips(originals, features, args.shorten_pauses,
+                                                              log=lambda line: print(line, flush=True))
     torch.manual_seed(args.seed)
     model, train_windows, val_windows, checkpoint_config = builder(args, dataset)
     checkpoint_config = dict(checkpoint_config)

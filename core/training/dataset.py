@@ -338,6 +338,96 @@ def augmented_clips(clips, config: FeatureConfig, copies: int, stretch: float = 
     return out
 
 
+def pause_shortened_clips(clips, config: FeatureConfig, keep: float = 0.2, blend: float = 0.33,
+                          log=None) -> list:
+    """Every clip again with its pauses cut to at most `keep` seconds, speech and motion together;
+    features recomputed. The actor pauses between phrases far more than read or fluent speech
+    does, so without these a model meets long unbroken speech only on new voices. Each cut lies
+    inside a pause, where the body is near still, at the pair of frames whose poses are closest,
+    and the motion is joined by spreading the remaining jump over `blend` seconds each side."""
+    from ..speech.audio import SAMPLE_RATE
+
+    if not config.vad:
+        raise DatasetError("shortening the pauses needs the voice activity feature (--vad)")
+    out = []
+    for clip in clips:
+        fps = clip.motion.fps
+        k = clip.features.shape[0] // clip.num_frames
+        speech = (clip.features[:clip.num_frames * k, config.base_dim] > 0.5).reshape(-1, k).any(axis=1)
+        keep_frames = max(1, int(round(keep * fps)))
+        kept = np.ones(clip.num_frames, bool)
+        cuts = 0
+        for first, stop in _runs(~speech):
+            if stop - first <= keep_frames:
+                continue
+            a, b = _closest_cut(clip.motion, first, stop, keep_frames)
+            kept[a:b] = False
+            cuts += 1
+        if cuts == 0:
+            continue
+        audio = clip.load_audio()
+        bounds = np.round(np.arange(clip.num_frames + 1) / fps * SAMPLE_RATE).astype(int)
+        samples = np.repeat(kept, np.diff(bounds))
+        try:
+            features = compute_features(audio[samples[:len(audio)]], fps, config)
+        except GestureError as error:
+            raise _as_dataset_error(error, clip.audio_path) from error
+        motion = _joined(clip.motion, kept, max(1, int(round(blend * fps))))
+        frames = len(features) // config.subframes
+        out.append(Clip(f"{clip.name}[short pauses]", motion.with_length(frames), features, clip.audio_path,
+                        clip.group, clip.start_frame, clip.mirrored))
+        if log:
+            log(f"  {out[-1].name}: {cuts} pauses cut, {clip.motion.duration:.1f} -> {motion.duration:.1f} s")
+    return out
+
+
+def _runs(mask):
+    """(first, stop) of each run of True in a 1-D boolean array."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]))
+
+
+def _closest_cut(motion: Motion, first, stop, keep_frames):
+    """(a, b): drop frames a..b-1 of the pause first..stop-1, keeping keep_frames of it in all,
+    where the poses either side of the cut are closest."""
+    best, choice = np.inf, (first + keep_frames // 2, stop - (keep_frames - keep_frames // 2))
+    for before in range(keep_frames + 1):
+        a, b = first + before, stop - (keep_frames - before)
+        if b - a < 1 or a < 1 or b >= motion.num_frames:
+            continue
+        jump = np.abs(motion.rotations[b] - motion.rotations[a - 1]).sum() \
+            + 10.0 * np.abs(motion.root_positions[b] - motion.root_positions[a - 1]).sum()
+        if jump < best:
+            best, choice = jump, (a, b)
+    return choice
+
+
+def _joined(motion: Motion, kept, blend):
+    """The kept frames of `motion`, each seam's jump spread over `blend` frames each side of it:
+    frame i moves by a share of the jump that falls smoothly from half at the seam to none."""
+    from scipy.spatial.transform import Rotation
+    from ..motion import rotations as rot
+
+    index = np.nonzero(kept)[0]
+    seams = np.nonzero(np.diff(index) > 1)[0] + 1
+    rotations = motion.rotations[index].copy()
+    roots = motion.root_positions[index].copy()
+    bounds = np.concatenate([[0], seams, [len(index)]])
+    for n, seam in enumerate(seams):
+        width = max(1, min(blend, (seam - bounds[n]) // 2, (bounds[n + 2] - seam) // 2))
+        t = np.arange(seam - width, seam + width) - seam + 0.5
+        x = np.clip(np.abs(t) / width, 0.0, 1.0)
+        share = -0.5 * np.sign(t) * (1.0 - x * x * (3.0 - 2.0 * x))
+        rows = np.arange(seam - width, seam + width)
+        jump = Rotation.from_rotvec(rotations[seam]) * Rotation.from_rotvec(rotations[seam - 1]).inv()
+        steps = jump.as_rotvec()          # (J, 3)
+        for r, w in zip(rows, share):
+            rotations[r] = (Rotation.from_rotvec(steps * w) * Rotation.from_rotvec(rotations[r])).as_rotvec()
+        roots[rows] += share[:, None] * (roots[seam] - roots[seam - 1])
+    translations = None if motion.translations is None else motion.translations[index]
+    return Motion(motion.skeleton, rot.expmap_continuity(rotations, axis=0), roots, motion.fps, translations)
+
+
 def windows(clips, length: int, stride: int, encoding: PoseEncoding) -> dict:
     """Training windows: pose (N, L, C) normalised, speech (N, L * k, D), and where each came from
     (clip index, start frame). Clips shorter than `length` give no window."""

@@ -237,3 +237,39 @@ def test_nine_joint_motion_from_each_format():
     from core.errors import MotionFileError
     with pytest.raises(MotionFileError, match="Spine3"):
         nine_joint_motion(shared_path("retarget", "Xia", "normal.bvh"))
+
+
+def test_shortened_pauses_cut_only_pauses_and_join_without_a_pop(tmp_path):
+    pytest.importorskip("silero_vad", reason="needs silero-vad==6.2.3 (requirements/common.txt)")
+    from core.speech.features import FeatureConfig
+    from core.training.dataset import pause_shortened_clips
+
+    config = FeatureConfig(vad=True, prosody=True, utterance_normalise=True)
+    dataset = load_dataset(shared_path(), fps=20, features=config, cache=tmp_path)
+    clip = next(c for c in dataset.train if c.name.startswith("001_Neutral_0_x"))
+    (short,) = pause_shortened_clips([clip], config, keep=0.2)
+    k = config.subframes
+
+    def speech_frames(c):
+        return (c.features[:, config.base_dim] > 0.5).reshape(-1, k).any(axis=1)
+
+    before, after = speech_frames(clip), speech_frames(short)
+    assert short.features.shape[0] == short.num_frames * k
+    assert short.num_frames < 0.8 * clip.num_frames
+    assert abs(after.sum() - before.sum()) < 0.05 * before.sum()   # the speech is all still there
+    edges = np.diff(np.concatenate([[1], after.astype(int), [1]]))
+    pauses = np.nonzero(edges == 1)[0] - np.nonzero(edges == -1)[0]
+    assert pauses.max() <= 0.2 * 20 + 4   # the VAD of the joined speech: every pause cut short
+    assert after.mean() > 0.9 > before.mean()
+
+    def largest_step(c):
+        hands = c.motion.global_positions()[:, [5, 8]]
+        return np.linalg.norm(np.diff(hands, axis=0), axis=-1).max()
+
+    assert largest_step(short) <= largest_step(clip) * 1.05   # the seams add no pop
+
+
+def test_shortened_pauses_need_the_voice_activity_feature(tmp_path, capsys):
+    code = cli_main(["train", "--data", str(shared_path()), "--out", str(tmp_path / "out"),
+                     "--generator", "diffusion", "--shorten-pauses", "0.2"])
+    assert code != 0 and "--vad" in capsys.readouterr().err
