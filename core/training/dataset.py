@@ -340,12 +340,13 @@ def augmented_clips(clips, config: FeatureConfig, copies: int, stretch: float = 
 
 def pause_shortened_clips(clips, config: FeatureConfig, keep: float = 0.2, blend: float = 0.33,
                           log=None) -> list:
-    """Every clip again with its pauses cut to at most `keep` seconds, speech and motion together;
-    features recomputed. The actor pauses between phrases far more than read or fluent speech
+    """Every clip again with its pauses (core.speech.vad.pauses) cut to at most `keep` seconds,
+    speech and motion together; features recomputed. The actor pauses between phrases far more than read or fluent speech
     does, so without these a model meets long unbroken speech only on new voices. Each cut lies
     inside a pause, where the body is near still, at the pair of frames whose poses are closest,
     and the motion is joined by spreading the remaining jump over `blend` seconds each side."""
     from ..speech.audio import SAMPLE_RATE
+    from ..speech.vad import pauses
 
     if not config.vad:
         raise DatasetError("shortening the pauses needs the voice activity feature (--vad)")
@@ -357,7 +358,7 @@ def pause_shortened_clips(clips, config: FeatureConfig, keep: float = 0.2, blend
         keep_frames = max(1, int(round(keep * fps)))
         kept = np.ones(clip.num_frames, bool)
         cuts = 0
-        for first, stop in _runs(~speech):
+        for first, stop in pauses(speech, fps):
             if stop - first <= keep_frames:
                 continue
             a, b = _closest_cut(clip.motion, first, stop, keep_frames)
@@ -381,12 +382,6 @@ def pause_shortened_clips(clips, config: FeatureConfig, keep: float = 0.2, blend
     return out
 
 
-def _runs(mask):
-    """(first, stop) of each run of True in a 1-D boolean array."""
-    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return list(zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]))
-
-
 def _closest_cut(motion: Motion, first, stop, keep_frames):
     """(a, b): drop frames a..b-1 of the pause first..stop-1, keeping keep_frames of it in all,
     where the poses either side of the cut are closest."""
@@ -395,6 +390,7 @@ def _closest_cut(motion: Motion, first, stop, keep_frames):
         a, b = first + before, stop - (keep_frames - before)
         if b - a < 1 or a < 1 or b >= motion.num_frames:
             continue
+        # a decimetre of root travel weighs as much as a radian of the joints' rotations
         jump = np.abs(motion.rotations[b] - motion.rotations[a - 1]).sum() \
             + 10.0 * np.abs(motion.root_positions[b] - motion.root_positions[a - 1]).sum()
         if jump < best:
@@ -415,14 +411,14 @@ def _joined(motion: Motion, kept, blend):
     bounds = np.concatenate([[0], seams, [len(index)]])
     for n, seam in enumerate(seams):
         width = max(1, min(blend, (seam - bounds[n]) // 2, (bounds[n + 2] - seam) // 2))
-        t = np.arange(seam - width, seam + width) - seam + 0.5
+        rows = np.arange(seam - width, seam + width)
+        t = rows - seam + 0.5
         x = np.clip(np.abs(t) / width, 0.0, 1.0)
         share = -0.5 * np.sign(t) * (1.0 - x * x * (3.0 - 2.0 * x))
-        rows = np.arange(seam - width, seam + width)
-        jump = Rotation.from_rotvec(rotations[seam]) * Rotation.from_rotvec(rotations[seam - 1]).inv()
-        steps = jump.as_rotvec()          # (J, 3)
-        for r, w in zip(rows, share):
-            rotations[r] = (Rotation.from_rotvec(steps * w) * Rotation.from_rotvec(rotations[r])).as_rotvec()
+        jump = (Rotation.from_rotvec(rotations[seam]) * Rotation.from_rotvec(rotations[seam - 1]).inv()).as_rotvec()
+        moved = Rotation.from_rotvec((share[:, None, None] * jump).reshape(-1, 3)) \
+            * Rotation.from_rotvec(rotations[rows].reshape(-1, 3))
+        rotations[rows] = moved.as_rotvec().reshape(len(rows), -1, 3)
         roots[rows] += share[:, None] * (roots[seam] - roots[seam - 1])
     translations = None if motion.translations is None else motion.translations[index]
     return Motion(motion.skeleton, rot.expmap_continuity(rotations, axis=0), roots, motion.fps, translations)
