@@ -326,16 +326,20 @@ def augmented_clips(clips, config: FeatureConfig, copies: int, stretch: float = 
                 speech = time_stretch(speech, factor)
                 motion = Motion(motion.skeleton, motion.rotations, motion.root_positions, fps / factor,
                                 motion.translations).resample(fps)
-            try:
-                features = compute_features(speech, fps, config)
-            except GestureError as error:
-                raise _as_dataset_error(error, clip.audio_path) from error
-            frames = len(features) // config.subframes
-            out.append(Clip(f"{clip.name}[aug{copy}]", motion.with_length(frames), features, clip.audio_path,
-                            clip.group, clip.start_frame, clip.mirrored))
+            out.append(_with_speech(clip, f"{clip.name}[aug{copy}]", speech, motion, config))
             if log:
                 log(f"  {out[-1].name}: x{factor:.3f} time, {what}, {len(speech) / SAMPLE_RATE:.1f} s")
     return out
+
+
+def _with_speech(clip: Clip, name, speech, motion: Motion, config: FeatureConfig) -> Clip:
+    """A transformed copy of `clip`: the features of `speech`, and `motion` cut or held to them."""
+    try:
+        features = compute_features(speech, motion.fps, config)
+    except GestureError as error:
+        raise _as_dataset_error(error, clip.audio_path) from error
+    return Clip(name, motion.with_length(len(features) // config.subframes), features, clip.audio_path,
+                clip.group, clip.start_frame, clip.mirrored)
 
 
 def pause_shortened_clips(clips, config: FeatureConfig, keep: float = 0.2, blend: float = 0.33,
@@ -369,14 +373,8 @@ def pause_shortened_clips(clips, config: FeatureConfig, keep: float = 0.2, blend
         audio = clip.load_audio()
         bounds = np.round(np.arange(clip.num_frames + 1) / fps * SAMPLE_RATE).astype(int)
         samples = np.repeat(kept, np.diff(bounds))
-        try:
-            features = compute_features(audio[samples[:len(audio)]], fps, config)
-        except GestureError as error:
-            raise _as_dataset_error(error, clip.audio_path) from error
         motion = _joined(clip.motion, kept, max(1, int(round(blend * fps))))
-        frames = len(features) // config.subframes
-        out.append(Clip(f"{clip.name}[short pauses]", motion.with_length(frames), features, clip.audio_path,
-                        clip.group, clip.start_frame, clip.mirrored))
+        out.append(_with_speech(clip, f"{clip.name}[short pauses]", audio[samples[:len(audio)]], motion, config))
         if log:
             log(f"  {out[-1].name}: {cuts} pauses cut, {clip.motion.duration:.1f} -> {motion.duration:.1f} s")
     return out
