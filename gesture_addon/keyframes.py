@@ -46,6 +46,7 @@ INTERPOLATION_LINEAR = 1
 INTERPOLATION_BEZIER = 2
 HANDLE_FREE = 0
 HANDLE_ALIGNED = 3
+EASING_AUTO = 0
 # custom properties on the Actions this module makes: what they are a result of
 TAG_STRIP = "gesture_strip"   # sound strip name (a take)
 TAG_TAKE = "gesture_take"     # take label
@@ -115,9 +116,12 @@ def write_curve(curve, frames: np.ndarray, values: np.ndarray, slopes: np.ndarra
     write_curves([curve], frames, np.asarray(values)[:, None], None if slopes is None else np.asarray(slopes)[:, None])
 
 
-def write_curves(curves, frames: np.ndarray, values: np.ndarray, slopes: np.ndarray | None = None) -> None:
+def write_curves(curves, frames: np.ndarray, values: np.ndarray, slopes: np.ndarray | None = None,
+                 written: dict | None = None) -> None:
     """write_curve on the k empty F-curves of one channel group: shared key `frames` (K,), `values`
-    and `slopes` (K, k). The arrays of all k curves are made at once, one add() per curve."""
+    and `slopes` (K, k). The arrays of all k curves are made at once, one add() per curve.
+    written: where Bezier keys' arrays go, as _key_arrays would read them back (fingerprint's
+    `read`: the keys are not read again to stamp the take)."""
     count = len(frames)
     frames = np.asarray(frames, dtype=np.float64)
     values = np.asarray(values, dtype=np.float64).T        # (k, K)
@@ -147,6 +151,11 @@ def write_curves(curves, frames: np.ndarray, values: np.ndarray, slopes: np.ndar
         points.foreach_set("co", co[index].ravel())
         if slopes is None:
             curve.update()   # Blender's own handles for the linear keys (for later editing)
+        elif written is not None:
+            written[(curve.data_path, curve.array_index)] = {
+                "co": co[index], "handle_left": handles[0, index], "handle_right": handles[1, index],
+                "interpolation": interpolation, "handle_left_type": aligned, "handle_right_type": aligned,
+                "easing": np.full(count, EASING_AUTO, dtype=np.int32)}
         # else the keys are in order and the aligned handles are the curve's own: Blender's
         # recalculation (FCurve.update) would only re-align their float32 rounding, by 1e-5, and
         # took a fifth of the key writing
@@ -164,18 +173,18 @@ def write_action(obj, name: str, frames: np.ndarray, channels: dict):
     return action, slot
 
 
-def _write_take(obj, name, frames, channels, options):
+def _write_take(obj, name, frames, channels, options, written=None):
     """write_action with the key options; also returns the key and F-curve counts. Nothing is
-    left behind when it fails."""
+    left behind when it fails. written: as write_curves'."""
     action = bpy.data.actions.new(name)
     try:
-        return (action, *_fill(obj, action, frames, channels, options))
+        return (action, *_fill(obj, action, frames, channels, options, written))
     except BaseException:
         bpy.data.actions.remove(action)
         raise
 
 
-def _fill(obj, action, frames, channels, options):
+def _fill(obj, action, frames, channels, options, written=None):
     writer = compat.ChannelWriter(action, obj)
     entries = []   # (bone, path, kind, values, reference, tolerance), in bone order
     for bone in sorted(channels, key=lambda b: obj.data.bones.find(b)):
@@ -203,7 +212,7 @@ def _fill(obj, action, frames, channels, options):
         else:
             key_frames, key_values, slopes = frames[reduced.indices], reduced.values, reduced.slopes
         curves = [writer.fcurve(_bone_path(bone, path), index, bone) for index in range(values.shape[1])]
-        write_curves(curves, key_frames, key_values, slopes)
+        write_curves(curves, key_frames, key_values, slopes, written)
         keys += len(key_frames) * len(curves)
         curve_count += len(curves)
     return writer.slot, keys, curve_count
@@ -541,10 +550,12 @@ def _write(obj, strip_name, frame_start, fps, takes, labels, options, changes):
     frames = frame_start + np.arange(count, dtype=np.float64)
     made, stats = [], None
     for number, (take, label) in enumerate(zip(takes, labels)):
-        action, slot, keys, curve_count = _write_take(obj, f"{strip_name} {label}", frames, take.channels, options)
+        written = {}
+        action, slot, keys, curve_count = _write_take(obj, f"{strip_name} {label}", frames, take.channels, options,
+                                                      written)
         changes.actions.append(action)
         action[TAG_STRIP], action[TAG_TAKE], action[TAG_ORDER] = strip_name, label, number
-        action[TAG_FINGERPRINT] = fingerprint(action)
+        action[TAG_FINGERPRINT] = fingerprint(action, written)
         made.append((action, slot))
         stats = stats or (keys, curve_count)
     anim = obj.animation_data or obj.animation_data_create()

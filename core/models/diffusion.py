@@ -213,7 +213,9 @@ class AdaLNCausalBlock(nn.Module):
         self.attention = CausalSelfAttention(hidden, heads, causal)
         self.norm2 = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
         inner = int(hidden * mlp_ratio)
-        self.mlp = nn.Sequential(nn.Linear(hidden, inner), nn.GELU(approximate="tanh"),
+        # the exact GELU, not DiT's tanh form: 5x faster in bfloat16 on CPU, and on checkpoints
+        # trained with the tanh form it moves a take by 1/1800 of the poses' spread (float32)
+        self.mlp = nn.Sequential(nn.Linear(hidden, inner), nn.GELU(),
                                  nn.Dropout(dropout), nn.Linear(inner, hidden))
         self.adaln = nn.Sequential(nn.SiLU(), nn.Linear(hidden, 6 * hidden))
         nn.init.zeros_(self.adaln[-1].weight)

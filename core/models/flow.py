@@ -278,6 +278,27 @@ class TCNEncoder(nn.Module):
     def forward(self, x):
         return self.head(self.blocks(F.relu(self.inp(x))))
 
+    def window_layers(self, after=None):
+        """The encoder on one window of (window, in) frames, flattened, as dense affine maps
+        [(M, b)] with a ReLU between each and the next: its convolutions, batch norms (eval) and
+        residuals folded. after: a linear map applied to the output (folded into the last)."""
+        def first(v):
+            return self.inp(v.view(len(v), self.window, -1).transpose(1, 2))
+
+        def last(h):
+            out = self.head(h).flatten(1)
+            return out if after is None else after(out)
+
+        stages = [first] + [(lambda h, b=b: b.norm(b.conv(h)) + h[..., b.trim:h.shape[-1] - b.trim])
+                            for b in self.blocks] + [last]
+        shape, layers = (self.window * self.inp.in_channels,), []
+        for stage in stages:
+            probe = torch.cat([torch.zeros(1, *shape), torch.eye(math.prod(shape)).view(-1, *shape)])
+            out = stage(probe)
+            shape, out = out.shape[1:], out.flatten(1)
+            layers.append((out[1:] - out[:1], out[0]))
+        return layers
+
 
 class GlobalEncoder(nn.Module):
     """Pose-history TCN and audio TCN, concatenated, then fully connected layers -> f_t.
@@ -417,6 +438,22 @@ class GestureFlow(nn.Module):
         audio_weights = gate_weights[:, history_width:history_width + audio_width]
         pose_weights = torch.cat([gate_weights[:, :history_width], gate_weights[:, history_width + audio_width:]], 1)
         gates_per_step = 3 * c.hidden
+        # the pose-history TCN and the global encoder's layers as dense maps (exact up to rounding,
+        # a quarter of the per-frame calls): the audio code's part of fc[0] for all frames at once,
+        # fc[2] folded into the couplings' weights for f_t
+        first_fc, second_fc = self.global_encoder.fc[0], self.global_encoder.fc[2]
+        pose_part, audio_part = first_fc.weight.split([c.global_dim, c.global_dim], 1)
+        pose_layers = self.global_encoder.pose.window_layers(after=lambda code: F.linear(code, pose_part))
+        audio_terms = F.linear(audio_code, audio_part, first_fc.bias + pose_layers[-1][1])   # (B, N, G)
+        f_weights = pose_weights[:, history_width:]
+        gate_biases = gate_biases + f_weights @ second_fc.bias
+        f_weights = (f_weights @ second_fc.weight).T.contiguous()                           # (G, K * 3H)
+        # the history enters the TCN's first layer and the couplings: one product for both
+        first_width = len(pose_layers[0][1])
+        history_weights = torch.cat([pose_layers[0][0], pose_weights[:, :history_width].T], 1)
+        history_bias = torch.cat([pose_layers[0][1], torch.zeros(len(pose_weights))])
+        hidden_layers = pose_layers[1:-1]
+        encoder_out = pose_layers[-1][0]
         history = start_poses.clone()
         states = [history.new_zeros(history.shape[0], c.hidden) for _ in steps]
         out = torch.empty(codes.shape)
@@ -428,10 +465,13 @@ class GestureFlow(nn.Module):
             if i % self.CHUNK == 0:
                 windows = projected[:, i:i + self.CHUNK + c.audio_window - 1].unfold(1, c.audio_window, 1)
                 audio_gates = F.linear(windows.transpose(2, 3).flatten(2), audio_weights, gate_biases)
-            pose_code = self.global_encoder.encode_pose(history)           # (B, 1, G)
-            f = self.global_encoder.combine(pose_code, audio_code[:, i:i + 1])
-            gates = torch.addmm(audio_gates[:, i % self.CHUNK], torch.cat([history.flatten(1), f[:, 0]], -1),
-                                pose_weights.T)
+            # GlobalEncoder.combine(encode_pose(history), audio code) and its part of the gates
+            h, history_gates = torch.addmm(history_bias, history.flatten(1), history_weights).split(
+                [first_width, len(history_bias) - first_width], 1)
+            for weight, bias in hidden_layers:
+                h = torch.addmm(bias, h.relu_(), weight)
+            h = torch.addmm(audio_terms[:, i], h.relu_(), encoder_out).relu_()
+            gates = torch.addmm(audio_gates[:, i % self.CHUNK] + history_gates, h, f_weights)
             x = codes[:, i]
             for k, (keep, w_kept, w_hh, b_hh, out_weight, out_bias, unmix_kept, unmix_changed, unbias) in enumerate(steps):
                 kept = x[:, :keep]

@@ -298,12 +298,14 @@ def test_random_codes_are_truncated_at_latent_clip_times_temperature(monkeypatch
     assert float(seen[-1].abs().max()) > 2.5
 
 
-@pytest.mark.parametrize("chunk", [GestureFlow.CHUNK, 4])
-def test_sampling_loop_equals_the_flow_steps_reverse(chunk):
-    """GestureFlow.sample runs FlowStep.reverse with its per-frame constants taken out of the loop
-    and the couplings' input weights applied at once: the layers' own reverse, frame by frame with
-    carried GRU states, up to float rounding (the products sum in another order)."""
-    model = GestureFlow(tiny_config())
+@pytest.mark.parametrize("chunk, history, blocks", [(GestureFlow.CHUNK, 3, 1), (4, 3, 1), (4, 5, 2), (4, 7, 2)])
+def test_sampling_loop_equals_the_flow_steps_reverse(chunk, history, blocks):
+    """GestureFlow.sample runs FlowStep.reverse with its per-frame constants taken out of the loop,
+    the couplings' input weights applied at once and the global encoder folded into dense maps:
+    the layers' own reverse, frame by frame with carried GRU states and the encoder's own modules,
+    up to float rounding (the products sum in another order). History 5 with two TCN blocks is the
+    shipped shape; 7 gives the TCN's head a kernel wider than one frame."""
+    model = GestureFlow(tiny_config(history=history, pose_tcn_blocks=blocks))
     model.loss(torch.randn(2, 12, 6), torch.randn(2, 14, 4))
     randomise(model, 0.2)
     model.eval()
