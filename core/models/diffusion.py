@@ -29,6 +29,7 @@ weights (MultiDiffusion-style), so neighbouring windows agree and there is no se
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -95,7 +96,7 @@ class DiffusionConfig:
 # ----------------------------------------------------------------------------- model blocks
 
 def modulate(x, shift, scale):
-    return x * (1 + scale) + shift
+    return torch.addcmul(shift, x, 1 + scale)
 
 
 class StepEmbedding(nn.Module):
@@ -199,9 +200,23 @@ class CausalSelfAttention(nn.Module):
     def forward(self, x):
         b, t, h = x.shape
         q, k, v = self.qkv(x).view(b, t, 3, self.heads, h // self.heads).permute(2, 0, 3, 1, 4)
-        with torch.autocast(x.device.type, enabled=False):   # bfloat16 attention is slower on CPU
-            y = F.scaled_dot_product_attention(q.float(), k.float(), v.float(), is_causal=self.causal)
+        with torch.autocast(x.device.type, enabled=False):
+            if q.dtype == torch.bfloat16:
+                # the two products in bfloat16 like the linear layers, the softmax in float32:
+                # faster on CPU than scaled_dot_product_attention in either precision
+                scores = torch.matmul(q * (h // self.heads) ** -0.5, k.transpose(-1, -2)).float()
+                if self.causal:
+                    scores += _causal_mask(t)
+                y = torch.matmul(torch.softmax(scores, -1).to(v.dtype), v)
+            else:
+                y = F.scaled_dot_product_attention(q, k, v, is_causal=self.causal)
         return self.proj(y.transpose(1, 2).reshape(b, t, h))
+
+
+@functools.lru_cache(maxsize=8)
+def _causal_mask(frames: int) -> torch.Tensor:
+    """(frames, frames): 0 where a frame may attend, -inf after it."""
+    return torch.full((frames, frames), float("-inf")).triu(1)
 
 
 class AdaLNCausalBlock(nn.Module):
@@ -368,7 +383,9 @@ class WindowedDenoiser:
         self.model, self.k = model, cfg.subframes
         self.total = speech.shape[0] // cfg.subframes
         self.window = min(cfg.window, self.total)
-        self.overlap = overlap if overlap is not None else self.window // 3
+        # a fifth of the window shared: 6 windows over 20 s, not 7 as with a third, and the same
+        # figures on the unseen voices (docs/reports/SPEED.md)
+        self.overlap = overlap if overlap is not None else self.window // 5
         self.starts = window_starts(self.total, self.window, self.overlap)
         self.takes = takes
         weights = blend_weights(self.starts, self.window, self.total)

@@ -233,7 +233,7 @@ def test_windows_in_small_batches_sample_what_one_batch_samples(monkeypatch):
     share a batch must not change the motion."""
     cfg = tiny_config(diffusion_steps=50)
     model = randomised(DiffMotionV2(cfg))
-    speech = torch.randn(200 * cfg.subframes, cfg.speech_dim)     # 200 frames: 12 windows of 24
+    speech = torch.randn(260 * cfg.subframes, cfg.speech_dim)     # 260 frames: 13 windows of 24
     monkeypatch.setattr(WindowedDenoiser, "batch_windows", 1000)
     whole = sample(model, speech, seed=3, steps=4)
     monkeypatch.setattr(WindowedDenoiser, "batch_windows", 5)
@@ -366,7 +366,7 @@ def test_shipped_model_has_no_seam_at_window_joins():
     audio = (0.2 * np.sin(2 * np.pi * 150 * t) * np.clip(np.sin(2 * np.pi * 3 * t), 0, None)).astype(np.float32)
     features = generator.speech_features(audio)
     window, k = generator.model.cfg.window, generator.model.cfg.subframes
-    starts = window_starts(400, window, window // 3)
+    starts = WindowedDenoiser(generator.model, features, 1).starts
     assert len(starts) >= 4
     joins = [(b + a + window) // 2 for a, b in zip(starts, starts[1:])]   # middle of each overlap
 
