@@ -440,10 +440,12 @@ def _pose_action(obj, anim, driven, changes, edges=None, span=(0, 1), gestures_p
         keys = {}
         edged = old_action is not None and old_action.get(TAG_POSE) == 2
         for key, curve in have.items():   # other strips' edges; the rig's pose where no take has edges
-            if edged:
-                points = [tuple(k.co) for k in curve.keyframe_points if not span[0] <= k.co[0] <= span[1]]
+            if edged or key not in free:
+                co = np.zeros(2 * len(curve.keyframe_points), dtype=np.float32)
+                curve.keyframe_points.foreach_get("co", co)
+                points = [tuple(p) for p in co.reshape(-1, 2).tolist() if not (edged and span[0] <= p[0] <= span[1])]
             else:
-                points = [tuple(k.co) for k in curve.keyframe_points] if key not in free else []
+                points = []
             if points:
                 keys[key] = points
         for key in free:
@@ -691,15 +693,19 @@ def _key_arrays(curve) -> dict:
     return arrays
 
 
-def _set_key_arrays(curve, arrays) -> None:
-    """The curve's keys replaced by `arrays` (as _key_arrays gives them), handles as given."""
+def _set_key_arrays(curve, arrays) -> dict:
+    """The curve's keys replaced by `arrays` (as _key_arrays gives them), handles as given.
+    Returns them as _key_arrays would read them back."""
     points = curve.keyframe_points
     points.clear()
     points.add(len(arrays["co"]))
-    for name, _width, dtype in _KEY_ARRAYS:   # co last: handles and types of the new keys first
+    held = {name: np.ascontiguousarray(arrays[name], dtype=dtype).reshape((-1, width) if width > 1 else -1)
+            for name, width, dtype in _KEY_ARRAYS}
+    for name, _width, _dtype in _KEY_ARRAYS:   # co last: handles and types of the new keys first
         if name != "co":
-            points.foreach_set(name, np.ascontiguousarray(arrays[name], dtype=dtype).ravel())
-    points.foreach_set("co", np.ascontiguousarray(arrays["co"], dtype=np.float32).ravel())
+            points.foreach_set(name, held[name].ravel())
+    points.foreach_set("co", held["co"].ravel())
+    return held
 
 
 def fingerprint(action, read=None) -> str:
@@ -846,9 +852,9 @@ def replace_range(obj, action, frame_start, windows, channels, options=None, rea
         kept, slopes = inner[n]
         frames = np.arange(a, b + 1)
         for index, (curve, keys) in enumerate(zip(group, keyed)):   # split: no-ops where the group has keys there
-            _set_key_arrays(curve, _joined_keys(_split(_split(keys, a), b), a, b, frames[kept], new[kept, index],
-                                                None if slopes is None else slopes[:, index]))
-            read[(curve.data_path, curve.array_index)] = _key_arrays(curve)
+            read[(curve.data_path, curve.array_index)] = _set_key_arrays(
+                curve, _joined_keys(_split(_split(keys, a), b), a, b, frames[kept], new[kept, index],
+                                    None if slopes is None else slopes[:, index]))
         written += len(kept) * len(group)
     return written
 

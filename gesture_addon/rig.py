@@ -1,4 +1,6 @@
 """Armatures <-> core arrays: rest export (once), the saved bone mapping, Actions read back."""
+import functools
+
 import numpy as np
 
 from . import compat
@@ -42,7 +44,14 @@ def detect_mapping(model_skeleton, obj) -> dict:
         raise GestureError(f"armature {obj.name!r} has no bones.")
     index = {b.name: k for k, b in enumerate(bones)}
     parents = [index[b.parent.name] if b.parent else -1 for b in bones]
-    return auto_map(model_skeleton.names, model_skeleton.parents, [b.name for b in bones], parents)
+    return dict(_auto_map(tuple(model_skeleton.names), tuple(int(p) for p in model_skeleton.parents),
+                          tuple(index), tuple(parents)))
+
+
+@functools.lru_cache(maxsize=16)
+def _auto_map(model_names, model_parents, bone_names, bone_parents) -> dict:
+    """auto_map once per skeleton pair: Generate asks again for the same rig every time."""
+    return auto_map(model_names, model_parents, bone_names, bone_parents)
 
 
 def stored_mapping(obj) -> dict:
