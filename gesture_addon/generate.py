@@ -390,7 +390,9 @@ def range_job(obj, action, job: Job, first: int, stop: int) -> Job:
     job.regenerate = (first, stop)
     margin, reach = (int(round(s * job.scene_fps)) for s in (JOIN_MARGIN_S, JOIN_REACH_S))
     job.join = keyframes.join_windows(obj, action, job.frame_start, job.frame_count, first, stop, margin, reach)
-    job = job.window(*sampled_window(job.frame_count, *join_window(job), job.scene_fps))
+    # as far as any group's join may reach, whatever the take's keys: every regeneration of the
+    # range samples the same speech, whose features then come from the speech cache
+    job = job.window(*sampled_window(job.frame_count, first - reach, stop + reach, job.scene_fps))
     job.previous = _take_values(obj, action, job)
     return job
 
