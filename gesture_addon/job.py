@@ -522,10 +522,8 @@ def join_window(job, bone=None, path=None) -> tuple:
 
 def _bone_quaternions(job, bone, values):
     """(T, 4) xyzw local rotations of `bone` from channel values in its rotation mode."""
-    from ..core.motion import rotations as rot
-
     mode = job.rotation_modes[job.rig.names.index(bone)]
-    return rot.expmap_to_quat(rc.channels_to_expmap(np.atleast_2d(np.asarray(values, dtype=np.float64)), mode))
+    return rc.channels_to_quat(np.atleast_2d(np.asarray(values, dtype=np.float64)), mode)
 
 
 def directed_rotations(job, quaternions, bones) -> np.ndarray:

@@ -151,14 +151,15 @@ def write_curves(curves, frames: np.ndarray, values: np.ndarray, slopes: np.ndar
         points.foreach_set("co", co[index].ravel())
         if slopes is None:
             curve.update()   # Blender's own handles for the linear keys (for later editing)
-        elif written is not None:
+            continue
+        # the keys are in order and the aligned handles are the curve's own: Blender's
+        # recalculation (FCurve.update) would only re-align their float32 rounding, by 1e-5, and
+        # took a fifth of the key writing. So the curve holds exactly these arrays.
+        if written is not None:
             written[(curve.data_path, curve.array_index)] = {
                 "co": co[index], "handle_left": handles[0, index], "handle_right": handles[1, index],
                 "interpolation": interpolation, "handle_left_type": aligned, "handle_right_type": aligned,
                 "easing": np.full(count, EASING_AUTO, dtype=np.int32)}
-        # else the keys are in order and the aligned handles are the curve's own: Blender's
-        # recalculation (FCurve.update) would only re-align their float32 rounding, by 1e-5, and
-        # took a fifth of the key writing
 
 
 def _bone_path(bone, path):

@@ -147,6 +147,16 @@ def channels_to_expmap(values, mode: str) -> np.ndarray:
     raise RetargetError(f"unknown rotation mode {mode!r}")
 
 
+def channels_to_quat(values, mode: str) -> np.ndarray:
+    """(T, 3|4) channel values -> (T, 4) xyzw quaternions, continuous in sign (quaternion
+    channels normalised as they are, without the round trip through exp-maps)."""
+    v = np.asarray(values, dtype=np.float64)
+    if mode == "QUATERNION":
+        q = v[:, [1, 2, 3, 0]]
+        return rot.quat_continuity(q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12), axis=0)
+    return rot.expmap_to_quat(channels_to_expmap(v, mode))
+
+
 def bone_location(motion: Motion, joint: int, object_scale: float = 1.0) -> np.ndarray | None:
     """Pose-bone `location` channel (T, 3), armature units in the bone's rest frame, of joint
     `joint` (= bone index + 1) of a motion on an `armature_skeleton`; None when it does not move.

@@ -228,8 +228,8 @@ class AdaLNCausalBlock(nn.Module):
         self.attention = CausalSelfAttention(hidden, heads, causal)
         self.norm2 = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
         inner = int(hidden * mlp_ratio)
-        # the exact GELU, not DiT's tanh form: 5x faster in bfloat16 on CPU, and on checkpoints
-        # trained with the tanh form it moves a take by 1/1800 of the poses' spread (float32)
+        # the exact GELU, not DiT's tanh form: 5x faster in bfloat16 on CPU; on a checkpoint trained
+        # with the tanh form it moves a take by 0.06 % of the poses' spread (rms, float32)
         self.mlp = nn.Sequential(nn.Linear(hidden, inner), nn.GELU(),
                                  nn.Dropout(dropout), nn.Linear(inner, hidden))
         self.adaln = nn.Sequential(nn.SiLU(), nn.Linear(hidden, 6 * hidden))

@@ -32,6 +32,20 @@ def test_channels_round_trip_and_continuity(mode):
         assert np.allclose(m, Rotation.from_rotvec(r).as_matrix(), atol=1e-6)
 
 
+@pytest.mark.parametrize("mode", ["QUATERNION", "AXIS_ANGLE", "XYZ", "ZXY"])
+def test_channels_to_quaternions_are_the_rotations_continuous_in_sign(mode):
+    t = np.linspace(0, 1, 400)
+    r = Rotation.from_euler("xyz", np.stack([0.4 * np.sin(9 * t), 0.3 * np.cos(7 * t), 3 * np.pi * t], axis=1)).as_rotvec()
+    values = rc.bone_channels(r, mode)
+    if mode == "QUATERNION":   # a sign flip and an unnormalised key, as a user's keys may hold
+        values[200:] *= -1.0
+        values[50] *= 2.0
+    q = rc.channels_to_quat(values, mode)
+    assert np.max(_angle(rot.expmap_to_quat(r), q)) < 1e-6
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0)
+    assert (np.sum(q[1:] * q[:-1], axis=1) > 0).all()
+
+
 @pytest.mark.parametrize("mode", ["QUATERNION", "AXIS_ANGLE", "YXZ"])
 def test_channels_of_several_bones_at_once_are_each_bones_own(mode):
     t = np.linspace(0, 1, 300)[:, None]
