@@ -438,9 +438,9 @@ class GestureFlow(nn.Module):
         audio_weights = gate_weights[:, history_width:history_width + audio_width]
         pose_weights = torch.cat([gate_weights[:, :history_width], gate_weights[:, history_width + audio_width:]], 1)
         gates_per_step = 3 * c.hidden
-        # the pose-history TCN and the global encoder's layers as dense maps (exact up to rounding,
-        # a quarter of the per-frame calls): the audio code's part of fc[0] for all frames at once,
-        # fc[2] folded into the couplings' weights for f_t
+        # the pose-history TCN and the global encoder's layers as dense maps, exact up to rounding:
+        # five products per frame instead of about twenty module calls. The audio code's part of
+        # fc[0] for all frames at once, fc[2] folded into the couplings' weights for f_t
         first_fc, second_fc = self.global_encoder.fc[0], self.global_encoder.fc[2]
         pose_part, audio_part = first_fc.weight.split([c.global_dim, c.global_dim], 1)
         pose_layers = self.global_encoder.pose.window_layers(after=lambda code: F.linear(code, pose_part))
