@@ -76,6 +76,8 @@ class DiffusionConfig:
                                   # condition: enables classifier-free guidance ("speech adherence")
     velocity_weight: float = 0.0  # training only: weight of the velocity loss on the predicted clean poses
     acceleration_weight: float = 0.0   # training only, "sample" prediction: the same on their acceleration
+    spectrum_weight: float = 0.0  # training only, "sample" prediction: L1 between the magnitude spectra of
+                                  # the predicted and the real velocity over the window (phase left free)
     prediction: str = "noise"     # what the network predicts: "noise" (eps, DDPM) or "sample" (x0, as MDM)
     attention: str = "causal"
     speech_blur: float = 0.0      # sigma (motion frames) of a fixed Gaussian low-pass over the speech
@@ -318,6 +320,12 @@ class DiffMotionV2(nn.Module):
                     term = F.mse_loss(torch.diff(predicted, n=order, dim=1), torch.diff(x0, n=order, dim=1))
                     loss = loss + weight * term
                     parts["velocity" if order == 1 else "acceleration"] = term.detach()
+            if self.cfg.spectrum_weight:
+                # how much motion there is at each rate, not when: an uncertain stroke costs the MSE
+                # wherever it is put, its spectrum only where the rate is wrong
+                term = F.l1_loss(_speed_spectrum(predicted), _speed_spectrum(x0))
+                loss = loss + self.cfg.spectrum_weight * term
+                parts["spectrum"] = term.detach()
             return loss, parts
         mse = F.mse_loss(predicted, noise)
         if not self.cfg.velocity_weight:
@@ -330,6 +338,12 @@ class DiffMotionV2(nn.Module):
         velocity = ((1.0 - a_bar) * (error[:, 1:] - error[:, :-1]) ** 2).mean()
         loss = mse + self.cfg.velocity_weight * velocity
         return loss, {"mse": mse.detach(), "velocity": velocity.detach()}
+
+
+def _speed_spectrum(x):
+    """(B, T, C) -> magnitude of the velocity's spectrum over the window (B, T // 2, C)."""
+    z = torch.fft.rfft(torch.diff(x, dim=1), dim=1, norm="ortho")
+    return torch.sqrt(z.real ** 2 + z.imag ** 2 + 1e-8)
 
 
 # ----------------------------------------------------------------------------- windows

@@ -32,6 +32,9 @@ def add_training_arguments(parser) -> None:
     parser.add_argument("--diffusion-acceleration-weight", type=check.cli_float(0.0, 100.0),
                         default=defaults.acceleration_weight,
                         help="weight of the same loss on their acceleration (--diffusion-prediction sample)")
+    parser.add_argument("--diffusion-spectrum-weight", type=check.cli_float(0.0, 100.0), default=defaults.spectrum_weight,
+                        help="weight of an L1 loss between the magnitude spectra of the predicted and the real "
+                             "velocity over each window (--diffusion-prediction sample)")
     parser.add_argument("--diffusion-attention", choices=ATTENTIONS, default=defaults.attention,
                         help="each frame attends to the frames before it (the paper) or to the whole window")
     parser.add_argument("--diffusion-speech-blur", type=check.cli_float(0.0, 50.0), default=defaults.speech_blur,
@@ -67,8 +70,9 @@ def build_diffusion_for_training(args, dataset):
     if parts["train"] is None or parts["train"]["pose"].shape[0] == 0:
         raise GestureError(f"no training windows of {window} frames in {args.data}; use a smaller "
                            "--diffusion-window or a folder with longer takes")
-    if getattr(args, "diffusion_acceleration_weight", 0.0) and getattr(args, "diffusion_prediction", "noise") != "sample":
-        raise GestureError("--diffusion-acceleration-weight needs --diffusion-prediction sample")
+    for option in ("acceleration", "spectrum"):
+        if getattr(args, f"diffusion_{option}_weight", 0.0) and getattr(args, "diffusion_prediction", "noise") != "sample":
+            raise GestureError(f"--diffusion-{option}-weight needs --diffusion-prediction sample")
     speech = parts["train"]["speech"].reshape(-1, parts["train"]["speech"].shape[-1])
     cfg = DiffusionConfig(pose_dim=int(parts["train"]["pose"].shape[-1]), speech_dim=int(speech.shape[-1]),
                           subframes=features.subframes, hidden=args.diffusion_hidden,
@@ -78,6 +82,7 @@ def build_diffusion_for_training(args, dataset):
                           speech_dropout=getattr(args, "diffusion_speech_dropout", 0.0),
                           velocity_weight=getattr(args, "diffusion_velocity_weight", 0.0),
                           acceleration_weight=getattr(args, "diffusion_acceleration_weight", 0.0),
+                          spectrum_weight=getattr(args, "diffusion_spectrum_weight", 0.0),
                           attention=getattr(args, "diffusion_attention", "causal"),
                           speech_blur=getattr(args, "diffusion_speech_blur", 0.0),
                           prediction=getattr(args, "diffusion_prediction", "noise"))

@@ -1,6 +1,7 @@
 """DiffMotion-v2: blocks, schedule closed forms, training step, samplers, windows, determinism."""
 import pytest
 import torch
+import torch.nn.functional as F
 
 from core.models.diffusion import (
     AdaLNCausalBlock,
@@ -278,6 +279,28 @@ def test_fast_samplers_recover_a_point_mass_from_its_exact_prediction(prediction
     for sampler in ("ddim", "dpmpp", "ddpm"):
         out = sample(PointMass(), torch.zeros(20, 5), sampler=sampler, steps=8)
         assert torch.allclose(out, torch.full_like(out, m), atol=1e-3), sampler
+
+
+def test_the_spectrum_loss_sees_how_fast_the_motion_changes_not_when():
+    """spectrum_weight: the magnitude of the velocity's spectrum over the window. The same
+    velocities in another order (a stroke at another time) cost nothing; the same motion at
+    another rate does, and the term enters the loss with its weight."""
+    from core.models.diffusion import _speed_spectrum
+
+    torch.manual_seed(0)
+    velocity = torch.randn(2, 47, 6)
+    poses = torch.cat([torch.zeros(2, 1, 6), velocity.cumsum(1)], 1)
+    later = torch.cat([torch.zeros(2, 1, 6), velocity.roll(11, dims=1).cumsum(1)], 1)
+    assert torch.allclose(_speed_spectrum(poses), _speed_spectrum(later), atol=1e-5)
+    assert F.mse_loss(poses, later) > 0.5
+    t = torch.arange(48.0)[None, :, None] / 20
+    slow, fast = torch.sin(2 * torch.pi * 1.0 * t), torch.sin(2 * torch.pi * 4.0 * t) / 4   # same speed
+    assert F.l1_loss(_speed_spectrum(slow), _speed_spectrum(fast)) > 0.05
+    model = randomised(DiffMotionV2(tiny_config(prediction="sample", spectrum_weight=2.0)))
+    loss, parts = model.training_loss({"pose": torch.randn(4, 24, 6), "speech": torch.randn(4, 48, 5)})
+    assert set(parts) == {"mse", "spectrum"} and torch.isclose(loss, parts["mse"] + 2.0 * parts["spectrum"])
+    loss.backward()
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
 
 
 def test_a_clean_sample_model_trains_on_the_poses_and_their_velocity():
