@@ -60,7 +60,7 @@ def staged_takes(generator, audio16k, seed: int, variants=VARIANTS, threads=None
         for label, (gain, smoothing, speech_rhythm, guards) in variants.items():
             poses = shaping.gesture_gain(generator, sampled) if gain else sampled
             sigma = generator.output_smoothing(None) if smoothing else 0.0
-            motion = shaping.rhythm_motion(generator, shaping.smooth(poses, sigma)[0],
+            motion = shaping.rhythm_motion(generator, shaping.smooth(poses, sigma, generator.smoothed_channels())[0],
                                            rhythm if speech_rhythm else None, reach=guards)
             out[label] = guarded(motion) if guards else motion
     return out

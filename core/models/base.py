@@ -20,6 +20,7 @@ class CheckpointGenerator:
     sampling_options: tuple = ("temperature",)
     max_steps: int | None = None  # the most sampler steps there are (None: the generator has none)
     smoothing_frames: float = 0.0  # config["smoothing_frames"]: sigma of the output smoothing; 0 = off
+    smoothing_joints = None        # config["smoothing_joints"]: the joints it covers (None: every channel)
     # the encoding's kept channels the model samples (None: all) and a full normalised vector
     # that fills the others
     active: list | None = None
@@ -68,6 +69,14 @@ class CheckpointGenerator:
     def output_smoothing(self, sampler=None) -> float:
         """sigma (frames) of the output smoothing for a sampler (the checkpoint's)."""
         return self.smoothing_frames
+
+    def smoothed_channels(self):
+        """Indices of the sampled channels the output smoothing covers: the channels of the
+        checkpoint's smoothing_joints, or None for all of them."""
+        if self.smoothing_joints is None:
+            return None
+        joints = set(self.smoothing_joints)
+        return [k for k, name in enumerate(self.channel_names()) if name.rsplit("_", 1)[0] in joints]
 
     def decode(self, poses):
         """One take's normalised pose vectors (T, C), a torch tensor -> Motion on the model skeleton."""

@@ -502,6 +502,7 @@ class DiffusionGenerator(CheckpointGenerator):
         # not in the paper: a briefly trained model leaves high-frequency jitter, which a Gaussian
         # over time removes (docs/reports/DIFFUSION_STEPS.md)
         self.smoothing_frames = float(config.get("smoothing_frames", 0.0))
+        self.smoothing_joints = config.get("smoothing_joints")
         self.encoding = encoding
         self.feature_config = feature_config
         self.fps = float(config["fps"])

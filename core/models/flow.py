@@ -572,6 +572,7 @@ class FlowGenerator(CheckpointGenerator):
         self.latent_clip = float(config.get("latent_clip", 2.5))
         # output smoothing (core.pipeline.shaping.smooth); 0 in older checkpoints
         self.smoothing_frames = float(config.get("smoothing_frames", 0.0))
+        self.smoothing_joints = config.get("smoothing_joints")
         self.config = config
 
     # ---- audio -------------------------------------------------------------------------------

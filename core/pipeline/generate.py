@@ -97,7 +97,7 @@ def generate(generator, audio16k, *, seed=0, takes=1, temperature=None, steps=No
 
         def finish(poses):
             return [guarded(shaping.rhythm_motion(generator, p, shaped))
-                    for p in shaping.smooth(poses, sigma)]
+                    for p in shaping.smooth(poses, sigma, generator.smoothed_channels())]
 
         if strength > 0 and style_guidance:
             from .style_guidance import report_plain, styled

@@ -13,15 +13,20 @@ WRIST_SPEED_KNEE = 2.4   # m/s
 EASE_S = 0.15            # s: they give way over the frames around a fast stroke
 
 
-def smooth(poses, sigma: float):
-    """A Gaussian over time (sigma in frames; 0 = unchanged). Not in the papers: briefly trained
-    models leave high-frequency jitter (each checkpoint's TRAINING.md)."""
+def smooth(poses, sigma: float, channels=None):
+    """A Gaussian over time (sigma in frames; 0 = unchanged) on `channels` (None: all). Not in
+    the papers: briefly trained models leave high-frequency jitter where the checkpoint says
+    (its smoothing_joints; each checkpoint's TRAINING.md)."""
     import torch
 
-    if sigma <= 0:
+    if sigma <= 0 or (channels is not None and not len(channels)):
         return poses
     from scipy.ndimage import gaussian_filter1d
-    return torch.from_numpy(gaussian_filter1d(poses.numpy(), float(sigma), axis=-2, mode="nearest"))
+    if channels is None:
+        return torch.from_numpy(gaussian_filter1d(poses.numpy(), float(sigma), axis=-2, mode="nearest"))
+    out = poses.numpy().copy()
+    out[..., channels] = gaussian_filter1d(out[..., channels], float(sigma), axis=-2, mode="nearest")
+    return torch.from_numpy(out)
 
 
 def with_rhythm(poses, rhythm, fps: float):

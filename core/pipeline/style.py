@@ -262,13 +262,14 @@ class PoseDecoder:
     channels: indices of the encoding's kept channels that the model's vectors hold (the flow
     drops constant ones and fills them from `fill`, a full normalised vector); None = all."""
 
-    def __init__(self, encoding, fps: float, channels=None, fill=None, smoothing_frames: float = 0.0, rhythm=None):
+    def __init__(self, encoding, fps: float, channels=None, fill=None, smoothing_frames: float = 0.0, rhythm=None,
+                 smoothed=None):
         import torch
 
         with torch.inference_mode(False):   # constants that autograd may save (the correction)
-            self._init(encoding, fps, channels, fill, smoothing_frames, rhythm)
+            self._init(encoding, fps, channels, fill, smoothing_frames, rhythm, smoothed)
 
-    def _init(self, encoding, fps, channels, fill, smoothing_frames, rhythm):
+    def _init(self, encoding, fps, channels, fill, smoothing_frames, rhythm, smoothed=None):
         import torch
 
         from ..models.representation import ROOT_CHANNELS
@@ -287,6 +288,10 @@ class PoseDecoder:
         self.root_channels = ROOT_CHANNELS
         self.smoothing_frames = float(smoothing_frames)
         self.kernel = gaussian_kernel(self.smoothing_frames) if self.smoothing_frames > 0 else None
+        self.smoothed = None   # the channels the smoothing covers (shaping.smooth's), as a mask
+        if smoothed is not None:
+            self.smoothed = torch.zeros(len(self.kept) if channels is None else len(channels), dtype=torch.bool)
+            self.smoothed[list(smoothed)] = True
         # the speech rhythm after the smoothing (core.pipeline.rhythm.apply_rhythm, the same linear map)
         self.gain = None if rhythm is None else torch.as_tensor(np.asarray(rhythm.gain), dtype=torch.float64)
         self.clock = None
@@ -299,7 +304,11 @@ class PoseDecoder:
                 self.clock = (lower, (lower + 1).clamp(max=len(clock) - 1), (clock - lower)[:, None])
 
     def smooth(self, x):
-        x = x if self.kernel is None else smooth_time(x, self.kernel)
+        import torch
+
+        if self.kernel is not None:
+            x = smooth_time(x, self.kernel) if self.smoothed is None else torch.where(
+                self.smoothed, smooth_time(x, self.kernel), x)
         if self.gain is not None:
             slow = smooth_time(x, self.slow_kernel)
             held = slow

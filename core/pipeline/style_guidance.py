@@ -40,7 +40,8 @@ def decoder_of(generator, rhythm=None) -> PoseDecoder:
     (the checkpoint's output smoothing and the speech rhythm's map included: the statistics
     are those of the output)."""
     return PoseDecoder(generator.encoding, generator.fps, channels=generator.active, fill=generator.neutral,
-                       smoothing_frames=generator.smoothing_frames, rhythm=rhythm)
+                       smoothing_frames=generator.smoothing_frames, rhythm=rhythm,
+                       smoothed=generator.smoothed_channels())
 
 
 def report_plain(report, finish, plain) -> None:

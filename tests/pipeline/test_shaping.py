@@ -63,3 +63,30 @@ def test_a_stroke_too_fast_without_any_rhythm_slows_down_smoothly():
     assert speed.max() <= 1.1 * WRIST_SPEED_KNEE
     assert np.abs(np.diff(speed)).max() <= np.abs(np.diff(plain)).max()
     assert np.array_equal(shaped.rotations[:10], generator.decode(poses).rotations[:10])   # still frames stay
+
+
+def test_the_output_smoothing_covers_only_the_joints_the_checkpoint_names():
+    """smoothing_joints: the named joints' channels are smoothed, the others (the torso, whose
+    raw output does not jitter) pass unchanged, and the decoder of the style guidance does the
+    same; without it every channel is smoothed."""
+    from core.models.generator import load_generator
+    from core.pipeline.shaping import smooth
+    from core.pipeline.style_guidance import decoder_of
+
+    generator = load_generator("diffusion")
+    names = generator.channel_names()
+    poses = torch.randn(1, 60, len(names))
+    generator.smoothing_joints = None
+    assert generator.smoothed_channels() is None
+    everything = smooth(poses, 1.5, generator.smoothed_channels())
+    generator.smoothing_joints = ["RightArm", "RightForeArm", "RightHand", "LeftArm", "LeftForeArm", "LeftHand"]
+    arms = generator.smoothed_channels()
+    assert [names[k] for k in arms] == [n for n in names if n.split("_")[0] in generator.smoothing_joints]
+    torso = [k for k in range(len(names)) if k not in arms]
+    smoothed = smooth(poses, 1.5, arms)
+    assert torch.equal(smoothed[..., torso], poses[..., torso])
+    assert torch.allclose(smoothed[..., arms], everything[..., arms])
+    decoder = decoder_of(generator)
+    through = decoder.smooth(poses.double())
+    assert torch.equal(through[..., torso], poses.double()[..., torso])
+    assert torch.allclose(through[..., arms], everything.double()[..., arms], atol=1e-5)

@@ -75,7 +75,8 @@ def test_the_differentiable_decoder_matches_the_generators_output(generators, sp
             poses = generator.sample(generator.speech_features(audio), seed=1)
         speech_rhythm = rhythm_map(generator, audio, poses.shape[-2])
         assert speech_rhythm is not None and speech_rhythm.gain.std() > 0.05   # the default rhythm moves the gain
-        finished = with_rhythm(smooth(poses, generator.smoothing_frames), speech_rhythm, generator.fps)[0]
+        finished = with_rhythm(smooth(poses, generator.smoothing_frames, generator.smoothed_channels()), speech_rhythm,
+                               generator.fps)[0]
         motion = generator.decode(finished)
         expected = fk(motion)[0]
         expected = expected - expected[:, :1]
