@@ -148,6 +148,9 @@ class EnergyGenerator:
     def output_smoothing(self, sampler=None):
         return 0.0
 
+    def smoothed_channels(self):
+        return None
+
     def channel_names(self):
         return self.encoding.channel_names()
 
