@@ -22,10 +22,9 @@ def smooth(poses, sigma: float, channels=None):
     if sigma <= 0 or (channels is not None and not len(channels)):
         return poses
     from scipy.ndimage import gaussian_filter1d
-    if channels is None:
-        return torch.from_numpy(gaussian_filter1d(poses.numpy(), float(sigma), axis=-2, mode="nearest"))
+    part = slice(None) if channels is None else channels
     out = poses.numpy().copy()
-    out[..., channels] = gaussian_filter1d(out[..., channels], float(sigma), axis=-2, mode="nearest")
+    out[..., part] = gaussian_filter1d(out[..., part], float(sigma), axis=-2, mode="nearest")
     return torch.from_numpy(out)
 
 
