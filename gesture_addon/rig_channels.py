@@ -136,9 +136,7 @@ def channels_to_expmap(values, mode: str) -> np.ndarray:
     """Inverse of `bone_channels`: (T, 3|4) channel values -> (T, 3) exp-maps (continuous)."""
     v = np.asarray(values, dtype=np.float64)
     if mode == "QUATERNION":
-        q = v[:, [1, 2, 3, 0]]
-        q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
-        return rot.quat_to_expmap_continuous(q, axis=0)
+        return rot.quat_to_expmap_continuous(_channel_quats(v), axis=0)
     if mode == "AXIS_ANGLE":
         axis = v[:, 1:4] / np.maximum(np.linalg.norm(v[:, 1:4], axis=-1, keepdims=True), 1e-12)
         return rot.expmap_continuity(axis * v[:, :1], axis=0)
@@ -152,9 +150,14 @@ def channels_to_quat(values, mode: str) -> np.ndarray:
     channels normalised as they are, without the round trip through exp-maps)."""
     v = np.asarray(values, dtype=np.float64)
     if mode == "QUATERNION":
-        q = v[:, [1, 2, 3, 0]]
-        return rot.quat_continuity(q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12), axis=0)
+        return rot.quat_continuity(_channel_quats(v), axis=0)
     return rot.expmap_to_quat(channels_to_expmap(v, mode))
+
+
+def _channel_quats(values) -> np.ndarray:
+    """Blender's wxyz quaternion channels -> unit xyzw quaternions."""
+    q = values[:, [1, 2, 3, 0]]
+    return q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
 
 
 def bone_location(motion: Motion, joint: int, object_scale: float = 1.0) -> np.ndarray | None:
