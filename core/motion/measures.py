@@ -109,6 +109,8 @@ def closest_points(p1, q1, p2, q2):
     s = np.where(t < 0.0, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0), s)
     s = np.where(t > 1.0, np.clip((b - c) / np.maximum(a, tiny), 0.0, 1.0), s)
     t = np.clip(t, 0.0, 1.0)
+    # the second segment a point (a sphere's centre): the first's nearest point is its projection
+    s = np.where(e > tiny, s, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0))
     return p1 + s[..., None] * d1, p2 + t[..., None] * d2
 
 

@@ -5,7 +5,8 @@ batch entry) and the evaluation.
     -> smoothing -> speech rhythm (strokes up to human wrist speeds) -> decode -> settled root
     -> the body's guards (core.rig.guard: elbows, arms out of the torso and head)
                                                                       generate(): the 9 joints
-    -> neck, head, clavicles and fingers from the body model  generate_takes(): the whole body
+    -> neck, head, clavicles and fingers from the body model
+    -> the arms kept out of the whole body's own head and torso   generate_takes(): the whole body
 
 One seed rule for everything random: take k of a run with seed S is the run with seed S + k - 1
 and one take, the generator's noise and the body model's draws alike.
@@ -17,7 +18,7 @@ from pathlib import Path
 
 from .. import validation as check
 from ..errors import ArgumentError
-from ..rig.guard import guarded
+from ..rig.guard import guarded, keep_arms_clear
 from . import directing, shaping
 from .rhythm import rhythm_map
 
@@ -145,7 +146,8 @@ def whole_body(motion, seed: int, *, audio16k=None, level=None, joints=None):
     model = body_model()
     if abs(motion.fps - model.fps) > 1e-9:
         motion = motion.resample(model.fps, None if level is None else len(level))
-    return model.whole_body(motion, audio16k, seed=seed, level=level, joints=joints)
+    # the body model moves the head and the shoulders and adds the fingers: check the arms again
+    return keep_arms_clear(model.whole_body(motion, audio16k, seed=seed, level=level, joints=joints))
 
 
 def generate_takes(generator, audio16k, *, seed=0, takes=1, body=True, joints=None, temperature=None, steps=None,

@@ -18,7 +18,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from ..motion import rotations as rot
 from ..motion.limits import TARGETS
-from ..motion.measures import HEAD_FROM_CHEST, NECK_FROM_CHEST, SIDES, closest_points
+from ..motion.measures import FINGER_NAMES, HEAD_FROM_CHEST, NECK_FROM_CHEST, SIDES, closest_points
 from ..motion.motion import Motion
 from ..motion.skeleton import fk
 
@@ -71,11 +71,26 @@ def ease_elbows(motion: Motion, knee: float = ELBOW_KNEE, limit: float = TARGETS
 
 def _body(positions, rotations, names):
     """The capsules per frame: the torso's axis (hips, neck base), the head's middle and the
-    chest's forward direction, (T, 3) each."""
+    chest's forward direction, (T, 3) each; from the neck and head joints where the skeleton has
+    them (the whole body, whose head moves on its own), else from the chest's pose."""
     hips = positions[:, names.index("Hips")]
     chest, q = positions[:, names.index("Spine3")], rotations[:, names.index("Spine3")]
-    return (hips, chest + rot.quat_apply(q, NECK_FROM_CHEST), chest + rot.quat_apply(q, HEAD_FROM_CHEST),
-            rot.quat_apply(q, FORWARD))
+    if {"Neck", "Head", "HeadEnd"} <= set(names):
+        neck = positions[:, names.index("Neck")]
+        head = 0.5 * (positions[:, names.index("Head")] + positions[:, names.index("HeadEnd")])
+    else:
+        neck, head = chest + rot.quat_apply(q, NECK_FROM_CHEST), chest + rot.quat_apply(q, HEAD_FROM_CHEST)
+    return hips, neck, head, rot.quat_apply(q, FORWARD)
+
+
+def _hand_tips(positions, rotations, names, side):
+    """(T, K, 3) the ends of a hand: its fingertips' joints where the skeleton has them (as
+    core.motion.measures measures them), else HAND_LENGTH along the hand's long axis."""
+    tips = [f"{side}Hand{finger}4" for finger in FINGER_NAMES]
+    if set(tips) <= set(names):
+        return positions[:, [names.index(t) for t in tips]]
+    hand = names.index(f"{side}Hand")
+    return (positions[:, hand] + rot.quat_apply(rotations[:, hand], HAND_LENGTH * HAND_LONG_AXIS))[:, None]
 
 
 def _exit(offset, push, radius):
@@ -87,34 +102,42 @@ def _exit(offset, push, radius):
     return np.where(c < 0, -b + np.sqrt(np.maximum(b * b - c, 0.0)), 0.0)
 
 
-def penetrations(motion: Motion, side: str):
+def _posed(motion: Motion):
+    """fk of only the joints the guard reads (a whole body's legs and most fingers are skipped)."""
+    names = motion.skeleton.names
+    wanted = [j for j in ["Hips", "Spine3", "Neck", "Head", "HeadEnd"]
+              + [f"{s}{j}" for s in SIDES for j in ("Arm", "ForeArm", "Hand")]
+              + [f"{s}Hand{f}4" for s in SIDES for f in FINGER_NAMES] if j in names]
+    return fk(motion, joints=[names.index(j) for j in wanted])
+
+
+def penetrations(motion: Motion, side: str, posed=None):
     """(depth (T,) m, push (T, 3) unit world direction, contact (T, 3) the arm's deepest point):
     how far the side's forearm or hand must move along `push` to leave the torso and the head.
     The push points away from the capsule, leaning forward (out of the body's front), so that
-    it turns continuously with the pose even when an arm reaches the capsule's axis."""
+    it turns continuously with the pose even when an arm reaches the capsule's axis.
+    posed: the motion's (positions, rotations) from _posed, when the caller has them."""
     names = motion.skeleton.names
-    positions, rotations = fk(motion)
+    positions, rotations = posed or _posed(motion)
     hips, neck, head, forward = _body(positions, rotations, names)
     elbow, wrist = positions[:, names.index(f"{side}ForeArm")], positions[:, names.index(f"{side}Hand")]
-    tip = wrist + rot.quat_apply(rotations[:, names.index(f"{side}Hand")], HAND_LENGTH * HAND_LONG_AXIS)
-    candidates = []
-    for start, end in ((elbow, wrist), (wrist, tip)):        # the arm's segments against the torso
-        on_arm, on_axis = closest_points(start, end, hips, neck)
-        candidates.append((on_arm, on_arm - on_axis, TORSO_RADIUS))
-    for start, end in ((elbow, wrist), (wrist, tip)):        # ... and against the head
-        on_arm, _ = closest_points(start, end, head, head)
-        candidates.append((on_arm, on_arm - head, HEAD_RADIUS))
-    depth = np.zeros(len(positions))
-    push = np.zeros((len(positions), 3))
-    contact = wrist.copy()
-    for point, away, radius in candidates:
-        lean = away + FORWARD_LEAN * radius * forward
-        direction = lean / np.maximum(np.linalg.norm(lean, axis=-1, keepdims=True), 1e-9)
-        needed = _exit(away, direction, radius)
-        deeper = needed > depth
-        depth = np.where(deeper, needed, depth)
-        push[deeper] = direction[deeper]
-        contact[deeper] = point[deeper]
+    # the arm's segments (the forearm, wrist to each fingertip), all at once against both capsules
+    tips = np.moveaxis(_hand_tips(positions, rotations, names, side), 1, 0)
+    starts = np.concatenate([elbow[None], np.broadcast_to(wrist, tips.shape)])
+    ends = np.concatenate([wrist[None], tips])
+    on_torso, on_axis = closest_points(starts, ends, hips, neck)
+    on_head, _ = closest_points(starts, ends, head, head)
+    points = np.concatenate([on_torso, on_head])
+    away = np.concatenate([on_torso - on_axis, on_head - head])
+    radius = np.repeat([TORSO_RADIUS, HEAD_RADIUS], len(starts))[:, None]
+    lean = away + FORWARD_LEAN * radius[..., None] * forward
+    direction = lean / np.maximum(np.linalg.norm(lean, axis=-1, keepdims=True), 1e-9)
+    needed = _exit(away, direction, radius)
+    deepest, frames = needed.argmax(axis=0), np.arange(len(positions))
+    depth = needed[deepest, frames]
+    inside = depth > 0
+    push = np.where(inside[:, None], direction[deepest, frames], 0.0)
+    contact = np.where(inside[:, None], points[deepest, frames], wrist)
     return depth, push, contact
 
 
@@ -148,10 +171,10 @@ def _frame_turns(motion: Motion) -> dict:
     turns = {sk.names.index(f"{side}Arm"): np.zeros((motion.num_frames, 3)) for side in SIDES}
     for _ in range(PASSES):
         current = _turned(motion, turns)
-        positions, globals_ = fk(current)
+        positions, globals_ = posed = _posed(current)
         moved = False
         for side in SIDES:
-            depth, push, contact = penetrations(current, side)
+            depth, push, contact = penetrations(current, side, posed)
             inside = depth > 1e-4
             if not inside.any():
                 continue

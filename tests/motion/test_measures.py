@@ -182,12 +182,14 @@ def test_segment_distances():
     assert segment_distance(np.array([0.5, -2.0, 0.0]), np.array([0.5, 2.0, 0.0]), a, b) == pytest.approx(0.5)
     assert segment_distance(np.array([0.0, 2.0, 0.0]), np.array([0.0, 3.0, 0.0]), a, b) == pytest.approx(1.0)
     assert segment_distance(np.array([0.4, 0.0, 0.0]), np.array([0.4, 0.0, 0.0]), a, b) == pytest.approx(0.4)
+    assert segment_distance(a, b, np.array([0.4, 0.2, 0.0]), np.array([0.4, 0.2, 0.0])) == pytest.approx(0.4)
     rng = np.random.default_rng(0)
     p1, q1, p2, q2 = (rng.normal(size=(200, 3)) for _ in range(4))
     t = np.linspace(0.0, 1.0, 401)
-    brute = np.min([point_segment_distance(p1 + s * (q1 - p1), p2, q2) for s in t], axis=0)
-    exact = segment_distance(p1, q1, p2, q2)
-    assert (exact <= brute + 1e-12).all() and np.allclose(exact, brute, atol=2e-3)
+    for second_end in (q2, p2):   # against a segment, and against a point
+        brute = np.min([point_segment_distance(p1 + s * (q1 - p1), p2, second_end) for s in t], axis=0)
+        exact = segment_distance(p1, q1, p2, second_end)
+        assert (exact <= brute + 1e-12).all() and np.allclose(exact, brute, atol=2e-3)
 
 
 def test_swing_angles_split_a_direction():

@@ -121,3 +121,26 @@ def test_guarded_leaves_real_capture_unchanged(shared_data):
 
 def test_radii_leave_room_beyond_the_targets():
     assert TORSO_RADIUS > TARGETS.chest_clearance and HEAD_RADIUS > TARGETS.head_clearance
+
+
+def test_the_whole_body_keeps_its_fingertips_out_of_its_own_head():
+    """On the whole body the guard measures the head's own joints and every fingertip, which the
+    body model moves and adds after the 9 joints were guarded."""
+    from core.pipeline.generate import body_model
+
+    frames = 100
+    rotations = np.zeros((frames, 9, 3))
+    rotations[:, 3] = slerp_path([-1.2, 0.0, -0.3], [-2.2, 0.0, 0.0], frames)   # the hand sweeps past the face
+    rotations[:, 4] = [2.1, 0.0, 0.0]
+    rotations[:, 5] = [1.0, 0.0, -0.6]                                         # its fingers turned toward it
+    body = body_model().whole_body(standing(rotations), None, seed=0)
+    before = measure(body)
+    assert before.fingertip_head.min() < TARGETS.head_clearance < before.wrist_head.min()
+    cleared = keep_arms_clear(body)
+    after = measure(cleared)
+    assert after.hand_head().min() >= TARGETS.head_clearance
+    assert after.arm_chest().min() >= TARGETS.chest_clearance
+    # only the right shoulder turns, and the frames far from the face (the sweep's middle) keep their bits
+    changed = np.abs(cleared.rotations - body.rotations).max(axis=-1) > 0
+    assert set(np.nonzero(changed.any(axis=0))[0]) == {body.skeleton.names.index("RightArm")}
+    assert before.hand_head()[40:60].min() > 0.2 and not changed[40:60].any()
