@@ -146,12 +146,14 @@ def test_hands_calm_in_the_pause_and_off_is_the_plain_model(kind, speech_with_pa
     fps = generator.fps
     inside = slice(int((PAUSE[0] + 0.3) * fps), int((PAUSE[1] - 0.3) * fps))
     plain_speed, calm_speed = _wrist_speed(plain), _wrist_speed(calm)
-    # what is left is the slow component: a hold drifting toward where the next phrase starts
-    assert calm_speed[inside].mean() < 0.65 * plain_speed[inside].mean()
-    # while speaking the motion keeps its size (emphasis moves it around, it does not shrink it)
     speaking = np.ones(len(plain_speed), bool)
     speaking[int((PAUSE[0] - 0.5) * fps):int((PAUSE[1] + 0.5) * fps)] = False
     speaking[int(13 * fps):] = False     # the sample's last words and trailing silence
+    # what is left in the pause is the slow component, a hold drifting toward where the next
+    # phrase starts; a model that already rests there keeps its rest, one that does not is calmed
+    assert calm_speed[inside].mean() < 0.25 * calm_speed[speaking].mean()
+    assert calm_speed[inside].mean() < max(0.65 * plain_speed[inside].mean(), 0.15 * plain_speed[speaking].mean())
+    # while speaking the motion keeps its size (emphasis moves it around, it does not shrink it)
     ratio = calm_speed[speaking].mean() / plain_speed[speaking].mean()
     assert 0.8 < ratio < 1.3
 
