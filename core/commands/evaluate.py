@@ -127,6 +127,9 @@ class _Collected:
 
 
 def run(args) -> int:
+    # every section writes into --out and --plots: checked (and made) before any work
+    check.output_file(args.out, "--out", create_folder=True)
+    check.output_folder(args.plots, "--plots")
     kept = voices.current_section(Path(args.out))  # the validation report rewrites the file
     if "validation" in args.sections:
         run_validation(args)
@@ -144,8 +147,6 @@ def run_validation(args) -> int:
 
     from ..training.dataset import load_dataset
 
-    check.output_file(args.out, "--out", create_folder=True)
-    check.output_folder(args.plots, "--plots")
     torch.set_num_threads(max(1, args.threads))
     started = time.time()
     progress(f"loading dataset {args.data}")

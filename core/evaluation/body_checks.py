@@ -73,7 +73,7 @@ class Counts:
     takes: int = 0
     broken: dict = field(default_factory=lambda: {k: 0 for k in VIOLATIONS + ("any",)})
     takes_broken: dict = field(default_factory=lambda: {k: 0 for k in VIOLATIONS + ("any",)})
-    peaks: dict = field(default_factory=dict)   # elbow, finger, speed: max; head, chest: min
+    peaks: dict = field(default_factory=dict)   # elbow, wrist, finger, speed: max; head, chest: min
 
     def add(self, measures) -> "Counts":
         frames = violations(measures)
@@ -82,7 +82,8 @@ class Counts:
         for key, flags in frames.items():
             self.broken[key] += int(flags.sum())
             self.takes_broken[key] += int(flags.any())
-        values = {"elbow": measures.elbow_flexion.max(), "speed": measures.wrist_speed.max(),
+        values = {"elbow": measures.elbow_flexion.max(), "wrist": measures.wrist_bend.max(),
+                  "speed": measures.wrist_speed.max(),
                   "head": measures.hand_head().min(), "chest": measures.arm_chest().min()}
         if measures.finger_bend is not None:
             values["finger"] = float(np.nanmax(measures.finger_bend))

@@ -277,6 +277,7 @@ ANGLES = (
     ("wrist flexion (+) / extension (−)", ("wrist", "flexion/extension"), lambda ms: [m.wrist_flexion for m in ms]),
     ("wrist radial (+) / ulnar (−) deviation", ("wrist", "radial/ulnar deviation"),
      lambda ms: [m.wrist_deviation for m in ms]),
+    ("wrist bend, any direction", ("wrist", "bend (any direction)"), lambda ms: [m.wrist_bend for m in ms]),
     ("shoulder flexion (+) / extension (−)", ("shoulder", "flexion/extension"),
      lambda ms: [m.shoulder_flexion for m in ms]),
     ("shoulder abduction", ("shoulder", "abduction"), lambda ms: [m.shoulder_abduction for m in ms]),
@@ -319,13 +320,13 @@ def _counts_row(label, counts: B.Counts) -> str:
     p = counts.peaks
     cells = [str(counts.broken[k]) for k in VIOLATIONS]
     cells.append(f"{counts.broken['any']} ({counts.takes_broken['any']}/{counts.takes})")
-    cells += [_f(p.get("elbow")), _f(p.get("finger")), _f(p.get("speed"), 2),
+    cells += [_f(p.get("elbow")), _f(p.get("wrist")), _f(p.get("finger")), _f(p.get("speed"), 2),
               _f(p.get("head", np.nan) * 100), _f(p.get("chest", np.nan) * 100)]
     return f"| {label} | {counts.frames} | " + " | ".join(cells) + " |"
 
 
 def _violation_header() -> list:
-    peaks = ["elbow max", "finger max", "wrist speed max (m/s)", "head min (cm)", "chest min (cm)"]
+    peaks = ["elbow max", "wrist bend max", "finger max", "wrist speed max (m/s)", "head min (cm)", "chest min (cm)"]
     head = "| takes | frames | " + " | ".join(VIOLATIONS) + " | any (takes) | " + " | ".join(peaks) + " |"
     return [head, "|" + "---|" * (len(VIOLATIONS) + len(peaks) + 3)]
 
@@ -432,6 +433,7 @@ def section(args, res: Results, seconds: float) -> list:
              "head upright.", ""]
     lines += _limits_table()
     lines += ["", f"Targets of every generated frame (`core.motion.limits.TARGETS`): elbow flexion ≤ {TARGETS.elbow_flexion:g}°, "
+              f"the wrist's bend (the hand's long axis off the forearm's line, any direction) ≤ {TARGETS.wrist_bend:g}°, "
               f"every finger joint's bend ≤ {TARGETS.finger_bend:g}°, wrist speed ≤ {TARGETS.wrist_speed:g} m/s, "
               f"wrists and fingertips ≥ {TARGETS.head_clearance * 100:g} cm from the middle of the head, wrists and "
               f"forearms ≥ {TARGETS.chest_clearance * 100:g} cm from the chest's axis (hips to the neck's base). "
@@ -519,15 +521,17 @@ def _diagnosis(res: Results) -> list:
              "seed, finished by the pipeline's own steps with some switched off; the full variant is `generate()`'s "
              "take bit for bit). Counts on the generators' 9 joints (hand in head: the wrists, the head estimated from the chest); AUCs on "
              "the whole body of each variant against the real takes.", "",
-             "| generator | variant | frames | elbow | wrist speed | hand in head | arm in chest | elbow max | "
-             "wrist speed max (m/s) | AUC trees | AUC logistic |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| generator | variant | frames | elbow | wrist | wrist speed | hand in head | arm in chest | elbow max | "
+             "wrist bend max | wrist speed max (m/s) | AUC trees | AUC logistic |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for run in res.runs:
         for label, rec in run.variants.items():
             auc = {m: N.classifier_auc(real, N.WindowSet.of(rec.windows), m) for m in N.MODELS}
             c = rec.counts
-            lines.append(f"| {run.kind} | {label} | {c.frames} | {c.broken['elbow']} | {c.broken['wrist speed']} | "
-                         f"{c.broken['hand in head']} | {c.broken['arm in chest']} | {_f(c.peaks['elbow'])} | "
-                         f"{_f(c.peaks['speed'], 2)} | {auc['trees']:.3f} | {auc['logistic']:.3f} |")
+            lines.append(f"| {run.kind} | {label} | {c.frames} | {c.broken['elbow']} | {c.broken['wrist']} | "
+                         f"{c.broken['wrist speed']} | {c.broken['hand in head']} | {c.broken['arm in chest']} | "
+                         f"{_f(c.peaks['elbow'])} | {_f(c.peaks['wrist'])} | {_f(c.peaks['speed'], 2)} | "
+                         f"{auc['trees']:.3f} | {auc['logistic']:.3f} |")
     lines += ["", "### Wrist pops: which joint moves the wrist", "",
               f"Frames with a wrist over {TARGETS.wrist_speed:g} m/s: the wrist's displacement from the frame before, "
               "split along the chain (the root's translation, then each joint's rotation change, top down; the shares "

@@ -47,6 +47,7 @@ JOINT_LIMITS = {
     "wrist": {
         "flexion/extension": Range(80.0, 70.0, AAOS),       # toward the palm / back of the hand
         "radial/ulnar deviation": Range(20.0, 30.0, AAOS),
+        "bend (any direction)": Range(80.0, 0.0, AAOS + ": flexion, the largest of the two"),
     },
     "neck": {   # the whole cervical spine: the head relative to the chest
         "flexion/extension": Range(45.0, 45.0, AAOS),
@@ -87,6 +88,7 @@ class Targets:
     """What every frame of generated motion must meet (core.motion.measures.violations): the
     anatomical limits with a margin for capture noise and for people beyond the average range."""
     elbow_flexion: float = 145.0        # degrees: Kapandji's active flexion
+    wrist_bend: float = 80.0            # degrees, the hand off the forearm's line in any direction (AAOS flexion 80)
     finger_bend: float = 115.0          # degrees, every finger joint (PIP 100-110 plus margin)
     wrist_speed: float = 3.0            # m/s
     head_clearance: float = 0.09        # m, wrists and fingertips from the middle of the head

@@ -52,6 +52,7 @@ class BodyMeasures:
     forearm_chest: np.ndarray        # (T, 2) distance of each forearm (elbow-wrist segment) to it
     wrist_flexion: np.ndarray        # (T, 2) + toward the palm
     wrist_deviation: np.ndarray      # (T, 2) + radial (toward the thumb)
+    wrist_bend: np.ndarray           # (T, 2) the hand's long axis off the forearm's line, any direction
     shoulder_elevation: np.ndarray   # (T, 2) 0 hanging, 180 straight up
     shoulder_flexion: np.ndarray     # (T, 2) forward from hanging (negative: extension, behind)
     shoulder_abduction: np.ndarray   # (T, 2) outward from hanging (negative: across the body)
@@ -256,7 +257,7 @@ def measure(motion) -> BodyMeasures:
     chest_up = _unit(frames.rest_in_frame("Spine3", UP))
     chest_forward = _unit(frames.rest_in_frame("Spine3", FORWARD))
     chest_left = np.cross(chest_up, chest_forward)
-    per_side = {key: [] for key in ("elbow", "speed", "head", "chest", "forearm", "wflex", "wdev",
+    per_side = {key: [] for key in ("elbow", "speed", "head", "chest", "forearm", "wflex", "wdev", "wbend",
                                     "elev", "sflex", "sabd")}
     fingertip_head, finger = [], []
     has_fingers = all(frames.has(*(f"{s}Hand{f}{k}" for f in FINGER_NAMES for k in range(1, 5))) for s in SIDES)
@@ -272,10 +273,11 @@ def measure(motion) -> BodyMeasures:
         to_forearm = rot.quat_mul(rot.quat_inv(frames.rest_q(f"{side}ForeArm")), frames.rest_q(f"{side}Hand"))
         now = _unit(frames.in_frame(f"{side}ForeArm", rot.quat_apply(frames.q(f"{side}Hand"), long_axis)))
         rest = rot.quat_apply(to_forearm, long_axis)
-        fl, dev, _ = swing_angles(now, rest, rot.quat_apply(to_forearm, radial),
-                                  rot.quat_apply(to_forearm, _palm(long_axis, radial, side)))
+        fl, dev, bend = swing_angles(now, rest, rot.quat_apply(to_forearm, radial),
+                                     rot.quat_apply(to_forearm, _palm(long_axis, radial, side)))
         per_side["wflex"].append(fl)
         per_side["wdev"].append(dev)
+        per_side["wbend"].append(bend)
         # the shoulder: the upper arm in the chest's frame
         arm = _unit(frames.in_frame("Spine3", elbow - shoulder))
         outward = chest_left if side == "Left" else -chest_left
@@ -289,7 +291,7 @@ def measure(motion) -> BodyMeasures:
             finger.append(_fingers(frames, side))
     stacked = {key: np.stack(values, axis=1) for key, values in per_side.items()}
     out = BodyMeasures(motion.fps, stacked["elbow"], stacked["speed"], stacked["head"], stacked["chest"],
-                       stacked["forearm"], stacked["wflex"], stacked["wdev"], stacked["elev"], stacked["sflex"],
+                       stacked["forearm"], stacked["wflex"], stacked["wdev"], stacked["wbend"], stacked["elev"], stacked["sflex"],
                        stacked["sabd"], estimated)
     if has_fingers:
         out.fingertip_head = np.stack(fingertip_head, axis=1)
@@ -300,7 +302,7 @@ def measure(motion) -> BodyMeasures:
     return out
 
 
-VIOLATIONS = ("elbow", "fingers", "wrist speed", "hand in head", "arm in chest")
+VIOLATIONS = ("elbow", "wrist", "fingers", "wrist speed", "hand in head", "arm in chest")
 
 
 def violations(measures: BodyMeasures, targets: Targets = TARGETS) -> dict:
@@ -309,6 +311,7 @@ def violations(measures: BodyMeasures, targets: Targets = TARGETS) -> dict:
     frames = measures.num_frames
     out = {
         "elbow": measures.elbow_flexion.max(axis=1) > targets.elbow_flexion,
+        "wrist": measures.wrist_bend.max(axis=1) > targets.wrist_bend,
         "fingers": (np.nanmax(measures.finger_bend, axis=(1, 2, 3)) > targets.finger_bend
                     if measures.finger_bend is not None else np.zeros(frames, bool)),
         "wrist speed": measures.wrist_speed.max(axis=1) > targets.wrist_speed,

@@ -1,9 +1,10 @@
 """A body that cannot break: the generated arms kept inside what an arm can do.
 
-Two guards on a Motion with the generators' 9 joints (ZEGGS names), applied by the pipeline to
-every take before the body model adds the rest:
+Guards on a Motion with the generators' 9 joints (ZEGGS names), applied by the pipeline to
+every take before the body model adds the rest (and the capsules again on the whole body):
 - the elbow's flexion is eased smoothly (tanh, continuous in value and slope) above ELBOW_KNEE
-  toward core.motion.limits.TARGETS.elbow_flexion, which it never reaches;
+  toward core.motion.limits.TARGETS.elbow_flexion, which it never reaches; the wrist's bend
+  likewise above WRIST_KNEE toward WRIST_LIMIT;
 - the forearms and hands are kept out of a body of capsules built from the skeleton (the torso:
   the chest's axis from the hips to the neck's base; the head: a sphere about its middle). Where
   an arm enters one, the shoulder turns it out; the turn grows and fades at a bounded rate over
@@ -23,6 +24,8 @@ from ..motion.motion import Motion
 from ..motion.skeleton import fk
 
 ELBOW_KNEE = 130.0     # degrees: real elbows reach 118-143 while gesturing; below this, untouched
+WRIST_KNEE = 70.0      # degrees: real wrists bend up to 62-69 (the four Neutral takes, 067); below this, untouched
+WRIST_LIMIT = TARGETS.wrist_bend - 2.0   # eased toward, never reached
 # The capsules' radii: the targets' distances (core.motion.limits.TARGETS) plus room for what comes
 # after the guard (the body model's head motion, 1.5-1.8 cm rms; another rig's proportions).
 TORSO_RADIUS = TARGETS.chest_clearance + 0.03
@@ -66,6 +69,23 @@ def ease_elbows(motion: Motion, knee: float = ELBOW_KNEE, limit: float = TARGETS
         own = rot.quat_mul(rot.quat_inv(rest), rot.quat_mul(eased, straight))
         changed = rot.angle_between_quats(eased, relative) > 1e-12
         rotations[changed, forearm] = rot.expmap_near(own[changed], rotations[changed, forearm])
+    return Motion(sk, rotations, motion.root_positions, motion.fps, motion.translations)
+
+
+def ease_wrists(motion: Motion, knee: float = WRIST_KNEE, limit: float = WRIST_LIMIT) -> Motion:
+    """The motion with each hand's bend off the forearm's line (its long axis against the rest
+    pose, any direction) eased above `knee` toward `limit` (degrees); the hand's twist is kept."""
+    sk = motion.skeleton
+    if not _has(motion, [f"{s}Hand" for s in SIDES]):
+        return motion
+    rotations = motion.rotations.copy()
+    for side in SIDES:
+        hand = sk.names.index(f"{side}Hand")
+        # local = rest * own: the bend is the swing of the hand's long axis under `own`
+        own = rot.expmap_to_quat(rotations[:, hand])
+        eased = rot.soft_limit_swing(own, HAND_LONG_AXIS, limit, knee, steady_axes=True)
+        changed = rot.angle_between_quats(eased, own) > 1e-12
+        rotations[changed, hand] = rot.expmap_near(eased[changed], rotations[changed, hand])
     return Motion(sk, rotations, motion.root_positions, motion.fps, motion.translations)
 
 
@@ -234,5 +254,5 @@ def keep_arms_clear(motion: Motion) -> Motion:
 
 
 def guarded(motion: Motion) -> Motion:
-    """Both guards: elbows eased, then the arms kept clear of the body."""
-    return keep_arms_clear(ease_elbows(motion))
+    """The guards: elbows and wrists eased, then the arms kept clear of the body."""
+    return keep_arms_clear(ease_wrists(ease_elbows(motion)))

@@ -7,7 +7,8 @@ from core.motion.limits import TARGETS
 from core.motion.measures import measure
 from core.motion.motion import Motion
 from core.motion.zeggs import zeggs_upper9_skeleton
-from core.rig.guard import ELBOW_KNEE, HEAD_RADIUS, TORSO_RADIUS, ease_elbows, guarded, keep_arms_clear, penetrations
+from core.rig.guard import (ELBOW_KNEE, HEAD_RADIUS, TORSO_RADIUS, WRIST_KNEE, ease_elbows, ease_wrists, guarded,
+                            keep_arms_clear, penetrations)
 
 FPS = 20.0
 
@@ -48,6 +49,31 @@ def test_elbows_are_eased_below_their_limit_and_untouched_below_the_knee():
         q = rot.expmap_to_quat(r)
         return 2 * np.arctan2(q[:, 1], q[:, 3])   # the forearm's axis is its local y
     assert np.allclose(twist(ease_elbows(motion).rotations[:, 4]), twist(rotations[:, 4]), atol=1e-9)
+
+def test_wrists_are_eased_below_their_limit_and_untouched_below_the_knee():
+    frames = 200
+    rotations = np.zeros((frames, 9, 3))
+    bend = np.radians(np.linspace(0.0, 170.0, frames))
+    toward = np.array([np.cos(0.7), 0.0, np.sin(0.7)])      # a bend toward the palm and the thumb at once
+    rotations[:, 5] = toward * bend[:, None]                 # the right hand bends off its forearm
+    rotations[:, 8] = toward * bend[::-1, None]              # the left one straightens
+    motion = standing(rotations)
+    before, after = measure(motion).wrist_bend, measure(ease_wrists(motion)).wrist_bend
+    assert before.max() > 160
+    assert after.max() < TARGETS.wrist_bend
+    low = before < WRIST_KNEE - 1e-6
+    assert np.allclose(after[low], before[low], atol=1e-6)
+    assert np.all(np.diff(after[:, 0]) >= -1e-9)
+    assert np.abs(np.diff(after, axis=0)).max() <= np.abs(np.diff(before, axis=0)).max() + 1e-9
+    # the hand's twist about its own long axis (its local y) survives
+    twisted = rotations.copy()
+    twisted[:, 5] = rot.quat_to_expmap(rot.quat_mul(rot.expmap_to_quat(rotations[:, 5]),
+                                                    rot.expmap_to_quat(np.array([0.0, 0.5, 0.0]))))
+    eased = rot.expmap_to_quat(ease_wrists(standing(twisted)).rotations[:, 5])
+    plain = rot.expmap_to_quat(ease_wrists(motion).rotations[:, 5])
+    assert np.allclose(rot.angle_between_quats(rot.quat_mul(rot.quat_inv(plain), eased),
+                                               rot.expmap_to_quat(np.array([0.0, 0.5, 0.0]))), 0.0, atol=1e-9)
+
 
 def test_an_elbow_folding_through_itself_is_eased_without_a_flip():
     """Folded past 180 degrees (the forearm through the upper arm) while its direction drifts, the
