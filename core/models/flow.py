@@ -533,6 +533,23 @@ def blend_codes(reference: torch.Tensor, random: torch.Tensor, strength: float) 
 # --------------------------------------------------------------------------------------------
 # the generator
 # --------------------------------------------------------------------------------------------
+def correlated_codes(codes: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Random codes (takes, T, C) low-passed over time by a Gaussian of `sigma` frames (0:
+    unchanged) and rescaled so that each code keeps its spread. Independent codes decode to
+    frame-to-frame jitter that the output smoothing then removes together with the torso's own
+    motion; a real innovation persists over a few frames (checkpoints/flow/TRAINING.md)."""
+    if sigma <= 0 or codes.shape[1] < 2:
+        return codes
+    from scipy.ndimage import gaussian_filter1d
+
+    radius = int(4.0 * sigma + 0.5)   # gaussian_filter1d's own truncation
+    kernel = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+    gain = np.sqrt(np.sum((kernel / kernel.sum()) ** 2))
+    # "wrap": every frame sees a whole kernel, so the spread is the same at the take's ends
+    smooth = gaussian_filter1d(codes.double().numpy(), sigma, axis=1, mode="wrap") / gain
+    return torch.from_numpy(smooth).to(codes.dtype)
+
+
 class FlowGenerator(CheckpointGenerator):
     """core.models.generator.Generator for a trained GestureFlow checkpoint.
 
@@ -570,6 +587,9 @@ class FlowGenerator(CheckpointGenerator):
         # truncated sampling: random codes are clipped to +-latent_clip * temperature, as the
         # Student-t tails can drive the autoregressive flow into a burst of jitter; 0 disables it
         self.latent_clip = float(config.get("latent_clip", 2.5))
+        # temporally correlated random codes (Gaussian sigma in frames; 0 = independent, as in
+        # training): see correlated_codes
+        self.latent_correlation = float(config.get("latent_correlation_frames", 0.0))
         # output smoothing (core.pipeline.shaping.smooth); 0 in older checkpoints
         self.smoothing_frames = float(config.get("smoothing_frames", 0.0))
         self.smoothing_joints = config.get("smoothing_joints")
@@ -662,6 +682,7 @@ class FlowGenerator(CheckpointGenerator):
         codes = torch.cat([self.model.latent.sample((1, frames, c.pose_dim), temperature,
                                                     torch.Generator().manual_seed(int(seed) + k))
                            for k in range(takes)])
+        codes = correlated_codes(codes, self.latent_correlation)
         if self.latent_clip > 0:
             codes = codes.clamp(-self.latent_clip * temperature, self.latent_clip * temperature)
         if style is not None:

@@ -171,6 +171,20 @@ def test_sampling_is_seeded_and_reproducible():
     assert not torch.allclose(a, c)
 
 
+def test_correlated_codes_keep_their_spread_and_persist_over_frames():
+    from core.models.flow import correlated_codes
+
+    codes = GestureFlow(tiny_config()).latent.sample((2, 4000, 6), 1.0, torch.Generator().manual_seed(0))
+    assert correlated_codes(codes, 0.0) is codes
+    smooth = correlated_codes(codes, 1.5)
+    assert smooth.shape == codes.shape and smooth.dtype == codes.dtype
+    lag1 = lambda x: float((x[:, 1:] * x[:, :-1]).mean() / (x * x).mean())  # noqa: E731
+    assert abs(lag1(codes)) < 0.05 and lag1(smooth) > 0.8
+    assert float(smooth.std()) == pytest.approx(float(codes.std()), rel=0.05)
+    # each take on its own: a take's codes do not depend on the others' (the seed rule)
+    assert torch.equal(correlated_codes(codes[1:], 1.5), smooth[1:])
+
+
 def test_reference_codes_are_tiled_back_and_forth_and_blended_variance_preserving():
     codes = torch.arange(4, dtype=torch.float32)[:, None].repeat(1, 2)
     tiled = flow.fit_codes(codes, 9)

@@ -140,7 +140,7 @@ def _wrist_speed(motion):
 def test_hands_calm_in_the_pause_and_off_is_the_plain_model(kind, speech_with_pause):
     generator = load_generator(kind)
     plain = generate(generator, speech_with_pause, seed=3, pause_calm=0.0, emphasis=0.0)[0]
-    calm = generate(generator, speech_with_pause, seed=3)[0]           # the defaults: calm 1, emphasis 0.5
+    calm = generate(generator, speech_with_pause, seed=3)[0]           # the defaults: calm 1, emphasis 1
     again = generate(generator, speech_with_pause, seed=3, pause_calm=0.0, emphasis=0.0)[0]
     assert np.array_equal(plain.rotations, again.rotations)
     fps = generator.fps
