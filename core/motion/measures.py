@@ -291,8 +291,8 @@ def measure(motion) -> BodyMeasures:
             finger.append(_fingers(frames, side))
     stacked = {key: np.stack(values, axis=1) for key, values in per_side.items()}
     out = BodyMeasures(motion.fps, stacked["elbow"], stacked["speed"], stacked["head"], stacked["chest"],
-                       stacked["forearm"], stacked["wflex"], stacked["wdev"], stacked["wbend"], stacked["elev"], stacked["sflex"],
-                       stacked["sabd"], estimated)
+                       stacked["forearm"], stacked["wflex"], stacked["wdev"], stacked["wbend"], stacked["elev"],
+                       stacked["sflex"], stacked["sabd"], estimated)
     if has_fingers:
         out.fingertip_head = np.stack(fingertip_head, axis=1)
         out.finger_bend, out.finger_flexion, out.finger_spread = (np.stack([h[i] for h in finger], axis=1)

@@ -3,7 +3,7 @@ batch entry) and the evaluation.
 
     speech features -> sample (the generator's network) -> gesture gain -> style correction
     -> smoothing -> speech rhythm (strokes up to human wrist speeds) -> decode -> settled root
-    -> the body's guards (core.rig.guard: elbows, arms out of the torso and head)
+    -> the body's guards (core.rig.guard: elbows, wrists, arms out of the torso and head)
                                                                       generate(): the 9 joints
     -> neck, head, clavicles and fingers from the body model
     -> the arms kept out of the whole body's own head and torso   generate_takes(): the whole body
