@@ -28,6 +28,17 @@ def slerp_path(a, b, frames):
     return rot.quat_to_expmap(rot.quat_mul(np.broadcast_to(qa, (frames, 4)), rot.expmap_to_quat(u[:, None] * delta)))
 
 
+def assert_eased(before, after, knee, limit):
+    """Angles (T, 2) of a joint eased by a guard: below the limit, untouched below the knee,
+    the first side still monotone, and smooth (its steps never exceed the raw ones: tanh has
+    slope <= 1)."""
+    assert after.max() < limit
+    low = before < knee - 1e-6
+    assert np.allclose(after[low], before[low], atol=1e-6)
+    assert np.all(np.diff(after[:, 0]) >= -1e-9)
+    assert np.abs(np.diff(after, axis=0)).max() <= np.abs(np.diff(before, axis=0)).max() + 1e-9
+
+
 def test_elbows_are_eased_below_their_limit_and_untouched_below_the_knee():
     frames = 200
     rotations = np.zeros((frames, 9, 3))
@@ -38,17 +49,14 @@ def test_elbows_are_eased_below_their_limit_and_untouched_below_the_knee():
     motion = standing(rotations)
     before, after = measure(motion).elbow_flexion, measure(ease_elbows(motion)).elbow_flexion
     assert before.max() > 170
-    assert after.max() < TARGETS.elbow_flexion
-    low = before < ELBOW_KNEE - 1e-6
-    assert np.allclose(after[low], before[low], atol=1e-6)
-    assert np.all(np.diff(after[:, 0]) >= -1e-9)   # still monotone (the left hand's bone is 1.6 degrees off its forearm's)
-    # smooth: the eased angle's steps never exceed the raw ones (tanh has slope <= 1)
-    assert np.abs(np.diff(after, axis=0)).max() <= np.abs(np.diff(before, axis=0)).max() + 1e-9
+    # still monotone: the left hand's bone is 1.6 degrees off its forearm's
+    assert_eased(before, after, ELBOW_KNEE, TARGETS.elbow_flexion)
     # the twist about the forearm's own axis (swing-twist decomposition) is kept
     def twist(r):
         q = rot.expmap_to_quat(r)
         return 2 * np.arctan2(q[:, 1], q[:, 3])   # the forearm's axis is its local y
     assert np.allclose(twist(ease_elbows(motion).rotations[:, 4]), twist(rotations[:, 4]), atol=1e-9)
+
 
 def test_wrists_are_eased_below_their_limit_and_untouched_below_the_knee():
     frames = 200
@@ -60,11 +68,7 @@ def test_wrists_are_eased_below_their_limit_and_untouched_below_the_knee():
     motion = standing(rotations)
     before, after = measure(motion).wrist_bend, measure(ease_wrists(motion)).wrist_bend
     assert before.max() > 160
-    assert after.max() < TARGETS.wrist_bend
-    low = before < WRIST_KNEE - 1e-6
-    assert np.allclose(after[low], before[low], atol=1e-6)
-    assert np.all(np.diff(after[:, 0]) >= -1e-9)
-    assert np.abs(np.diff(after, axis=0)).max() <= np.abs(np.diff(before, axis=0)).max() + 1e-9
+    assert_eased(before, after, WRIST_KNEE, TARGETS.wrist_bend)
     # the hand's twist about its own long axis (its local y) survives
     twisted = rotations.copy()
     twisted[:, 5] = rot.quat_to_expmap(rot.quat_mul(rot.expmap_to_quat(rotations[:, 5]),
