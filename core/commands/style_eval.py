@@ -30,6 +30,7 @@ from ..errors import ArgumentError, GestureError
 from ..evaluation.common import command_line, machine_description, relative
 from ..paths import DEFAULT_DATA, REPO
 from ..pipeline.generate import generate
+from ..pipeline.style import FOLD_KNEE_DEG
 
 STYLES = ("active", "elderly", "exhausted", "feminine", "masculine", "normal", "youthful")
 ACTIONS = ("raise-up-right-hand", "wave-left-hand")
@@ -231,9 +232,10 @@ def markdown(results: dict, summaries: dict, couplings: dict, meta: dict, streng
              "plain + strength x (reference - plain) per arm (height, speed, range; the torso is left to "
              "the model), and each generator's sampled sequence is corrected toward it by a few "
              "Gauss-Newton steps on the statistics of the decoded motion (core.pipeline.style.StyleCorrection: "
-             "a pose offset for height, the model's own gestures scaled for speed, in the speech rhythm's "
+             "a pose offset at the shoulders for height, the model's own gestures scaled for speed, in the speech rhythm's "
              "pauses as much as in the speech, its slow drift for range, within a jerk budget of 2x the "
-             "plain output's). \"code swap only\" is the paper's latent-code swap of the flow (the method "
+             f"plain output's, adding no elbow fold past {FOLD_KNEE_DEG:g} degrees that the plain output lacked). "
+             "\"code swap only\" is the paper's latent-code swap of the flow (the method "
              "before this change; `generate(..., style_guidance=False)`).", "",
              "## Summary", "",
              f"Targets: median fraction >= 0.5, rank >= 0.6 for height, speed and range, styled jerk <= 2x plain. "

@@ -59,8 +59,13 @@ HOLD_RAMP_S = 0.4
 # above the chest (ZEGGS: mid-head), that forearm and hand keep HEAD_CLEARANCE from (head radius + forearm)
 HEAD_ABOVE_CHEST = 0.83
 HEAD_CLEARANCE = 0.36
-CLEARANCE_STATISTICS = ("right_clearance", "left_clearance")
-CLEARANCE_WEIGHT = 30.0
+# the correction folds no elbow past FOLD_KNEE_DEG further than the sequence it starts from did: a
+# hand raised by folding the elbow through itself is no style (core.rig.guard would hold the elbow
+# folded, then let go of it within a frame)
+FOLD_KNEE_DEG = 160.0
+# what the correction keeps at zero (head_clearance, elbow_fold), weighted far above the style's statistics
+BODY_STATISTICS = ("right_clearance", "left_clearance", "right_fold", "left_fold")
+BODY_WEIGHT = 30.0
 # the correction's fallback steps (StyleCorrection.apply): damping x 1, then 100 and 10,000, so that
 # a hand far from the target height still gets there
 DAMPINGS = (1.0, 1e2, 1e4)
@@ -161,6 +166,23 @@ def head_clearance(positions, parts: BodyParts) -> dict:
         inside = reach - ((gap * gap).sum(-1) + 1e-12) ** 0.5
         inside = (inside + abs(inside)) / 2                     # only where the forearm is in the sphere
         out[f"{side}_clearance"] = ((inside * inside).mean(-1) + 1e-12) ** 0.5 / length
+    return out
+
+
+def elbow_fold(positions, parts: BodyParts) -> dict:
+    """{side}_fold: how far each elbow folds past FOLD_KNEE_DEG, as the cosine of its flexion below
+    the knee's; the root of its sum of squares over the frames, so that a few frames weigh as much
+    in a long take as in a short one (a mean let elbows fold to 172 degrees); 0 where the elbow
+    stays below it. numpy or torch, as part_statistics."""
+    knee = float(np.cos(np.radians(FOLD_KNEE_DEG)))
+    out = {}
+    for side, (s, w, _length) in parts.arms.items():
+        elbow = positions[..., parts.chains[side][-1], :]
+        upper, lower = elbow - positions[..., s, :], positions[..., w, :] - elbow
+        cosine = (upper * lower).sum(-1) / (((upper * upper).sum(-1) * (lower * lower).sum(-1)) ** 0.5 + 1e-12)
+        past = knee - cosine
+        past = (past + abs(past)) / 2
+        out[f"{side}_fold"] = ((past * past).sum(-1) + 1e-12) ** 0.5
     return out
 
 
@@ -318,9 +340,10 @@ class PoseDecoder:
             x = held + self.gain[:, None] * (x - slow)
         return x
 
-    def part_channels(self, part: str) -> list:
-        """Indices into the model's pose vectors of the rotation channels of a part's chain."""
-        full = [self.root_channels + 3 * j + a for j in self.parts.chains[part] for a in range(3)]
+    def part_channels(self, part: str, joints: int | None = None) -> list:
+        """Indices into the model's pose vectors of the rotation channels of a part's chain (its
+        first `joints` joints; None: all)."""
+        full = [self.root_channels + 3 * j + a for j in self.parts.chains[part][:joints] for a in range(3)]
         kept = list(self.kept.tolist())
         model = kept if self.channels is None else [kept[i] for i in self.channels.tolist()]
         return [model.index(i) for i in full if i in model]
@@ -383,8 +406,9 @@ class StyleCorrection:
     change per statistic, per arm, on the generator's finished sequence: one frequency band per
     statistic so that the model's own movement, with its timing, is scaled and nothing faster is
     added:
-                height  a constant pose offset (the time mean of the height gradient): the arm
-                        sits higher or lower and moves as before;
+                height  a constant pose offset at the shoulder (the time mean of the height
+                        gradient there): the arm sits higher or lower and moves as before (a
+                        constant bend at the elbow as well folded its gestures through it);
                 speed   the gestures outside the speech rhythm's holds (rhythm_holds: its
                         pauses and quiet asides, and the posture's catch-up after a pause),
                         the band between `gesture_low_s` and the rhythm's slow component
@@ -397,6 +421,9 @@ class StyleCorrection:
                 range   the slow drift around a `drift_anchor_s` local mean outside the holds.
                 What is faster than `gesture_low_s` (the model's residual jitter) is left as it
                 is: scaling it too would multiply jitter and jerk.
+    Kept at zero with them (BODY_STATISTICS, each moved along its own smoothed gradient): the
+    forearm in the head (head_clearance), and elbow folds past FOLD_KNEE_DEG beyond what the
+    starting sequence had (elbow_fold).
 
     jerk_limit  (apply) the smoothness budget: an arm whose wrist jerk exceeds
                 jerk_limit x that of the sequence apply() starts from has its speed target
@@ -419,17 +446,22 @@ class StyleCorrection:
             self.hold = rhythm_holds(decoder)
         # with a rhythm that holds, each arm's speed in the pauses is a statistic of its own
         self.pause = self.hold if bool((self.hold > 0).any()) else None
-        self.names = GUIDED_STATISTICS + (PAUSE_STATISTICS if self.pause is not None else ()) + CLEARANCE_STATISTICS
+        self.names = GUIDED_STATISTICS + (PAUSE_STATISTICS if self.pause is not None else ()) + BODY_STATISTICS
         self.pause_share = None                   # (B, 2) set by apply() from its starting sequence
+        self.allowance = None                     # elbow_fold of apply()'s starting sequence
         self.damping = damping
 
     def values(self, x):
         """(B, K') the statistics the correction solves for: GUIDED_STATISTICS, PAUSE_STATISTICS
-        (with a rhythm), CLEARANCE_STATISTICS."""
+        (with a rhythm), BODY_STATISTICS."""
         positions = self.decoder.positions(x)
         stats = part_statistics(positions, self.decoder.fps, self.decoder.parts, self.pause)
         # weighted far above the style's statistics: a forearm in the head is never a style
-        stats.update({k: CLEARANCE_WEIGHT * v for k, v in head_clearance(positions, self.decoder.parts).items()})
+        body = head_clearance(positions, self.decoder.parts)
+        for name, excess in elbow_fold(positions, self.decoder.parts).items():
+            past = excess - self.allowance[name] if self.allowance is not None else excess   # only what the start lacked
+            body[name] = (past + abs(past)) / 2
+        stats.update({k: BODY_WEIGHT * v for k, v in body.items()})
         return statistic_vector(stats, self.names)
 
     def full_target(self):
@@ -437,7 +469,7 @@ class StyleCorrection:
         its speed that the starting sequence had in the pauses (the pause/speech proportion stays)."""
         import torch
 
-        clear = torch.zeros(len(self.target), len(CLEARANCE_STATISTICS), dtype=self.target.dtype)
+        clear = torch.zeros(len(self.target), len(BODY_STATISTICS), dtype=self.target.dtype)
         if self.pause is None:
             return torch.cat([self.target, clear], -1)
         speeds = self.target[:, [GUIDED_STATISTICS.index(f"{side}_speed") for side in ARMS]]
@@ -481,13 +513,15 @@ class StyleCorrection:
             part, stat = name.split("_", 1)
             mask = torch.zeros(c, dtype=x.dtype)
             mask[self.decoder.part_channels(part)] = 1.0
-            if stat == "height":
-                columns.append(jac[:, i].mean(1, keepdim=True).expand(-1, t, -1) * mask)
+            if stat == "height":   # at the shoulder: a constant bend added at the elbow folds its gestures through it
+                shoulder = torch.zeros(c, dtype=x.dtype)
+                shoulder[self.decoder.part_channels(part, 1)] = 1.0
+                columns.append(jac[:, i].mean(1, keepdim=True).expand(-1, t, -1) * shoulder)
             elif stat == "speed":
                 columns.append((1 - hold) * gestures * mask)
             elif stat == "pause_speed":
                 columns.append(hold * (gestures + drift) * mask)
-            elif stat == "clearance":   # away from the head where the forearm is in it, smoothly
+            elif stat in ("clearance", "fold"):   # out of the head, or unfolding, where needed, smoothly
                 columns.append(smooth_time(jac[:, i], self.band_kernels[0]) * mask)
             else:
                 columns.append((1 - hold) * drift * mask)
@@ -510,6 +544,7 @@ class StyleCorrection:
         import torch
 
         y = x.to(torch.float64)
+        self.allowance = elbow_fold(self.decoder.positions(y), self.decoder.parts)
         if self.pause is not None:
             stats = self.decoder.statistics(y, self.pause)
             self.pause_share = torch.stack([stats[f"{side}_pause_speed"] / stats[f"{side}_speed"].clamp_min(1e-12)

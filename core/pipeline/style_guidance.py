@@ -5,9 +5,10 @@ The same recipe for any checkpoint, nothing retrained:
      (decoder_of: the checkpoint's output smoothing and the speech rhythm included);
   2. target = plain + strength * (reference - plain)  (core.pipeline.style.style_targets);
   3. correct the sampled sequence toward the target with core.pipeline.style.StyleCorrection (a few
-     line-searched steps: a pose offset for height, the model's own gestures scaled for speed,
+     line-searched steps: a pose offset at the shoulders for height, the model's own gestures scaled for speed,
      in the speech rhythm's pauses as much as in the speech, its slow drift for range; within a
-     jerk budget of STYLE_JERK_LIMIT x the plain output's), the arms' pose first, then their motion. For the flow, which is
+     jerk budget of STYLE_JERK_LIMIT x the plain output's, and folding no elbow past what one can
+     do), the arms' pose first, then their motion. For the flow, which is
      invertible, this is the same as sampling with the corrected sequence's latent codes.
 Strength 0 never reaches this module: the plain output, bit for bit.
 

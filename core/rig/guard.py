@@ -34,13 +34,14 @@ HAND_LENGTH = 0.18     # m: the wrist to the fingertips of the ZEGGS hand, along
 HAND_LONG_AXIS = np.array([0.0, 1.0, 0.0])
 TURN_RATE = 1.0        # rad/s: the turn out of a contact grows and fades no faster (a wrist at arm's length: 0.6 m/s)
 EASE_S = 0.1           # s: then rounded (Gaussian sigma), so that it starts and stops without a jolt
-AXIS_S = 0.2           # s: the turn's axis, averaged over the frames around (sigma): a contact's push
-                       # direction can swing from frame to frame
+AXIS_S = 0.4           # s: the turn's axis, averaged over the frames around (sigma): a contact's push
+                       # direction can swing from frame to frame, and two contacts a few frames apart
+                       # may push different ways: a large turn whose axis swings fast flings the wrist
 MAX_TURN = np.radians(45.0)   # a shoulder's largest turn out of a contact
 FORWARD = np.array([0.0, 0.0, 1.0])   # the chest's front (the skeleton faces +z)
 FORWARD_LEAN = 0.5     # of the radius: how much a push leans out of the body's front
 OVERSHOOT = 0.005      # m: each turn aims this far past the capsule, so the easing's rounding stays clear
-ROUNDS = 3             # easings, each of what the previous left
+ROUNDS = 6             # easings, each of what the previous left
 PASSES = 6             # each pass resolves what the previous left (the arm's lever changes as it turns)
 
 
@@ -216,19 +217,22 @@ def _frame_turns(motion: Motion) -> dict:
 
 def _eased(turn, fps: float):
     """A shoulder's turns (T, 3) spread over time: their size widened into cones of TURN_RATE and
-    rounded by a Gaussian (never below what a frame needs, bar the rounding), their axis that of
-    the nearest contact, averaged over the frames around; zero far from any contact."""
+    rounded by a Gaussian (never below what a frame needs, bar the rounding), their direction the
+    average of the contacts' around (the larger turns weigh more), shorter where they push apart,
+    and beyond their reach the nearest contact's; zero far from any contact."""
     size = np.linalg.norm(turn, axis=-1)
     if not size.any():
         return turn
     sigma = EASE_S * fps
     envelope = gaussian_filter1d(_cone(size, TURN_RATE / fps), sigma, mode="nearest")
-    # the axis: the turns' own average over AXIS_S (the larger turns weigh more), and beyond their
-    # reach the nearest contact's
-    axis = gaussian_filter1d(turn, AXIS_S * fps, axis=0, mode="nearest")
-    axis += 1e-6 * _nearest_axes(turn, size)
-    axis /= np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
-    return np.where(envelope[:, None] > 1e-7, axis * envelope[:, None], 0.0)
+    # |direction| <= 1: where contacts around push opposite ways the turn shrinks and passes
+    # smoothly from one to the other (the next round resolves what it leaves), where a unit axis
+    # would flip within a frame at full size
+    weights = gaussian_filter1d(size, AXIS_S * fps, mode="nearest")
+    direction = gaussian_filter1d(turn, AXIS_S * fps, axis=0, mode="nearest")
+    reached = weights > 1e-9 * size.max()
+    direction = np.where(reached[:, None], direction / np.maximum(weights, 1e-300)[:, None], _nearest_axes(turn, size))
+    return np.where(envelope[:, None] > 1e-7, direction * envelope[:, None], 0.0)
 
 
 def _nearest_axes(turn, size):
