@@ -232,9 +232,10 @@ def markdown(results: dict, summaries: dict, couplings: dict, meta: dict, streng
              "plain + strength x (reference - plain) per arm (height, speed, range; the torso is left to "
              "the model), and each generator's sampled sequence is corrected toward it by a few "
              "Gauss-Newton steps on the statistics of the decoded motion (core.pipeline.style.StyleCorrection: "
-             "a pose offset at the shoulders for height, the model's own gestures scaled for speed, in the speech rhythm's "
-             "pauses as much as in the speech, its slow drift for range, within a jerk budget of 2x the "
-             f"plain output's, adding no elbow fold past {FOLD_KNEE_DEG:g} degrees that the plain output lacked). "
+             "a pose offset at the shoulders for height, the model's own gestures scaled for speed, in the "
+             "speech rhythm's pauses as much as in the speech, its slow drift for range, within a jerk budget of 2x the "
+             f"plain output's, adding no elbow fold past {FOLD_KNEE_DEG:g} degrees that the plain output "
+             "lacked). "
              "\"code swap only\" is the paper's latent-code swap of the flow (the method "
              "before this change; `generate(..., style_guidance=False)`).", "",
              "## Summary", "",

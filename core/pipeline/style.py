@@ -458,8 +458,8 @@ class StyleCorrection:
         stats = part_statistics(positions, self.decoder.fps, self.decoder.parts, self.pause)
         # weighted far above the style's statistics: a forearm in the head is never a style
         body = head_clearance(positions, self.decoder.parts)
-        for name, excess in elbow_fold(positions, self.decoder.parts).items():
-            past = excess - self.allowance[name] if self.allowance is not None else excess   # only what the start lacked
+        for name, fold in elbow_fold(positions, self.decoder.parts).items():   # only what the start lacked
+            past = fold - self.allowance[name] if self.allowance is not None else fold
             body[name] = (past + abs(past)) / 2
         stats.update({k: BODY_WEIGHT * v for k, v in body.items()})
         return statistic_vector(stats, self.names)

@@ -128,9 +128,9 @@ def test_strength_zero_is_the_plain_output_and_strength_moves_toward_the_referen
         # the head, where it waves no faster than at half strength
         limited = stat in ("left_speed", "balance") and (at_jerk_budget(styled, plain, "left") or near_head(styled, "left")
                                                          or at_human_speed(styled) or at_elbow_range(styled))
-        floor = 0.05 if limited else 0.1
-        assert moved_full > (floor if limited else 0.5), (stat, moved_full)
-        assert floor < moved_half and (limited or moved_half < moved_full), (stat, moved_half, moved_full)
+        assert moved_full > (0.05 if limited else 0.5), (stat, moved_full)
+        assert moved_half > (0.05 if limited else 0.1), (stat, moved_half)
+        assert limited or moved_half < moved_full, (stat, moved_half, moved_full)
 
 
 def near_head(motion, side: str) -> bool:
@@ -194,7 +194,8 @@ def test_a_styled_take_reports_its_plain_statistics_and_the_target_they_give(gen
         for name in ("height", "speed"):
             if name == "speed" and (at_jerk_budget(styled, plain_motion, "left") or at_human_speed(styled)
                                     or at_elbow_range(styled)):
-                assert plain[name] + 0.05 * (expected[name] - plain[name]) < out[name] <= expected[name] + 1e-6, (kind, name)
+                low = plain[name] + 0.05 * (expected[name] - plain[name])
+                assert low < out[name] <= expected[name] + 1e-6, (kind, name)
                 continue
             assert abs(out[name] - expected[name]) <= 0.2 * abs(ref[name] - plain[name]) + 0.03, (kind, name)
 
