@@ -44,7 +44,9 @@ class JobOperator:
             return self._conclude(error, None)
         self._job = runner.BackgroundJob(self._prepared.job, python).start()
         wm = context.window_manager
-        self._timer = wm.event_timer_add(0.2, window=context.window)
+        # the result is written on the first tick after the job ends: a warm Generate takes about
+        # 0.2 s, so a coarser tick would make it wait about as long again
+        self._timer = wm.event_timer_add(0.05, window=context.window)
         wm.progress_begin(0, 100)
         settings = context.scene.gesture
         settings.running, settings.progress, settings.status = True, 0.0, "starting"

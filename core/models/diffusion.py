@@ -29,8 +29,12 @@ weights (MultiDiffusion-style), so neighbouring windows agree and there is no se
 """
 from __future__ import annotations
 
+import copy
 import functools
 import math
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -259,7 +263,8 @@ class FinalLayer(nn.Module):
     def forward(self, x, c):
         shift, scale = self.adaln(c).chunk(2, dim=-1)
         x = modulate(self.norm(x), shift, scale)
-        return self.decoder(x.transpose(1, 2)).transpose(1, 2)
+        # the 1x1 convolution as the product it is: the same numbers, a third of the time on CPU
+        return F.linear(x, self.decoder.weight[:, :, 0], self.decoder.bias)
 
 
 class DiffMotionV2(nn.Module):
@@ -412,12 +417,23 @@ class WindowedDenoiser:
                 if self.condition is None:   # filled batch by batch: no second copy
                     self.condition = condition.new_empty((len(self.starts),) + condition.shape[1:])
                 self.condition[batch] = condition
+        # the weights in bfloat16 once, as autocast would cast them on every call (bit for bit)
+        self.network = copy.deepcopy(model).to(torch.bfloat16) if self.bfloat16 else model
         self.evaluations = 0
+        self.step_seconds = {}   # {in threads: seconds of a step}, timed on the steps after the first
 
     def batches(self):
         return [slice(b, b + self.batch_windows) for b in range(0, len(self.starts), self.batch_windows)]
 
+    def in_threads(self) -> bool:
+        """Whether this step runs the halves of each batch in two threads at once: after a first
+        step that warms up, both ways are timed once and the faster kept (the threads lose where
+        another process holds a core)."""
+        untimed = [way for way in (THREADS_HELP, False) if way not in self.step_seconds]
+        return untimed[0] if untimed else min(self.step_seconds, key=self.step_seconds.get)
+
     def __call__(self, x, index: int):                                   # x: (takes, T, C)
+        in_threads, started = self.in_threads(), time.perf_counter()
         merged = x.new_zeros(self.takes, self.total, x.shape[-1])
         for take in range(self.takes):
             for batch in self.batches():
@@ -427,15 +443,29 @@ class WindowedDenoiser:
                 if self.guidance != 1.0:  # conditional and unconditional halves in one batch
                     windows = torch.cat([windows, windows])
                     condition = torch.cat([condition, self.model.null_condition.detach().expand_as(condition)])
-                n = torch.full((windows.shape[0],), index, dtype=torch.long)
-                with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16):
-                    eps = self.model.noise_prediction(windows, n, speech_condition=condition).float()
+                eps = self.predict(windows, condition, index, in_threads)
                 if self.guidance != 1.0:  # classifier-free guidance: u + s (c - u)
                     conditional, unconditional = eps.chunk(2)
                     eps = unconditional + self.guidance * (conditional - unconditional)
                 self.merge(eps[None], batch, out=merged[take:take + 1])
+        if self.evaluations:
+            self.step_seconds.setdefault(in_threads, time.perf_counter() - started)
         self.evaluations += 1
         return merged
+
+    def predict(self, windows, condition, index: int, in_threads: bool = False):
+        """The network's eps for a batch of windows, always evaluated as two halves, so that the
+        bits do not depend on whether the halves run in threads at once."""
+        halves = [(windows[part], condition[part]) for part in _halves(len(windows))]
+        if in_threads and len(halves) == 2:
+            second = _thread_pool().submit(self._predict, *halves[1], index)
+            return torch.cat([self._predict(*halves[0], index), second.result()])
+        return torch.cat([self._predict(*half, index) for half in halves])
+
+    def _predict(self, windows, condition, index: int):
+        n = torch.full((windows.shape[0],), index, dtype=torch.long)
+        with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16):
+            return self.network.noise_prediction(windows, n, speech_condition=condition).float()
 
     def merge(self, per_window, batch=slice(None), out=None):
         """(takes, W', L, C) predictions of the windows in `batch` -> (takes, T, C): weighted sum
@@ -444,6 +474,25 @@ class WindowedDenoiser:
         for w, s in enumerate(self.starts[batch]):
             merged[:, s:s + self.window] += per_window[:, w] * self.weights[batch][w]
         return merged
+
+
+# the two halves of a batch of windows run in two threads at once where that is faster: torch
+# gives up Python's lock inside each operation, so on two free cores a step takes about a fifth
+# less (docs/reports/SPEED.md). Threads of our own, not torch's intra-op threads: those wait for
+# each other on every operation, which costs many times over whenever another process holds a core
+# (docs/reports/BENCHMARK.md, "Threads")
+THREADS_HELP = (os.cpu_count() or 1) > 1
+
+
+def _halves(count: int) -> list:
+    """Two slices of `count` windows (one when there is one window)."""
+    middle = (count + 1) // 2
+    return [slice(0, middle), slice(middle, count)] if count > 1 else [slice(0, count)]
+
+
+@functools.lru_cache(maxsize=1)
+def _thread_pool() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffusion-half")
 
 
 # ----------------------------------------------------------------------------- sampling

@@ -454,9 +454,9 @@ class GestureFlow(nn.Module):
         history_bias = torch.cat([pose_layers[0][1], torch.zeros(len(pose_weights))])
         hidden_layers = pose_layers[1:-1]
         encoder_out = pose_layers[-1][0]
-        history = start_poses.clone()
-        states = [history.new_zeros(history.shape[0], c.hidden) for _ in steps]
-        out = torch.empty(codes.shape)
+        # the start poses, then each frame as it is made: frame i's history is a view of it
+        poses = torch.cat([start_poses, start_poses.new_empty(codes.shape)], 1)
+        states = [poses.new_zeros(poses.shape[0], c.hidden) for _ in steps]
         report_every = max(1, frames // 50)
         audio_gates = None
         for i in range(frames):
@@ -466,26 +466,24 @@ class GestureFlow(nn.Module):
                 windows = projected[:, i:i + self.CHUNK + c.audio_window - 1].unfold(1, c.audio_window, 1)
                 audio_gates = F.linear(windows.transpose(2, 3).flatten(2), audio_weights, gate_biases)
             # GlobalEncoder.combine(encode_pose(history), audio code) and its part of the gates
-            h, history_gates = torch.addmm(history_bias, history.flatten(1), history_weights).split(
+            h, history_gates = torch.addmm(history_bias, poses[:, i:i + c.history].flatten(1), history_weights).split(
                 [first_width, len(history_bias) - first_width], 1)
             for weight, bias in hidden_layers:
                 h = torch.addmm(bias, h.relu_(), weight)
             h = torch.addmm(audio_terms[:, i], h.relu_(), encoder_out).relu_()
-            gates = torch.addmm(audio_gates[:, i % self.CHUNK] + history_gates, h, f_weights)
+            gates = torch.addmm(audio_gates[:, i % self.CHUNK] + history_gates, h, f_weights).split(gates_per_step, 1)
             x = codes[:, i]
             for k, (keep, w_kept, w_hh, b_hh, out_weight, out_bias, unmix_kept, unmix_changed, unbias) in enumerate(steps):
-                kept = x[:, :keep]
+                kept, changed = x.split([keep, x.shape[1] - keep], 1)
                 # AffineCoupling.reverse: changed / (2 sigmoid(raw)) - shift; InvConv1x1LU.reverse, ActNorm.reverse
-                states[k] = torch.gru_cell(kept, states[k], w_kept, w_hh,
-                                           gates[:, k * gates_per_step:(k + 1) * gates_per_step], b_hh)
+                states[k] = torch.gru_cell(kept, states[k], w_kept, w_hh, gates[k], b_hh)
                 negative_shift, raw = F.linear(states[k], out_weight, out_bias).chunk(2, -1)
-                changed = torch.addcdiv(negative_shift, x[:, keep:], torch.sigmoid(raw), value=0.5)
+                changed = torch.addcdiv(negative_shift, changed, torch.sigmoid(raw), value=0.5)
                 x = torch.addmm(torch.addmm(unbias, kept, unmix_kept), changed, unmix_changed)
-            out[:, i] = x
-            history = torch.cat([history[:, 1:], x[:, None]], 1)
+            poses[:, c.history + i] = x
             if progress is not None and i % report_every == 0:
                 progress(i / frames, "sampling gestures")
-        return out
+        return poses[:, c.history:]
 
     @torch.no_grad()
     def infer_codes(self, poses, audio):

@@ -438,3 +438,20 @@ def test_output_smoothing_of_the_shipped_model_lowers_jerk_only():
     # a low-pass filter keeps the pose: the mean pose vector hardly moves
     poses = generator.sample(generator.speech_features(audio), seed=2, steps=6)
     assert (poses.mean(1) - smooth(poses, generator.smoothing_frames).mean(1)).abs().max() < 0.08
+
+
+def test_the_halves_of_a_batch_sample_the_same_bits_in_threads_or_one_after_the_other(monkeypatch):
+    """Each step may run the two halves of a batch of windows in threads at once (where timing
+    says it is faster): the take must not depend on it."""
+    from core.models import diffusion
+
+    cfg = tiny_config(diffusion_steps=50)
+    model = randomised(DiffMotionV2(cfg))
+    speech = torch.randn(130 * cfg.subframes, cfg.speech_dim)   # several windows
+    monkeypatch.setattr(diffusion, "THREADS_HELP", False)
+    alone = sample(model, speech, seed=3, steps=4)
+    monkeypatch.setattr(diffusion, "THREADS_HELP", True)
+    monkeypatch.setattr(WindowedDenoiser, "in_threads", lambda self: True)
+    assert torch.equal(sample(model, speech, seed=3, steps=4), alone)
+    assert torch.equal(sample(model, speech, seed=3, steps=4, bfloat16=True),
+                       sample(model, speech, seed=3, steps=4, bfloat16=True))
