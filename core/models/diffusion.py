@@ -392,7 +392,7 @@ class WindowedDenoiser:
     batch_windows = 32
 
     def __init__(self, model: DiffMotionV2, speech: torch.Tensor, takes: int, overlap: int | None = None,
-                 guidance: float = 1.0, bfloat16: bool = False):
+                 guidance: float = 1.0, bfloat16: bool = False, network: DiffMotionV2 | None = None):
         cfg = model.cfg
         if guidance != 1.0 and not model.guidable:
             raise GestureError("this diffusion checkpoint was trained without speech dropout, so speech "
@@ -417,8 +417,7 @@ class WindowedDenoiser:
                 if self.condition is None:   # filled batch by batch: no second copy
                     self.condition = condition.new_empty((len(self.starts),) + condition.shape[1:])
                 self.condition[batch] = condition
-        # the weights in bfloat16 once, as autocast would cast them on every call (bit for bit)
-        self.network = copy.deepcopy(model).to(torch.bfloat16) if self.bfloat16 else model
+        self.network = model if not self.bfloat16 else network or bfloat16_copy(model)
         self.evaluations = 0
         self.step_seconds = {}   # {in threads: seconds of a step}, timed on the steps after the first
 
@@ -484,15 +483,24 @@ class WindowedDenoiser:
 THREADS_HELP = (os.cpu_count() or 1) > 1
 
 
+SPLIT_WINDOWS = 4   # fewer windows are one batch: the threads' overhead is more than they save
+
+
 def _halves(count: int) -> list:
-    """Two slices of `count` windows (one when there is one window)."""
+    """Two slices of `count` windows (one for fewer than SPLIT_WINDOWS)."""
     middle = (count + 1) // 2
-    return [slice(0, middle), slice(middle, count)] if count > 1 else [slice(0, count)]
+    return [slice(0, middle), slice(middle, count)] if count >= SPLIT_WINDOWS else [slice(0, count)]
 
 
 @functools.lru_cache(maxsize=1)
 def _thread_pool() -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffusion-half")
+
+
+def bfloat16_copy(model: DiffMotionV2) -> DiffMotionV2:
+    """The network with its weights in bfloat16, as autocast would cast them on every call (bit for
+    bit): casting once saves that, and the copy is shared by the threads of a step."""
+    return copy.deepcopy(model).to(torch.bfloat16)
 
 
 # ----------------------------------------------------------------------------- sampling
@@ -501,17 +509,19 @@ def sample(model: DiffMotionV2, speech: torch.Tensor, *, takes: int = 1, seed: i
            sampler: str = "dpmpp", steps: int | None = None, temperature: float = 1.0,
            progress: Callable[[float, str], None] | None = None,
            should_cancel: Callable[[], bool] | None = None, stats: dict | None = None,
-           speech_adherence: float = 1.0, bfloat16: bool = False) -> torch.Tensor:
+           speech_adherence: float = 1.0, bfloat16: bool = False,
+           network: DiffMotionV2 | None = None) -> torch.Tensor:
     """Normalised pose sequences (takes, T, C) for one speech feature sequence (T*k, D).
 
     Take i uses its own generator seeded with seed + i, so a take depends only on its seed.
     speech_adherence: classifier-free guidance scale
     (1 = the conditional model alone; > 1 follows the speech more strongly; needs a checkpoint
     trained with speech dropout). bfloat16: the network's products in bfloat16 (torch.autocast),
-    the sampler's arithmetic in float64 as always.
+    the sampler's arithmetic in float64 as always; `network`: bfloat16_copy(model), made once by a
+    caller that samples many times (else for this call).
     """
     scheduler = make_scheduler(sampler, model.schedule, steps)
-    denoise = WindowedDenoiser(model, speech, takes, guidance=speech_adherence, bfloat16=bfloat16)
+    denoise = WindowedDenoiser(model, speech, takes, guidance=speech_adherence, bfloat16=bfloat16, network=network)
     total, pose_dim = denoise.total, model.cfg.pose_dim
     generators = [torch.Generator().manual_seed(seed + i) for i in range(takes)]
 
@@ -594,7 +604,12 @@ class DiffusionGenerator(CheckpointGenerator):
                       temperature=1.0 if temperature is None else float(temperature),
                       progress=progress, should_cancel=should_cancel, stats=stats,
                       speech_adherence=self.default_speech_adherence if speech_adherence is None
-                      else float(speech_adherence), bfloat16=self.bfloat16)
+                      else float(speech_adherence), bfloat16=self.bfloat16,
+                      network=self._bfloat16_network if self.bfloat16 else None)
+
+    @functools.cached_property
+    def _bfloat16_network(self):
+        return bfloat16_copy(self.model)   # the checkpoint's weights do not change once loaded
 
     @property
     def max_steps(self) -> int:
