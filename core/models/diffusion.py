@@ -497,6 +497,10 @@ def _thread_pool() -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffusion-half")
 
 
+if hasattr(os, "register_at_fork"):   # a forked child has none of the parent's threads: a new pool
+    os.register_at_fork(after_in_child=_thread_pool.cache_clear)
+
+
 def bfloat16_copy(model: DiffMotionV2) -> DiffMotionV2:
     """The network with its weights in bfloat16, as autocast would cast them on every call (bit for
     bit): casting once saves that, and the copy is shared by the threads of a step."""

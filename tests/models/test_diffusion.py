@@ -1,4 +1,5 @@
 """DiffMotion-v2: blocks, schedule closed forms, training step, samplers, windows, determinism."""
+import os
 import pytest
 import torch
 import torch.nn.functional as F
@@ -455,3 +456,31 @@ def test_the_halves_of_a_batch_sample_the_same_bits_in_threads_or_one_after_the_
     assert torch.equal(sample(model, speech, seed=3, steps=4), alone)
     assert torch.equal(sample(model, speech, seed=3, steps=4, bfloat16=True),
                        sample(model, speech, seed=3, steps=4, bfloat16=True))
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_child_samples_in_threads_without_hanging(monkeypatch):
+    """The halves' thread does not survive a fork: a child (a forking process pool, say) must get a
+    pool of its own, not wait forever on the parent's."""
+    import time
+
+    cfg = tiny_config(diffusion_steps=50)
+    model = randomised(DiffMotionV2(cfg))
+    speech = torch.randn(130 * cfg.subframes, cfg.speech_dim)
+    monkeypatch.setattr(WindowedDenoiser, "in_threads", lambda self: True)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)   # torch's own OpenMP pool is no more fork-safe than ours was
+    try:
+        expected = sample(model, speech, seed=3, steps=4)   # the parent's pool thread exists now
+        pid = os.fork()
+        if pid == 0:
+            os._exit(0 if torch.equal(sample(model, speech, seed=3, steps=4), expected) else 1)
+        deadline = time.monotonic() + 60
+        while (done := os.waitpid(pid, os.WNOHANG))[0] == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if done[0] == 0:
+            os.kill(pid, 9)
+            os.waitpid(pid, 0)
+        assert done[0] == pid and os.waitstatus_to_exitcode(done[1]) == 0
+    finally:
+        torch.set_num_threads(threads)
