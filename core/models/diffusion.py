@@ -21,9 +21,10 @@ The whole model is in this file, one small class per term of the paper:
 Samplers (core.models.samplers, one scheduler each): `ddpm` (Algorithm 2, ancestral, sigma^2 =
 beta-tilde), `ddim` (eta = 0) and `dpmpp` (DPM-Solver++(2M), Lu et al. 2022, data-prediction
 multistep) with any number of steps; `sample()` runs one of them over the windowed denoiser.
-Any audio length is sampled as overlapping windows of the training length in one batch; at
-every denoising step the windows' noise predictions are blended into one sequence with smooth
-weights (MultiDiffusion-style), so neighbouring windows agree and there is no seam.
+Any audio length is sampled as overlapping windows of the training length in one batch (its two
+halves in two threads at once where that is faster); at every denoising step the windows' noise
+predictions are blended into one sequence with smooth weights (MultiDiffusion-style), so
+neighbouring windows agree and there is no seam.
 
 `DiffusionGenerator` implements core.models.generator's protocol on top of a checkpoint.
 """
@@ -453,8 +454,8 @@ class WindowedDenoiser:
         return merged
 
     def predict(self, windows, condition, index: int, in_threads: bool = False):
-        """The network's eps for a batch of windows, always evaluated as two halves, so that the
-        bits do not depend on whether the halves run in threads at once."""
+        """The network's eps for a batch of windows, evaluated in the same halves (_halves) whether
+        or not they run in threads at once: the bits do not depend on it."""
         halves = [(windows[part], condition[part]) for part in _halves(len(windows))]
         if in_threads and len(halves) == 2:
             second = _thread_pool().submit(self._predict, *halves[1], index)
@@ -481,8 +482,6 @@ class WindowedDenoiser:
 # each other on every operation, which costs many times over whenever another process holds a core
 # (docs/reports/BENCHMARK.md, "Threads")
 THREADS_HELP = (os.cpu_count() or 1) > 1
-
-
 SPLIT_WINDOWS = 4   # fewer windows are one batch: the threads' overhead is more than they save
 
 
