@@ -21,10 +21,9 @@ The whole model is in this file, one small class per term of the paper:
 Samplers (core.models.samplers, one scheduler each): `ddpm` (Algorithm 2, ancestral, sigma^2 =
 beta-tilde), `ddim` (eta = 0) and `dpmpp` (DPM-Solver++(2M), Lu et al. 2022, data-prediction
 multistep) with any number of steps; `sample()` runs one of them over the windowed denoiser.
-Any audio length is sampled as overlapping windows of the training length in one batch (its two
-halves in two threads at once where that is faster); at every denoising step the windows' noise
-predictions are blended into one sequence with smooth weights (MultiDiffusion-style), so
-neighbouring windows agree and there is no seam.
+Any audio length is sampled as overlapping windows of the training length in one batch; at
+every denoising step the windows' noise predictions are blended into one sequence with smooth
+weights (MultiDiffusion-style), so neighbouring windows agree and there is no seam.
 
 `DiffusionGenerator` implements core.models.generator's protocol on top of a checkpoint.
 """
@@ -33,9 +32,6 @@ from __future__ import annotations
 import copy
 import functools
 import math
-import os
-import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -420,20 +416,11 @@ class WindowedDenoiser:
                 self.condition[batch] = condition
         self.network = model if not self.bfloat16 else network or bfloat16_copy(model)
         self.evaluations = 0
-        self.step_seconds = {}   # {in threads: seconds of a step}, timed on the steps after the first
 
     def batches(self):
         return [slice(b, b + self.batch_windows) for b in range(0, len(self.starts), self.batch_windows)]
 
-    def in_threads(self) -> bool:
-        """Whether this step runs the halves of each batch in two threads at once: after a first
-        step that warms up, both ways are timed once and the faster kept (the threads lose where
-        another process holds a core)."""
-        untimed = [way for way in (THREADS_HELP, False) if way not in self.step_seconds]
-        return untimed[0] if untimed else min(self.step_seconds, key=self.step_seconds.get)
-
     def __call__(self, x, index: int):                                   # x: (takes, T, C)
-        in_threads, started = self.in_threads(), time.perf_counter()
         merged = x.new_zeros(self.takes, self.total, x.shape[-1])
         for take in range(self.takes):
             for batch in self.batches():
@@ -443,29 +430,15 @@ class WindowedDenoiser:
                 if self.guidance != 1.0:  # conditional and unconditional halves in one batch
                     windows = torch.cat([windows, windows])
                     condition = torch.cat([condition, self.model.null_condition.detach().expand_as(condition)])
-                eps = self.predict(windows, condition, index, in_threads)
+                n = torch.full((windows.shape[0],), index, dtype=torch.long)
+                with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16):
+                    eps = self.network.noise_prediction(windows, n, speech_condition=condition).float()
                 if self.guidance != 1.0:  # classifier-free guidance: u + s (c - u)
                     conditional, unconditional = eps.chunk(2)
                     eps = unconditional + self.guidance * (conditional - unconditional)
                 self.merge(eps[None], batch, out=merged[take:take + 1])
-        if self.evaluations:
-            self.step_seconds.setdefault(in_threads, time.perf_counter() - started)
         self.evaluations += 1
         return merged
-
-    def predict(self, windows, condition, index: int, in_threads: bool = False):
-        """The network's eps for a batch of windows, evaluated in the same halves (_halves) whether
-        or not they run in threads at once: the bits do not depend on it."""
-        halves = [(windows[part], condition[part]) for part in _halves(len(windows))]
-        if in_threads and len(halves) == 2:
-            second = _thread_pool().submit(self._predict, *halves[1], index)
-            return torch.cat([self._predict(*halves[0], index), second.result()])
-        return torch.cat([self._predict(*half, index) for half in halves])
-
-    def _predict(self, windows, condition, index: int):
-        n = torch.full((windows.shape[0],), index, dtype=torch.long)
-        with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16):
-            return self.network.noise_prediction(windows, n, speech_condition=condition).float()
 
     def merge(self, per_window, batch=slice(None), out=None):
         """(takes, W', L, C) predictions of the windows in `batch` -> (takes, T, C): weighted sum
@@ -476,33 +449,9 @@ class WindowedDenoiser:
         return merged
 
 
-# the two halves of a batch of windows run in two threads at once where that is faster: torch
-# gives up Python's lock inside each operation, so on two free cores a step takes about a fifth
-# less (docs/reports/SPEED.md). Threads of our own, not torch's intra-op threads: those wait for
-# each other on every operation, which costs many times over whenever another process holds a core
-# (docs/reports/BENCHMARK.md, "Threads")
-THREADS_HELP = (os.cpu_count() or 1) > 1
-SPLIT_WINDOWS = 4   # fewer windows are one batch: the threads' overhead is more than they save
-
-
-def _halves(count: int) -> list:
-    """Two slices of `count` windows (one for fewer than SPLIT_WINDOWS)."""
-    middle = (count + 1) // 2
-    return [slice(0, middle), slice(middle, count)] if count >= SPLIT_WINDOWS else [slice(0, count)]
-
-
-@functools.lru_cache(maxsize=1)
-def _thread_pool() -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffusion-half")
-
-
-if hasattr(os, "register_at_fork"):   # a forked child has none of the parent's threads: a new pool
-    os.register_at_fork(after_in_child=_thread_pool.cache_clear)
-
-
 def bfloat16_copy(model: DiffMotionV2) -> DiffMotionV2:
     """The network with its weights in bfloat16, as autocast would cast them on every call (bit for
-    bit): casting once saves that, and the copy is shared by the threads of a step."""
+    bit): once instead of on every step."""
     return copy.deepcopy(model).to(torch.bfloat16)
 
 

@@ -1,5 +1,4 @@
 """DiffMotion-v2: blocks, schedule closed forms, training step, samplers, windows, determinism."""
-import os
 import pytest
 import torch
 import torch.nn.functional as F
@@ -11,6 +10,7 @@ from core.models.diffusion import (
     DiffusionConfig,
     FinalLayer,
     WindowedDenoiser,
+    bfloat16_copy,
     blend_weights,
     sample,
     window_starts,
@@ -199,6 +199,20 @@ def test_same_seed_same_bits_different_seed_different_take():
     assert (a - c).abs().mean() > 0.1
     takes = sample(model, speech, seed=7, takes=2, steps=5)   # take i is seed + i, batched
     assert torch.allclose(takes[0], a, atol=1e-5) and torch.allclose(takes[1], c, atol=1e-5)
+
+
+def test_the_bfloat16_copy_predicts_what_autocast_predicts_bit_for_bit():
+    """Sampling casts the weights to bfloat16 once (bfloat16_copy) instead of autocast casting them
+    on every step: the same numbers."""
+    cfg = tiny_config(diffusion_steps=50)
+    model = randomised(DiffMotionV2(cfg))
+    copied = bfloat16_copy(model)
+    x, n = torch.randn(3, cfg.window, cfg.pose_dim), torch.tensor([3, 20, 49])
+    with torch.no_grad():
+        condition = model.condition_encoder.speech(torch.randn(3, cfg.window * cfg.subframes, cfg.speech_dim))
+        with torch.autocast("cpu", torch.bfloat16):
+            assert torch.equal(copied.noise_prediction(x, n, condition), model.noise_prediction(x, n, condition))
+    assert next(model.parameters()).dtype == torch.float32   # the model itself is left as it was
 
 
 def test_bfloat16_products_sample_what_float32_samples_to_within_rounding():
@@ -440,47 +454,3 @@ def test_output_smoothing_of_the_shipped_model_lowers_jerk_only():
     poses = generator.sample(generator.speech_features(audio), seed=2, steps=6)
     assert (poses.mean(1) - smooth(poses, generator.smoothing_frames).mean(1)).abs().max() < 0.08
 
-
-def test_the_halves_of_a_batch_sample_the_same_bits_in_threads_or_one_after_the_other(monkeypatch):
-    """Each step may run the two halves of a batch of windows in threads at once (where timing
-    says it is faster): the take must not depend on it."""
-    from core.models import diffusion
-
-    cfg = tiny_config(diffusion_steps=50)
-    model = randomised(DiffMotionV2(cfg))
-    speech = torch.randn(130 * cfg.subframes, cfg.speech_dim)   # several windows
-    monkeypatch.setattr(diffusion, "THREADS_HELP", False)
-    alone = sample(model, speech, seed=3, steps=4)
-    monkeypatch.setattr(diffusion, "THREADS_HELP", True)
-    monkeypatch.setattr(WindowedDenoiser, "in_threads", lambda self: True)
-    assert torch.equal(sample(model, speech, seed=3, steps=4), alone)
-    assert torch.equal(sample(model, speech, seed=3, steps=4, bfloat16=True),
-                       sample(model, speech, seed=3, steps=4, bfloat16=True))
-
-
-@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
-def test_a_forked_child_samples_in_threads_without_hanging(monkeypatch):
-    """The halves' thread does not survive a fork: a child (a forking process pool, say) must get a
-    pool of its own, not wait forever on the parent's."""
-    import time
-
-    cfg = tiny_config(diffusion_steps=50)
-    model = randomised(DiffMotionV2(cfg))
-    speech = torch.randn(130 * cfg.subframes, cfg.speech_dim)
-    monkeypatch.setattr(WindowedDenoiser, "in_threads", lambda self: True)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)   # torch's own OpenMP pool is no more fork-safe than ours was
-    try:
-        expected = sample(model, speech, seed=3, steps=4)   # the parent's pool thread exists now
-        pid = os.fork()
-        if pid == 0:
-            os._exit(0 if torch.equal(sample(model, speech, seed=3, steps=4), expected) else 1)
-        deadline = time.monotonic() + 60
-        while (done := os.waitpid(pid, os.WNOHANG))[0] == 0 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        if done[0] == 0:
-            os.kill(pid, 9)
-            os.waitpid(pid, 0)
-        assert done[0] == pid and os.waitstatus_to_exitcode(done[1]) == 0
-    finally:
-        torch.set_num_threads(threads)
