@@ -910,21 +910,48 @@ def _played(curves, arrays, frames) -> list:
     array of frames inside its keys' span for each): the keys' own segments, all curves at once in
     numpy where Blender's evaluation is theirs alone (constant, linear and Bezier keys, no
     modifiers), else curve.evaluate frame by frame."""
-    out, segments = [None] * len(curves), []
-    for n, (curve, keyed, at) in enumerate(zip(curves, arrays, frames)):
-        co, at = keyed["co"].astype(np.float64), np.asarray(at, dtype=np.float64)
-        interpolation = keyed["interpolation"][:-1]
-        if len(curve.modifiers) or len(co) < 2 or at.min() < co[0, 0] or at.max() > co[-1, 0] or not np.isin(
-                interpolation, (INTERPOLATION_CONSTANT, INTERPOLATION_LINEAR, INTERPOLATION_BEZIER)).all():
-            out[n] = np.array([curve.evaluate(float(f)) for f in at])
-            continue
-        k = np.clip(np.searchsorted(co[:, 0], at, side="right") - 1, 0, len(co) - 2)   # segment k -> k + 1
-        segments.append((n, co[k], keyed["handle_right"][k].astype(np.float64),
-                         keyed["handle_left"][k + 1].astype(np.float64), co[k + 1], interpolation[k], at))
-    if not segments:
-        return out
-    p0, p1, p2, p3 = (np.concatenate([seg[i] for seg in segments]) for i in range(1, 5))
-    kinds, at = np.concatenate([seg[5] for seg in segments]), np.concatenate([seg[6] for seg in segments])
+    out = [None] * len(curves)
+    own = [n for n, (curve, keyed) in enumerate(zip(curves, arrays)) if not len(curve.modifiers) and len(keyed["co"]) > 1]
+    if own:
+        # every curve's keys end to end, each curve shifted past the one before: one searchsorted
+        # finds each frame's segment k -> k + 1 in its own curve
+        co = np.concatenate([arrays[n]["co"] for n in own]).astype(np.float64)
+        right = np.concatenate([arrays[n]["handle_right"] for n in own]).astype(np.float64)
+        left = np.concatenate([arrays[n]["handle_left"] for n in own]).astype(np.float64)
+        interpolation = np.concatenate([arrays[n]["interpolation"] for n in own])
+        counts = np.array([len(arrays[n]["co"]) for n in own])
+        at = [np.asarray(frames[n], dtype=np.float64) for n in own]
+        sizes = np.array([len(x) for x in at])
+        at = np.concatenate(at)
+        first = np.repeat(np.cumsum(counts) - counts, sizes)          # each frame's curve's first key
+        last = first + np.repeat(counts, sizes) - 1
+        span = max(co[:, 0].max(), at.max() if len(at) else 0.0) - min(co[:, 0].min(), at.min() if len(at) else 0.0)
+        shift = span + 10.0
+        curve_of_key, curve_of_frame = np.repeat(np.arange(len(own)), counts), np.repeat(np.arange(len(own)), sizes)
+        k = np.searchsorted(co[:, 0] + shift * curve_of_key, at + shift * curve_of_frame, side="right") - 1
+        k = np.clip(k, first, last - 1)
+        # a curve whose frames leave its keys' span, or that has other interpolations, is Blender's
+        outside = (at < co[first, 0]) | (at > co[last, 0])
+        allowed = np.isin(interpolation, (INTERPOLATION_CONSTANT, INTERPOLATION_LINEAR, INTERPOLATION_BEZIER))
+        allowed[np.cumsum(counts) - 1] = True   # a curve's last key starts no segment
+        bad = np.zeros(len(own), dtype=bool)
+        np.logical_or.at(bad, curve_of_frame, outside)
+        np.logical_or.at(bad, curve_of_key, ~allowed)
+        good = ~bad[curve_of_frame]
+        k, at = k[good], at[good]
+        values = _segments_played(co[k], right[k], left[k + 1], co[k + 1], interpolation[k], at)
+        kept = [n for m, n in enumerate(own) if not bad[m]]
+        for n, part in zip(kept, np.split(values, np.cumsum(sizes[~bad])[:-1])):
+            out[n] = part
+    for n, (curve, at) in enumerate(zip(curves, frames)):
+        if out[n] is None:
+            out[n] = np.array([curve.evaluate(float(f)) for f in np.asarray(at, dtype=np.float64)])
+    return out
+
+
+def _segments_played(p0, p1, p2, p3, kinds, at):
+    """The values at frames `at` of segments from key p0 to key p3 (x, y), with p0's right and p3's
+    left handle p1, p2 and p0's interpolation `kinds`: Blender's evaluation of each segment."""
     length = p3[:, 0] - p0[:, 0]
 
     def shortened(key, handle):   # as Blender plays a handle reaching past the segment's other key
@@ -936,10 +963,7 @@ def _played(curves, arrays, frames) -> list:
     bezier = _cubic(p0[:, 1], p1[:, 1], p2[:, 1], p3[:, 1], u)
     linear = p0[:, 1] + (p3[:, 1] - p0[:, 1]) * (at - p0[:, 0]) / np.maximum(length, 1e-300)
     values = np.where(kinds == INTERPOLATION_BEZIER, bezier, np.where(kinds == INTERPOLATION_LINEAR, linear, p0[:, 1]))
-    values = np.where(np.abs(at - p3[:, 0]) < 1e-9, p3[:, 1], np.where(np.abs(at - p0[:, 0]) < 1e-9, p0[:, 1], values))
-    for segment, part in zip(segments, np.split(values, np.cumsum([len(seg[6]) for seg in segments])[:-1])):
-        out[segment[0]] = part
-    return out
+    return np.where(np.abs(at - p3[:, 0]) < 1e-9, p3[:, 1], np.where(np.abs(at - p0[:, 0]) < 1e-9, p0[:, 1], values))
 
 
 def _split(keyed, frame):
