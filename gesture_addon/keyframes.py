@@ -911,7 +911,8 @@ def _played(curves, arrays, frames) -> list:
     numpy where Blender's evaluation is theirs alone (constant, linear and Bezier keys, no
     modifiers), else curve.evaluate frame by frame."""
     out = [None] * len(curves)
-    own = [n for n, (curve, keyed) in enumerate(zip(curves, arrays)) if not len(curve.modifiers) and len(keyed["co"]) > 1]
+    own = [n for n, (curve, keyed) in enumerate(zip(curves, arrays))
+           if not len(curve.modifiers) and len(keyed["co"]) > 1]
     if own:
         # every curve's keys end to end, each curve shifted past the one before: one searchsorted
         # finds each frame's segment k -> k + 1 in its own curve
@@ -925,8 +926,7 @@ def _played(curves, arrays, frames) -> list:
         at = np.concatenate(at)
         first = np.repeat(np.cumsum(counts) - counts, sizes)          # each frame's curve's first key
         last = first + np.repeat(counts, sizes) - 1
-        span = max(co[:, 0].max(), at.max() if len(at) else 0.0) - min(co[:, 0].min(), at.min() if len(at) else 0.0)
-        shift = span + 10.0
+        shift = np.ptp(np.concatenate([co[:, 0], at])) + 10.0
         curve_of_key, curve_of_frame = np.repeat(np.arange(len(own)), counts), np.repeat(np.arange(len(own)), sizes)
         k = np.searchsorted(co[:, 0] + shift * curve_of_key, at + shift * curve_of_frame, side="right") - 1
         k = np.clip(k, first, last - 1)

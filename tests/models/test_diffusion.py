@@ -453,4 +453,3 @@ def test_output_smoothing_of_the_shipped_model_lowers_jerk_only():
     # a low-pass filter keeps the pose: the mean pose vector hardly moves
     poses = generator.sample(generator.speech_features(audio), seed=2, steps=6)
     assert (poses.mean(1) - smooth(poses, generator.smoothing_frames).mean(1)).abs().max() < 0.08
-
